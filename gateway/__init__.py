@@ -1,0 +1,1 @@
+"""The gateway daemon: scheduling, wiring, Zenoh I/O, status and the CLI."""

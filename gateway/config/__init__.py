@@ -1,0 +1,189 @@
+"""Load and validate an installation config, strictly and once, at start-up.
+
+:func:`load_config` returns a frozen :class:`Config` or raises one
+:class:`~gateway.errors.ConfigError` naming the key path.  Beyond types and
+ranges it checks the cross references: URDF joints and tip frame, DBC messages
+and signals, the sensors each actuator kind needs, the Zenoh endpoints.
+"""
+
+from __future__ import annotations
+
+import re
+import xml.etree.ElementTree as ET
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from gateway.config.schema import (
+    Config,
+    ElectricActuator,
+    JointConfig,
+    LinearCylinderActuator,
+    RotaryVaneActuator,
+)
+from gateway.config.typed import Loader, to_plain
+from gateway.errors import ConfigError
+
+__all__ = ["Config", "load_config", "parse_config", "to_plain", "default_config_path", "ConfigError"]
+
+REPO_ROOT = Path(__file__).resolve().parents[2]
+_ENDPOINT = re.compile(r"^(tcp|udp|tls|quic)/(\[[0-9a-fA-F:]+\]|[A-Za-z0-9.\-]+):(\d{1,5})$")
+
+
+class _Yaml12Loader(yaml.SafeLoader):
+    """SafeLoader that also reads ``1e5`` and ``2.0e5`` as floats (YAML 1.2 rule; PyYAML's 1.1 would give a string)."""
+
+
+_Yaml12Loader.add_implicit_resolver(
+    "tag:yaml.org,2002:float",
+    re.compile(
+        r"""^(?:[-+]?(?:[0-9][0-9_]*)\.[0-9_]*(?:[eE][-+]?[0-9]+)?
+        |[-+]?(?:[0-9][0-9_]*)(?:[eE][-+]?[0-9]+)
+        |\.[0-9_]+(?:[eE][-+][0-9]+)?
+        |[-+]?\.(?:inf|Inf|INF)
+        |\.(?:nan|NaN|NAN))$""",
+        re.X,
+    ),
+    list("-+0123456789."),
+)
+
+
+def read_yaml(path: Path) -> Any:
+    """Parse a YAML file with YAML 1.2 float rules; a syntax error is a ConfigError."""
+    try:
+        return yaml.load(path.read_text(), Loader=_Yaml12Loader)  # noqa: S506 - a SafeLoader subclass
+    except yaml.YAMLError as e:
+        raise ConfigError("", f"{path}: not valid YAML: {e}") from None
+
+
+def default_config_path() -> Path:
+    """The embedded default: the simulated GRIPS-style arm on the in-process virtual bus."""
+    return REPO_ROOT / "configs" / "grips6.yaml"
+
+
+def load_config(path: str | Path, overrides: dict[str, Any] | None = None) -> Config:
+    """Read ``path`` (YAML), apply dotted-key ``overrides``, validate, return the frozen config."""
+    p = Path(path)
+    if not p.is_file():
+        raise ConfigError("", f"config file not found: {p}")
+    data = read_yaml(p)
+    for k, v in (overrides or {}).items():
+        _set_dotted(data, k, v)
+    return parse_config(data, p.resolve().parent, source=p.resolve())
+
+
+def parse_config(data: Any, base_dir: Path, source: Path | None = None) -> Config:
+    if not isinstance(data, dict):
+        raise ConfigError("", "the config file must be a YAML mapping")
+    cfg = Loader(base_dir).load(Config, data)
+    object.__setattr__(cfg, "source", source)
+    _cross_check(cfg)
+    return cfg
+
+
+def _set_dotted(data: dict[str, Any], dotted: str, value: Any) -> None:
+    node = data
+    parts = dotted.split(".")
+    for part in parts[:-1]:
+        node = node.setdefault(part, {})
+    node[parts[-1]] = value
+
+
+def urdf_joint_names(urdf: Path) -> tuple[list[str], set[str]]:
+    """(movable joint names in file order, all link and joint names) of a URDF, without building a model."""
+    try:
+        root = ET.parse(urdf).getroot()
+    except ET.ParseError as e:
+        raise ConfigError("robot.urdf", f"{urdf}: not valid XML: {e}") from None
+    movable = [j.get("name", "") for j in root.iter("joint") if j.get("type") not in ("fixed", None)]
+    frames = {e.get("name", "") for e in root.iter("link")} | {e.get("name", "") for e in root.iter("joint")}
+    return movable, frames
+
+
+def _cross_check(cfg: Config) -> None:
+    movable, frames = urdf_joint_names(cfg.robot.urdf)
+    if cfg.robot.tip_frame not in frames:
+        raise ConfigError("robot.tip_frame", f"frame {cfg.robot.tip_frame!r} is not a link or joint of {cfg.robot.urdf.name}")
+    names = [j.name for j in cfg.joints]
+    if not names:
+        raise ConfigError("joints", "at least one joint is required")
+    for i, n in enumerate(names):
+        if n not in movable:
+            raise ConfigError(f"joints[{i}].name", f"{n!r} is not a movable joint of {cfg.robot.urdf.name} (it has {movable})")
+        if names.index(n) != i:
+            raise ConfigError(f"joints[{i}].name", f"joint {n!r} is listed twice")
+    if names != movable:
+        raise ConfigError("joints", f"must list every movable URDF joint in URDF order: {movable}")
+
+    db = _load_dbc(cfg.can.dbc)
+    frame_names = [j.frame for j in cfg.joints]
+    for i, j in enumerate(cfg.joints):
+        _check_joint_signals(db, i, j)
+        if frame_names.index(j.frame) != i:
+            raise ConfigError(f"joints[{i}].frame", f"frame {j.frame!r} is already used by joints[{frame_names.index(j.frame)}]")
+
+    z = cfg.gateway.zenoh
+    for key, eps in (("gateway.zenoh.listen", z.listen), ("gateway.zenoh.connect", z.connect)):
+        for i, ep in enumerate(eps):
+            m = _ENDPOINT.match(ep)
+            if not m or not (0 < int(m.group(3)) < 65536):
+                raise ConfigError(f"{key}[{i}]", f"expected an explicit endpoint like 'tcp/127.0.0.1:7447', got {ep!r}")
+    if not z.listen and not z.connect:
+        raise ConfigError("gateway.zenoh", "give at least one listen or connect endpoint (scouting is disabled)")
+    if not re.fullmatch(r"[A-Za-z0-9_\-]+(/[A-Za-z0-9_\-]+)*", z.key_prefix):
+        raise ConfigError("gateway.zenoh.key_prefix", f"expected a plain key like 'proprio/grips6', got {z.key_prefix!r}")
+
+    sim = cfg.simulator
+    n = len(cfg.joints)
+    if sim.initial_q_rad and len(sim.initial_q_rad) != n:
+        raise ConfigError("simulator.initial_q_rad", f"expected {n} values (one per joint), got {len(sim.initial_q_rad)}")
+    jd = sim.controller.joint_damping_nm_s_per_rad
+    if jd and len(jd) != n:
+        raise ConfigError("simulator.controller.joint_damping_nm_s_per_rad", f"expected {n} values, got {len(jd)}")
+    for jn, fr in sim.friction.items():
+        if jn not in names:
+            raise ConfigError(f"simulator.friction.{jn}", f"not a configured joint (joints are {names})")
+        if fr.kind == "lugre" and fr.static_nm < fr.coulomb_nm:
+            raise ConfigError(f"simulator.friction.{jn}.static_nm", "breakaway torque must be >= coulomb_nm")
+    if sim.trajectory is not None:
+        wps = sim.trajectory.waypoints
+        if not wps:
+            raise ConfigError("simulator.trajectory.waypoints", "at least one waypoint is required")
+        for i in range(1, len(wps)):
+            if wps[i].t_s <= wps[i - 1].t_s:
+                raise ConfigError(f"simulator.trajectory.waypoints[{i}].t_s", "waypoint times must increase")
+        if sim.trajectory.loop_from_index >= len(wps):
+            raise ConfigError("simulator.trajectory.loop_from_index", f"must be < {len(wps)} (number of waypoints)")
+    if sum(x * x for x in sim.wall.normal) < 1e-12:
+        raise ConfigError("simulator.wall.normal", "must be a non-zero vector")
+
+
+def _load_dbc(path: Path) -> Any:
+    import cantools
+
+    try:
+        return cantools.database.load_file(str(path), strict=True)
+    except Exception as e:  # cantools raises several unrelated types for a bad file
+        raise ConfigError("can.dbc", f"{path}: cannot be read as a DBC file: {e}") from None
+
+
+def _check_joint_signals(db: Any, i: int, j: JointConfig) -> None:
+    try:
+        msg = db.get_message_by_name(j.frame)
+    except KeyError:
+        raise ConfigError(f"joints[{i}].frame", f"message {j.frame!r} is not in the DBC") from None
+    have = {s.name for s in msg.signals}
+    need: dict[str, str | None] = {"position": j.signals.position, "counter": j.signals.counter}
+    if isinstance(j.actuator, (RotaryVaneActuator, LinearCylinderActuator)):
+        for s in ("pressure_a", "pressure_b"):
+            if getattr(j.signals, s) is None:
+                raise ConfigError(f"joints[{i}].signals.{s}", f"required by actuator kind {j.actuator.kind!r}")
+        need["pressure_a"], need["pressure_b"] = j.signals.pressure_a, j.signals.pressure_b
+    elif isinstance(j.actuator, ElectricActuator):
+        if j.signals.current is None:
+            raise ConfigError(f"joints[{i}].signals.current", "required by actuator kind 'electric'")
+        need["current"] = j.signals.current
+    for role, name in need.items():
+        if name is not None and name not in have:
+            raise ConfigError(f"joints[{i}].signals.{role}", f"signal {name!r} is not in message {j.frame!r} (it has {sorted(have)})")

@@ -1,0 +1,248 @@
+"""The installation config: one YAML file per robot installation.
+
+Sections: ``robot``, ``joints``, ``can``, ``estimator``, ``gateway``,
+``simulator``.  Units are in the key names.  See README "Config reference".
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Literal
+
+from gateway.config.typed import num
+
+
+# --------------------------------------------------------------------- robot
+@dataclass(frozen=True)
+class RobotConfig:
+    name: str
+    urdf: Path
+    tip_frame: str
+    gravity_m_s2: tuple[float, float, float] = (0.0, 0.0, -9.81)
+
+
+# --------------------------------------------------------------------- joints
+@dataclass(frozen=True)
+class JointSignals:
+    """DBC signal names of one joint's frame."""
+
+    position: str
+    counter: str | None = None
+    pressure_a: str | None = None
+    pressure_b: str | None = None
+    current: str | None = None
+
+
+@dataclass(frozen=True)
+class RotaryVaneActuator:
+    """Rotary hydraulic actuator: tau = (pA - pB) * D."""
+
+    kind: Literal["rotary_vane"]
+    displacement_m3_per_rad: float = num(gt=0.0)
+
+
+@dataclass(frozen=True)
+class LinearCylinderActuator:
+    """Double-acting cylinder between a base anchor on the parent link and a rod anchor on
+    the child link.  Cylinder length L(q) = sqrt(a^2 + b^2 - 2ab cos(q + theta0));
+    joint torque tau = (pA*AA - pB*AB) * dL/dq."""
+
+    kind: Literal["linear_cylinder"]
+    area_a_m2: float = num(gt=0.0, doc="piston (cap) side area")
+    area_b_m2: float = num(gt=0.0, doc="rod side (annulus) area")
+    base_anchor_m: float = num(gt=0.0, doc="distance joint axis -> cylinder base pivot (a)")
+    rod_anchor_m: float = num(gt=0.0, doc="distance joint axis -> rod-end pivot (b)")
+    angle_offset_rad: float = num(gt=0.0, lt=3.141592653589793, doc="theta0: angle between the anchors at q=0")
+
+
+@dataclass(frozen=True)
+class ElectricActuator:
+    """Brushless AC motor with gearing: tau = Kt * i_rms * N * efficiency."""
+
+    kind: Literal["electric"]
+    torque_constant_nm_per_a: float = num(gt=0.0)
+    gear_ratio: float = num(gt=0.0)
+    efficiency: float = num(1.0, gt=0.0, le=1.0)
+
+
+ActuatorConfig = RotaryVaneActuator | LinearCylinderActuator | ElectricActuator
+
+
+@dataclass(frozen=True)
+class FrictionConfig:
+    """The estimator's friction model: tau_f = Fc * tanh(dq / v_s) + Fv * dq."""
+
+    coulomb_nm: float = num(0.0, ge=0.0)
+    viscous_nm_s_per_rad: float = num(0.0, ge=0.0)
+    smooth_velocity_rad_s: float = num(0.01, gt=0.0)
+
+
+@dataclass(frozen=True)
+class JointConfig:
+    name: str
+    frame: str
+    signals: JointSignals
+    actuator: ActuatorConfig
+    friction: FrictionConfig = FrictionConfig()
+    position_offset_rad: float = 0.0
+    position_scale: float = num(1.0, doc="multiplies the decoded position (use -1 to flip an encoder)")
+    armature_kgm2: float = num(0.0, ge=0.0, doc="reflected actuator inertia added to the model's diagonal")
+
+
+# --------------------------------------------------------------------- CAN
+@dataclass(frozen=True)
+class CanConfig:
+    dbc: Path
+    interface: str = "virtual"
+    channel: str = "proprio0"
+    bitrate: int | None = num(None, gt=0)
+    stale_after_ms: float = num(5.0, gt=0.0, le=1000.0, doc="a joint whose newest frame is older is stale")
+    sensor_period_ms: float = num(1.0, gt=0.0, le=100.0, doc="nominal period of each joint's frames")
+    kernel_filters: bool = True
+
+
+# --------------------------------------------------------------------- estimator
+@dataclass(frozen=True)
+class MomentumParams:
+    gain_per_s: float = num(60.0, gt=0.0, doc="observer bandwidth K (first-order lag 1/K)")
+
+
+@dataclass(frozen=True)
+class VelocityFilterConfig:
+    """Causal Savitzky-Golay differentiator of the encoder positions."""
+
+    window: int = num(7, ge=2, le=101)
+    polyorder: int = num(2, ge=1, le=5)
+
+
+@dataclass(frozen=True)
+class WrenchMapConfig:
+    """F = pinv(J^T) tau by damped least squares (damping grows near singularities)."""
+
+    max_damping: float = num(0.05, ge=0.0, doc="lambda_max of the adaptive damping")
+    singular_threshold: float = num(0.05, gt=0.0, doc="smallest singular value of J below which damping starts")
+    max_condition: float = num(200.0, gt=1.0, doc="above this condition number the wrench is flagged ill-conditioned")
+
+
+@dataclass(frozen=True)
+class EstimatorConfig:
+    kind: Literal["momentum"] = "momentum"
+    momentum: MomentumParams = MomentumParams()
+    velocity_filter: VelocityFilterConfig = VelocityFilterConfig()
+    wrench: WrenchMapConfig = WrenchMapConfig()
+    warmup_ms: float = num(100.0, ge=0.0, doc="outputs are flagged invalid until the estimator has run this long")
+
+
+# --------------------------------------------------------------------- gateway
+@dataclass(frozen=True)
+class ZenohConfig:
+    mode: Literal["peer", "client", "router"] = "peer"
+    listen: tuple[str, ...] = ("tcp/127.0.0.1:7447",)
+    connect: tuple[str, ...] = ()
+    key_prefix: str = "proprio/grips6"
+
+
+@dataclass(frozen=True)
+class GatewayConfig:
+    rate_hz: float = num(1000.0, ge=100.0, le=4000.0)
+    spin_us: float = num(200.0, ge=0.0, le=5000.0, doc="busy-wait this long before each deadline")
+    estimator_in_process: bool = True
+    status_period_s: float = num(1.0, gt=0.0, le=60.0)
+    zenoh: ZenohConfig = ZenohConfig()
+
+
+# --------------------------------------------------------------------- simulator
+@dataclass(frozen=True)
+class PlantFrictionConfig:
+    """The simulator's friction: LuGre (Coulomb + static/Stribeck + viscous + presliding
+    stiction whose value at rest depends on history), or ``smooth`` (exactly the
+    estimator's Coulomb+viscous model, for closed tests)."""
+
+    kind: Literal["lugre", "smooth"] = "lugre"
+    coulomb_nm: float = num(0.0, ge=0.0)
+    static_nm: float = num(0.0, ge=0.0, doc="breakaway torque (>= coulomb)")
+    viscous_nm_s_per_rad: float = num(0.0, ge=0.0)
+    stribeck_velocity_rad_s: float = num(0.02, gt=0.0)
+    stiffness_nm_per_rad: float = num(1.0e4, gt=0.0, doc="LuGre sigma0 (presliding stiffness)")
+    damping_ratio: float = num(0.7, ge=0.0, doc="LuGre sigma1 as a damping ratio of the presliding mode")
+    smooth_velocity_rad_s: float = num(0.01, gt=0.0, doc="for kind=smooth")
+
+
+@dataclass(frozen=True)
+class Waypoint:
+    t_s: float = num(ge=0.0)
+    position_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+
+@dataclass(frozen=True)
+class TrajectoryConfig:
+    """Tip position waypoints (world frame), joined by minimum-jerk segments; the tool
+    keeps the orientation it has at start.  After the last waypoint it loops back to
+    ``loop_from_index``."""
+
+    waypoints: tuple[Waypoint, ...]
+    loop: bool = True
+    loop_from_index: int = num(0, ge=0)
+
+
+@dataclass(frozen=True)
+class WallConfig:
+    """A flat stiff surface: spring-damper normal force, Coulomb friction along it."""
+
+    enabled: bool = True
+    point_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    normal: tuple[float, float, float] = (0.0, 0.0, 1.0)
+    stiffness_n_per_m: float = num(2.0e5, gt=0.0)
+    damping_n_s_per_m: float = num(500.0, ge=0.0)
+    friction_coefficient: float = num(0.2, ge=0.0, le=2.0)
+    slip_velocity_m_s: float = num(0.02, gt=0.0, doc="velocity scale of the smoothed Coulomb friction")
+
+
+@dataclass(frozen=True)
+class ControllerConfig:
+    """Slave controller: Cartesian impedance + gravity compensation + joint damping."""
+
+    stiffness_n_per_m: float = num(8000.0, gt=0.0)
+    damping_n_s_per_m: float = num(400.0, ge=0.0)
+    rot_stiffness_nm_per_rad: float = num(300.0, gt=0.0)
+    rot_damping_nm_s_per_rad: float = num(15.0, ge=0.0)
+    joint_damping_nm_s_per_rad: tuple[float, ...] = ()
+
+
+@dataclass(frozen=True)
+class SensorNoiseConfig:
+    pressure_noise_pa: float = num(2.0e4, ge=0.0, doc="std of additive pressure transducer noise")
+    current_noise_a: float = num(0.02, ge=0.0)
+    mean_pressure_pa: float = num(1.0e7, gt=0.0, doc="chamber mean pressure (about half the supply)")
+
+
+@dataclass(frozen=True)
+class SimulatorConfig:
+    enabled: bool = True
+    physics_rate_hz: float = num(4000.0, ge=500.0, le=20000.0)
+    frame_rate_hz: float = num(1000.0, ge=10.0, le=4000.0)
+    seed: int = 0
+    initial_q_rad: tuple[float, ...] = ()
+    trajectory: TrajectoryConfig | None = None
+    wall: WallConfig = WallConfig()
+    controller: ControllerConfig = ControllerConfig()
+    sensors: SensorNoiseConfig = SensorNoiseConfig()
+    friction: dict[str, PlantFrictionConfig] = field(default_factory=dict)
+    truth_key: str = "truth/wrench"
+
+
+# --------------------------------------------------------------------- root
+@dataclass(frozen=True)
+class Config:
+    robot: RobotConfig
+    joints: tuple[JointConfig, ...]
+    can: CanConfig
+    estimator: EstimatorConfig = EstimatorConfig()
+    gateway: GatewayConfig = GatewayConfig()
+    simulator: SimulatorConfig = SimulatorConfig()
+    source: Path | None = field(default=None, compare=False, metadata={"internal": True})
+
+    @property
+    def joint_names(self) -> tuple[str, ...]:
+        return tuple(j.name for j in self.joints)

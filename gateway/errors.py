@@ -1,0 +1,38 @@
+"""The project's exception tree, documented in one place.
+
+ProprioError
+├── ConfigError      a configuration file is wrong; carries the key path.  The CLI
+│                    prints it as one line and exits with code 2.
+├── ModelError       the robot model (URDF, closed chain) cannot be built or used.
+└── WireFormatError  a Zenoh payload does not match the documented layout.
+
+Nothing in the per-cycle hot path raises: faults there are reported as status
+flags and counters (see ``gateway.status``).
+"""
+
+from __future__ import annotations
+
+
+class ProprioError(Exception):
+    """Base class of every error this project raises on purpose."""
+
+
+class ConfigError(ProprioError):
+    """A configuration value is wrong.
+
+    :param key: dotted key path of the offending value, e.g. ``joints[2].actuator.kind``.
+    :param message: what was expected and what was found.
+    """
+
+    def __init__(self, key: str, message: str) -> None:
+        self.key = key
+        self.message = message
+        super().__init__(f"config error at '{key}': {message}" if key else f"config error: {message}")
+
+
+class ModelError(ProprioError):
+    """The robot model cannot be built from the given description."""
+
+
+class WireFormatError(ProprioError):
+    """A payload received on Zenoh does not follow the documented binary layout."""
