@@ -1,0 +1,67 @@
+"""Generalized momentum observer (De Luca & Mattone, 2005).
+
+With p = H(q)q̇ and Ḣ = C + Cᵀ, the dynamics give ṗ = τm − τf + Cᵀq̇ − g + τext, so
+
+    r(t) = K ( p(t) − p(0) − ∫₀ᵗ (τm − τf + Cᵀq̇ − g + r) ds )
+
+obeys ṙ = K (τext − r): a first-order low-pass of τext with time constant 1/K.
+It needs q̇ but neither q̈ nor H⁻¹.  Discretized explicitly (r from the previous
+step in the integral); stable for K·dt < 1.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pinocchio as pin
+from numpy.typing import NDArray
+
+from estimator.friction import CoulombViscous
+from estimator.model import RobotModel
+
+
+class MomentumObserver:
+    """:param gain_per_s: observer gain K (1/s), scalar or one per joint."""
+
+    def __init__(self, robot: RobotModel, friction: CoulombViscous, gain_per_s: float | NDArray[np.float64]) -> None:
+        self.model = robot.model
+        self.data = robot.new_data()
+        self.friction = friction
+        n = robot.nv
+        self.k = np.broadcast_to(np.asarray(gain_per_s, dtype=float), (n,)).copy()
+        self.tau_ext_nm = np.zeros(n)
+        self._p0 = np.zeros(n)
+        self._integral = np.zeros(n)
+        self._tau_f = np.zeros(n)
+        self._beta = np.zeros(n)
+        self._p = np.zeros(n)
+        self._zero = np.zeros(n)
+        self._started = False
+
+    def reset(self, q_rad: NDArray[np.float64], dq_rad_s: NDArray[np.float64]) -> None:
+        self._momentum(q_rad, dq_rad_s, self._p0)
+        self._integral[:] = 0.0
+        self.tau_ext_nm[:] = 0.0
+        self._started = True
+
+    def _momentum(self, q: NDArray[np.float64], dq: NDArray[np.float64], out: NDArray[np.float64]) -> None:
+        """p = H(q)q̇, as rnea(q, 0, q̇) − g(q): no dependence on how crba fills H's lower triangle."""
+        out[:] = pin.rnea(self.model, self.data, q, self._zero, dq)
+        out -= pin.computeGeneralizedGravity(self.model, self.data, q)
+
+    def update(self, q_rad: NDArray[np.float64], dq_rad_s: NDArray[np.float64], tau_m_nm: NDArray[np.float64], dt_s: float) -> bool:
+        if not self._started:
+            self.reset(q_rad, dq_rad_s)
+            return True
+        model, data = self.model, self.data
+        c = pin.computeCoriolisMatrix(model, data, q_rad, dq_rad_s)
+        g = pin.computeGeneralizedGravity(model, data, q_rad)
+        np.dot(c.T, dq_rad_s, out=self._beta)  # Cᵀq̇
+        self._beta -= g  # Cᵀq̇ − g
+        self.friction.torque_nm(dq_rad_s, self._tau_f)
+        # ∫ (τm − τf + Cᵀq̇ − g + r) dt
+        self._integral += (tau_m_nm - self._tau_f + self._beta + self.tau_ext_nm) * dt_s
+        self._momentum(q_rad, dq_rad_s, self._p)
+        np.subtract(self._p, self._p0, out=self.tau_ext_nm)
+        self.tau_ext_nm -= self._integral
+        self.tau_ext_nm *= self.k
+        return bool(np.isfinite(self.tau_ext_nm).all())

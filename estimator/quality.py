@@ -1,0 +1,39 @@
+"""Validity and quality flags carried with every published sample (a bit field, u16 on the wire).
+
+``VALID`` is set only when none of the invalidating flags is set; informational
+flags (``TARED``, ``LATE``) do not invalidate.
+"""
+
+from __future__ import annotations
+
+from enum import IntFlag
+
+
+class Flags(IntFlag):
+    VALID = 1 << 0
+    STALE_JOINT = 1 << 1  # a joint's newest frame is older than can.stale_after_ms (mask names which)
+    BUS_FAULT = 1 << 2  # the CAN bus reported errors, is down, or is being reopened
+    NUMERIC_FAULT = 1 << 3  # NaN/inf in the pipeline; the estimator was reset; values are zeroed
+    ILL_CONDITIONED = 1 << 4  # Jacobian condition number above estimator.wrench.max_condition
+    WARMING_UP = 1 << 5  # the estimator has not yet run estimator.warmup_ms
+    SENSOR_FAULT = 1 << 6  # a sensor frame carried a fault bit in its status signal
+    NO_DATA = 1 << 7  # a joint has never been received
+    TARED = 1 << 8  # informational: a tare offset is applied
+    LATE = 1 << 9  # informational: the cycle that produced this sample missed its deadline
+
+
+INVALIDATING = (
+    Flags.STALE_JOINT | Flags.BUS_FAULT | Flags.NUMERIC_FAULT | Flags.ILL_CONDITIONED | Flags.WARMING_UP | Flags.SENSOR_FAULT | Flags.NO_DATA
+)
+
+
+def finalize(flags: int) -> int:
+    """Set or clear VALID from the invalidating flags."""
+    flags &= ~int(Flags.VALID)
+    if not flags & int(INVALIDATING):
+        flags |= int(Flags.VALID)
+    return flags
+
+
+def describe(flags: int) -> list[str]:
+    return [f.name.lower() for f in Flags if flags & int(f) and f.name]  # type: ignore[union-attr]
