@@ -10,14 +10,14 @@ joints:
   # j1: azimuth, rotary vane actuator
   - name: j1_azimuth
     frame: J1_State
-    signals: {position: J1_Position, pressure_a: J1_PressureA, pressure_b: J1_PressureB, counter: J1_Counter}
+    signals: {position: J1_Position, pressure_a: J1_PressureA, pressure_b: J1_PressureB, counter: J1_Counter, status: J1_Status}
     actuator: {kind: rotary_vane, displacement_m3_per_rad: 4.0e-5}
     friction: {coulomb_nm: 8.0, viscous_nm_s_per_rad: 20.0, smooth_velocity_rad_s: 0.01}
     armature_kgm2: 0.2
   # j2: shoulder pitch, double-acting linear cylinder (lever arm depends on q)
   - name: j2_shoulder
     frame: J2_State
-    signals: {position: J2_Position, pressure_a: J2_PressureA, pressure_b: J2_PressureB, counter: J2_Counter}
+    signals: {position: J2_Position, pressure_a: J2_PressureA, pressure_b: J2_PressureB, counter: J2_Counter, status: J2_Status}
     actuator:
       kind: linear_cylinder
       area_a_m2: 1.963e-3        # 50 mm bore
@@ -30,7 +30,7 @@ joints:
   # j3: elbow pitch, double-acting linear cylinder
   - name: j3_elbow
     frame: J3_State
-    signals: {position: J3_Position, pressure_a: J3_PressureA, pressure_b: J3_PressureB, counter: J3_Counter}
+    signals: {position: J3_Position, pressure_a: J3_PressureA, pressure_b: J3_PressureB, counter: J3_Counter, status: J3_Status}
     actuator:
       kind: linear_cylinder
       area_a_m2: 1.257e-3        # 40 mm bore
@@ -42,19 +42,19 @@ joints:
     armature_kgm2: 0.1
   - name: j4_wrist_pitch
     frame: J4_State
-    signals: {position: J4_Position, pressure_a: J4_PressureA, pressure_b: J4_PressureB, counter: J4_Counter}
+    signals: {position: J4_Position, pressure_a: J4_PressureA, pressure_b: J4_PressureB, counter: J4_Counter, status: J4_Status}
     actuator: {kind: rotary_vane, displacement_m3_per_rad: 1.5e-5}
     friction: {coulomb_nm: 2.0, viscous_nm_s_per_rad: 3.0, smooth_velocity_rad_s: 0.01}
     armature_kgm2: 0.05
   - name: j5_wrist_yaw
     frame: J5_State
-    signals: {position: J5_Position, pressure_a: J5_PressureA, pressure_b: J5_PressureB, counter: J5_Counter}
+    signals: {position: J5_Position, pressure_a: J5_PressureA, pressure_b: J5_PressureB, counter: J5_Counter, status: J5_Status}
     actuator: {kind: rotary_vane, displacement_m3_per_rad: 1.0e-5}
     friction: {coulomb_nm: 1.5, viscous_nm_s_per_rad: 2.0, smooth_velocity_rad_s: 0.01}
     armature_kgm2: 0.05
   - name: j6_wrist_roll
     frame: J6_State
-    signals: {position: J6_Position, pressure_a: J6_PressureA, pressure_b: J6_PressureB, counter: J6_Counter}
+    signals: {position: J6_Position, pressure_a: J6_PressureA, pressure_b: J6_PressureB, counter: J6_Counter, status: J6_Status}
     actuator: {kind: rotary_vane, displacement_m3_per_rad: 5.0e-6}
     friction: {coulomb_nm: 0.8, viscous_nm_s_per_rad: 1.0, smooth_velocity_rad_s: 0.01}
     armature_kgm2: 0.05
@@ -75,7 +75,7 @@ estimator:
 
 gateway:
   rate_hz: 1000.0
-  spin_us: 200.0
+  spin_us: 50.0
   estimator_in_process: true
   status_period_s: 1.0
   zenoh:
@@ -86,7 +86,7 @@ gateway:
 
 simulator:
   enabled: true                # `proprio run` embeds the simulated arm on the same virtual bus
-  physics_rate_hz: 4000.0
+  physics_rate_hz: 2000.0
   frame_rate_hz: 1000.0
   seed: 0
   initial_q_rad: [0.0, 0.0, 1.0, 0.5708, 0.0, 0.0]
@@ -98,8 +98,8 @@ simulator:
     damping_n_s_per_m: 500.0
     friction_coefficient: 0.2
   controller:
-    stiffness_n_per_m: 8000.0
-    damping_n_s_per_m: 400.0
+    stiffness_n_per_m: 12000.0
+    damping_n_s_per_m: 500.0
     rot_stiffness_nm_per_rad: 300.0
     rot_damping_nm_s_per_rad: 15.0
     joint_damping_nm_s_per_rad: [20.0, 30.0, 20.0, 2.0, 1.0, 0.3]

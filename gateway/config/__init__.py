@@ -155,6 +155,10 @@ def _cross_check(cfg: Config) -> None:
                 raise ConfigError(f"simulator.trajectory.waypoints[{i}].t_s", "waypoint times must increase")
         if sim.trajectory.loop_from_index >= len(wps):
             raise ConfigError("simulator.trajectory.loop_from_index", f"must be < {len(wps)} (number of waypoints)")
+        if sim.trajectory.loop:
+            a, b = wps[sim.trajectory.loop_from_index].position_m, wps[-1].position_m
+            if max(abs(x - y) for x, y in zip(a, b)) > 1e-3:
+                raise ConfigError("simulator.trajectory.waypoints", f"a looping trajectory must end where waypoint {sim.trajectory.loop_from_index} is ({list(a)}), got {list(b)}")
     if sum(x * x for x in sim.wall.normal) < 1e-12:
         raise ConfigError("simulator.wall.normal", "must be a non-zero vector")
 
@@ -174,7 +178,7 @@ def _check_joint_signals(db: Any, i: int, j: JointConfig) -> None:
     except KeyError:
         raise ConfigError(f"joints[{i}].frame", f"message {j.frame!r} is not in the DBC") from None
     have = {s.name for s in msg.signals}
-    need: dict[str, str | None] = {"position": j.signals.position, "counter": j.signals.counter}
+    need: dict[str, str | None] = {"position": j.signals.position, "counter": j.signals.counter, "status": j.signals.status}
     if isinstance(j.actuator, (RotaryVaneActuator, LinearCylinderActuator)):
         for s in ("pressure_a", "pressure_b"):
             if getattr(j.signals, s) is None:

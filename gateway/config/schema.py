@@ -32,6 +32,7 @@ class JointSignals:
     pressure_a: str | None = None
     pressure_b: str | None = None
     current: str | None = None
+    status: str | None = None
 
 
 @dataclass(frozen=True)
@@ -146,7 +147,7 @@ class ZenohConfig:
 @dataclass(frozen=True)
 class GatewayConfig:
     rate_hz: float = num(1000.0, ge=100.0, le=4000.0)
-    spin_us: float = num(200.0, ge=0.0, le=5000.0, doc="busy-wait this long before each deadline")
+    spin_us: float = num(50.0, ge=0.0, le=5000.0, doc="busy-wait this long before each deadline")
     estimator_in_process: bool = True
     status_period_s: float = num(1.0, gt=0.0, le=60.0)
     zenoh: ZenohConfig = ZenohConfig()
@@ -220,7 +221,7 @@ class SensorNoiseConfig:
 @dataclass(frozen=True)
 class SimulatorConfig:
     enabled: bool = True
-    physics_rate_hz: float = num(4000.0, ge=500.0, le=20000.0)
+    physics_rate_hz: float = num(2000.0, ge=500.0, le=20000.0)
     frame_rate_hz: float = num(1000.0, ge=10.0, le=4000.0)
     seed: int = 0
     initial_q_rad: tuple[float, ...] = ()

@@ -1,0 +1,117 @@
+"""Config → objects: the one place that turns a validated config into models,
+actuators, the ingest and the estimation stage (used by the daemon, the
+estimator process, the simulator and the benchmarks)."""
+
+from __future__ import annotations
+
+from dataclasses import asdict
+
+import numpy as np
+
+from drivers.dbc import MessageCodec, load_dbc
+from drivers.ingest import FrameIngest, JointFrameSpec
+from drivers.store import JointSampleStore
+from estimator.actuators import Actuator, make_actuator
+from estimator.base import estimator_class
+from estimator.friction import CoulombViscous
+from estimator.joint_state import JointStateBuilder
+from estimator.model import RobotModel
+from estimator.stage import EstimationStage
+from estimator.wrench import WrenchMap
+from gateway.config.schema import Config, JointConfig
+
+# the velocity differentiator and later estimators read this many past positions
+HISTORY_LEN = 64
+
+
+def build_robot(cfg: Config) -> RobotModel:
+    return RobotModel.from_urdf(
+        cfg.robot.urdf,
+        cfg.robot.tip_frame,
+        cfg.joint_names,
+        armature_kgm2=[j.armature_kgm2 for j in cfg.joints],
+        gravity_m_s2=cfg.robot.gravity_m_s2,
+    )
+
+
+def build_actuators(cfg: Config) -> list[Actuator]:
+    out = []
+    for j in cfg.joints:
+        params = {k: v for k, v in asdict(j.actuator).items() if k != "kind"}
+        out.append(make_actuator(j.actuator.kind, **params))
+    return out
+
+
+def joint_signal_names(j: JointConfig) -> list[str]:
+    """Signals in the order the ingest expects: position, [p_a, p_b], [current], [counter], [status]."""
+    s = j.signals
+    names = [s.position]
+    if s.pressure_a and s.pressure_b:
+        names += [s.pressure_a, s.pressure_b]
+    if s.current:
+        names.append(s.current)
+    if s.counter:
+        names.append(s.counter)
+    if s.status:
+        names.append(s.status)
+    return names
+
+
+def build_codecs(cfg: Config) -> list[MessageCodec]:
+    db = load_dbc(cfg.can.dbc)
+    return [MessageCodec(db.get_message_by_name(j.frame), joint_signal_names(j)) for j in cfg.joints]
+
+
+def build_ingest(cfg: Config) -> FrameIngest:
+    codecs = build_codecs(cfg)
+    specs = []
+    for i, (j, codec) in enumerate(zip(cfg.joints, codecs)):
+        s = j.signals
+        modulo = 16
+        if s.counter:
+            sig = codec.message.get_signal_by_name(s.counter)
+            modulo = 1 << sig.length
+        specs.append(
+            JointFrameSpec(
+                joint_index=i,
+                codec=codec,
+                has_pressures=bool(s.pressure_a and s.pressure_b),
+                has_current=bool(s.current),
+                has_counter=bool(s.counter),
+                has_status=bool(s.status),
+                counter_modulo=modulo,
+            )
+        )
+    return FrameIngest(specs=specs, store=JointSampleStore(len(cfg.joints), HISTORY_LEN))
+
+
+def build_joint_state_builder(cfg: Config) -> JointStateBuilder:
+    vf = cfg.estimator.velocity_filter
+    return JointStateBuilder(
+        build_actuators(cfg),
+        [j.position_scale for j in cfg.joints],
+        [j.position_offset_rad for j in cfg.joints],
+        vf.window,
+        vf.polyorder,
+        cfg.can.sensor_period_ms * 1e-3,
+    )
+
+
+def build_friction(cfg: Config) -> CoulombViscous:
+    return CoulombViscous(
+        np.array([j.friction.coulomb_nm for j in cfg.joints]),
+        np.array([j.friction.viscous_nm_s_per_rad for j in cfg.joints]),
+        np.array([j.friction.smooth_velocity_rad_s for j in cfg.joints]),
+    )
+
+
+def build_stage(cfg: Config, robot: RobotModel | None = None) -> EstimationStage:
+    robot = robot or build_robot(cfg)
+    est_cfg = cfg.estimator
+    cls = estimator_class(est_cfg.kind)
+    if est_cfg.kind == "momentum":
+        estimator = cls(robot, build_friction(cfg), est_cfg.momentum.gain_per_s)
+    else:  # pragma: no cover - every registered kind is wired above
+        raise ValueError(f"estimator {est_cfg.kind!r} is registered but not wired in gateway.build")
+    wm = est_cfg.wrench
+    return EstimationStage(robot, estimator, WrenchMap(robot, wm.max_damping, wm.singular_threshold), wm.max_condition, est_cfg.warmup_ms * 1e-3)

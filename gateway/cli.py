@@ -1,0 +1,187 @@
+"""``proprio``: the command line.
+
+    proprio run            the gateway daemon (embedded default: simulated arm on a virtual bus)
+    proprio sim            the simulated arm alone, on the configured bus
+    proprio estimate       the estimator stage as its own process, fed from Zenoh
+    proprio watch          live terminal view of the wrench and counters
+    proprio check-config   validate a config file
+
+Exit codes: 0 ok, 1 runtime failure, 2 configuration error (one line naming the key).
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import signal
+import sys
+import threading
+from pathlib import Path
+from typing import Any, Callable
+
+import yaml
+
+from gateway.config import default_config_path, load_config
+from gateway.errors import ConfigError, ModelError
+
+EXIT_CONFIG = 2
+
+
+def _common(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--config", "-c", type=Path, default=None, help="installation config YAML (default: the embedded configs/grips6.yaml)")
+    p.add_argument("--listen", action="append", default=None, metavar="ENDPOINT", help="Zenoh listen endpoint, e.g. tcp/127.0.0.1:7447 (repeatable; replaces the config's)")
+    p.add_argument("--connect", action="append", default=None, metavar="ENDPOINT", help="Zenoh connect endpoint (repeatable; replaces the config's)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override one config value, e.g. gateway.rate_hz=2000 (VALUE is YAML; repeatable)")
+    p.add_argument("--log-level", default="WARNING", choices=["DEBUG", "INFO", "WARNING", "ERROR"])
+
+
+def parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="proprio", description="Proprioceptive force-estimation gateway: CAN → estimator → Zenoh")
+    sub = ap.add_subparsers(dest="cmd", required=True)
+    p = sub.add_parser("run", help="run the gateway daemon")
+    _common(p)
+    p.add_argument("--no-sim", action="store_true", help="do not embed the simulator (read a real or separately simulated bus)")
+    p.add_argument("--estimator-process", action="store_true", help="publish joint state only; the estimator runs in `proprio estimate`")
+    p = sub.add_parser("sim", help="run the simulated arm alone on the configured bus")
+    _common(p)
+    p = sub.add_parser("estimate", help="run the estimator stage alone, fed from Zenoh joint state")
+    _common(p)
+    p = sub.add_parser("watch", help="live view of the tip wrench, validity, rates and counters")
+    _common(p)
+    p.add_argument("--once", action="store_true", help="print one snapshot and exit")
+    p.add_argument("--timeout", type=float, default=5.0, help="seconds to wait for data with --once")
+    p = sub.add_parser("check-config", help="validate a config file and exit")
+    p.add_argument("file", type=Path)
+    return ap
+
+
+def _load(args: argparse.Namespace) -> Any:
+    overrides: dict[str, Any] = {}
+    for item in args.set:
+        key, sep, value = item.partition("=")
+        if not sep or not key:
+            raise ConfigError(key or item, "--set needs KEY=VALUE")
+        try:
+            overrides[key] = yaml.safe_load(value)
+        except yaml.YAMLError as e:
+            raise ConfigError(key, f"--set value is not valid YAML: {e}") from None
+    return load_config(args.config or default_config_path(), overrides)
+
+
+def _install_stop(stop: Callable[[], None]) -> None:
+    def handler(signum: int, frame: Any) -> None:
+        stop()
+
+    signal.signal(signal.SIGTERM, handler)
+    signal.signal(signal.SIGINT, handler)
+
+
+def _endpoints(args: argparse.Namespace, cfg: Any) -> tuple[list[str], list[str]]:
+    z = cfg.gateway.zenoh
+    listen = args.listen if args.listen is not None else list(z.listen)
+    connect = args.connect if args.connect is not None else list(z.connect)
+    return listen, connect
+
+
+def _client_endpoints(args: argparse.Namespace, cfg: Any) -> list[str]:
+    """A client connects to what the gateway listens on unless told otherwise."""
+    if args.connect:
+        return list(args.connect)
+    z = cfg.gateway.zenoh
+    return list(args.listen or z.listen) + list(z.connect)
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    from gateway.daemon import Gateway
+
+    cfg = _load(args)
+    listen, connect = _endpoints(args, cfg)
+    gw = Gateway(cfg, listen=listen, connect=connect, embed_sim=False if args.no_sim else None, estimator_in_process=False if args.estimator_process else None)
+    _install_stop(gw.request_stop)
+    gw.start()
+    sim = "embedded simulator" if gw.embed_sim else "no simulator"
+    est = "in-process estimator" if gw.in_process else "estimator in `proprio estimate`"
+    print(f"proprio: {cfg.robot.name} at {cfg.gateway.rate_hz:g} Hz on {cfg.can.interface}:{cfg.can.channel} ({sim}, {est}); Zenoh listen {listen} connect {connect}; Ctrl-C to stop", flush=True)
+    try:
+        gw.run()
+    finally:
+        gw.close()
+    print("proprio: stopped", flush=True)
+    return 0
+
+
+def cmd_sim(args: argparse.Namespace) -> int:
+    from drivers.bus import open_bus
+    from gateway.zenoh_io import Keys, open_session
+    from simulator.runner import SimRunner
+
+    cfg = _load(args)
+    if cfg.can.interface == "virtual":
+        print("proprio sim: note: the 'virtual' interface is in-process only; a gateway in another process will not see these frames (use socketcan/vcan)", file=sys.stderr)
+    listen, connect = (args.listen or []), (args.connect or list(cfg.gateway.zenoh.listen))
+    session = open_session("peer", listen, connect)
+    bus = open_bus(cfg.can.interface, cfg.can.channel, cfg.can.bitrate)
+    runner = SimRunner(cfg, bus, session.declare_publisher(Keys(cfg.gateway.zenoh.key_prefix).sub(cfg.simulator.truth_key)))
+    _install_stop(runner.loop.stop)
+    print(f"proprio sim: {cfg.robot.name} on {cfg.can.interface}:{cfg.can.channel} at {cfg.simulator.frame_rate_hz:g} frames/s per joint; Ctrl-C to stop", flush=True)
+    try:
+        runner.loop.run()
+    finally:
+        bus.shutdown()
+        session.close()
+    print(f"proprio sim: stopped after {runner.frames_sent} frames", flush=True)
+    return 0
+
+
+def cmd_estimate(args: argparse.Namespace) -> int:
+    from gateway.estimate import EstimatorProcess
+
+    cfg = _load(args)
+    listen = args.listen or []
+    connect = args.connect or list(cfg.gateway.zenoh.listen)
+    proc = EstimatorProcess(cfg, listen, connect)
+    _install_stop(proc.stop_event.set)
+    proc.start()
+    print(f"proprio estimate: {cfg.estimator.kind} on {proc.keys.joint_state} → {proc.keys.wrench}; Ctrl-C to stop", flush=True)
+    try:
+        proc.run()
+    finally:
+        proc.close()
+    return 0
+
+
+def cmd_watch(args: argparse.Namespace) -> int:
+    from gateway.watch import watch
+
+    cfg = _load(args)
+    return watch(_client_endpoints(args, cfg), cfg.gateway.zenoh.key_prefix, once=args.once, timeout_s=args.timeout)
+
+
+def cmd_check_config(args: argparse.Namespace) -> int:
+    cfg = load_config(args.file)
+    from gateway.build import build_ingest, build_robot
+
+    build_robot(cfg)
+    build_ingest(cfg)
+    print(f"ok: {args.file}: robot {cfg.robot.name}, {len(cfg.joints)} joints, {cfg.can.interface}:{cfg.can.channel}, estimator {cfg.estimator.kind} at {cfg.gateway.rate_hz:g} Hz")
+    return 0
+
+
+COMMANDS = {"run": cmd_run, "sim": cmd_sim, "estimate": cmd_estimate, "watch": cmd_watch, "check-config": cmd_check_config}
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parser().parse_args(argv)
+    logging.basicConfig(level=getattr(args, "log_level", "WARNING"), format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    try:
+        return COMMANDS[args.cmd](args)
+    except ConfigError as e:
+        print(f"proprio: {e}", file=sys.stderr)
+        return EXIT_CONFIG
+    except ModelError as e:
+        print(f"proprio: config error at 'robot.urdf': {e}", file=sys.stderr)
+        return EXIT_CONFIG
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,155 @@
+"""A small Python client for the gateway: typed wrench samples, status and config.
+
+    with GatewayClient(["tcp/127.0.0.1:7447"], "proprio/grips6") as c:
+        s = c.wait_for_wrench(timeout_s=2.0)
+        print(s.force_n, s.valid)
+
+Used by ``proprio watch`` and the tests; the wire format it decodes is documented
+in README.md so a C++ haptic client can implement the same.
+"""
+
+from __future__ import annotations
+
+import collections
+import json
+import threading
+import time
+from typing import Any, Deque
+
+from gateway.errors import WireFormatError
+from gateway.wire import JointSample, WrenchSample, decode_joint, decode_wrench
+from gateway.zenoh_io import Keys, open_session
+
+
+class GatewayClient:
+    """:param connect: Zenoh endpoints of the gateway (explicit; scouting is off).
+    :param history: how many recent samples of each stream are kept."""
+
+    def __init__(self, connect: list[str], key_prefix: str, history: int = 20000, truth: bool = False, joints: bool = False) -> None:
+        self.keys = Keys(key_prefix)
+        self.session = open_session("peer", [], connect)
+        self._lock = threading.Lock()
+        self.wrenches: Deque[tuple[int, WrenchSample]] = collections.deque(maxlen=history)  # (receive ns, sample)
+        self.truths: Deque[tuple[int, WrenchSample]] = collections.deque(maxlen=history)
+        self.tau_ext: Deque[JointSample] = collections.deque(maxlen=history)
+        self.joint_states: Deque[JointSample] = collections.deque(maxlen=history)
+        self.status_updates: Deque[dict[str, Any]] = collections.deque(maxlen=100)
+        self.malformed = 0
+        self._event = threading.Event()
+        self._subs = [
+            self.session.declare_subscriber(self.keys.wrench, self._on_wrench),
+            self.session.declare_subscriber(self.keys.status, self._on_status),
+            self.session.declare_subscriber(self.keys.tau_ext, self._on_tau),
+        ]
+        if truth:
+            self._subs.append(self.session.declare_subscriber(self.keys.sub("truth/wrench"), self._on_truth))
+        if joints:
+            self._subs.append(self.session.declare_subscriber(self.keys.joint_state, self._on_joint))
+
+    # callbacks run on Zenoh's threads: decode, store, never raise
+    def _on_wrench(self, sample: Any) -> None:
+        t = time.time_ns()
+        try:
+            w = decode_wrench(sample.payload.to_bytes())
+        except WireFormatError:
+            self.malformed += 1
+            return
+        with self._lock:
+            self.wrenches.append((t, w))
+        self._event.set()
+
+    def _on_truth(self, sample: Any) -> None:
+        t = time.time_ns()
+        try:
+            w = decode_wrench(sample.payload.to_bytes())
+        except WireFormatError:
+            self.malformed += 1
+            return
+        with self._lock:
+            self.truths.append((t, w))
+
+    def _on_tau(self, sample: Any) -> None:
+        try:
+            j = decode_joint(sample.payload.to_bytes(), 1)
+        except WireFormatError:
+            self.malformed += 1
+            return
+        with self._lock:
+            self.tau_ext.append(j)
+
+    def _on_joint(self, sample: Any) -> None:
+        try:
+            j = decode_joint(sample.payload.to_bytes(), 3)
+        except WireFormatError:
+            self.malformed += 1
+            return
+        with self._lock:
+            self.joint_states.append(j)
+
+    def _on_status(self, sample: Any) -> None:
+        try:
+            st = json.loads(sample.payload.to_string())
+        except (ValueError, UnicodeDecodeError):
+            self.malformed += 1
+            return
+        with self._lock:
+            self.status_updates.append(st)
+
+    # ------------------------------------------------------------------ API
+    def latest(self) -> WrenchSample | None:
+        with self._lock:
+            return self.wrenches[-1][1] if self.wrenches else None
+
+    def wait_for_wrench(self, timeout_s: float = 2.0) -> WrenchSample | None:
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            w = self.latest()
+            if w is not None:
+                return w
+            self._event.wait(0.05)
+        return None
+
+    def snapshot(self) -> tuple[list[tuple[int, WrenchSample]], list[tuple[int, WrenchSample]]]:
+        """Copies of (wrench history, truth history) as (receive ns, sample) pairs."""
+        with self._lock:
+            return list(self.wrenches), list(self.truths)
+
+    def clear(self) -> None:
+        with self._lock:
+            self.wrenches.clear()
+            self.truths.clear()
+            self.tau_ext.clear()
+            self.joint_states.clear()
+
+    def query(self, key: str, timeout_s: float = 2.0) -> dict[str, Any] | None:
+        """A JSON queryable's answer (status, config), or None if nobody answered in time."""
+        for reply in self.session.get(key, timeout=timeout_s):
+            if reply.ok is not None:
+                try:
+                    return json.loads(reply.ok.payload.to_string())  # type: ignore[no-any-return]
+                except ValueError:
+                    self.malformed += 1
+        return None
+
+    def status(self, timeout_s: float = 2.0) -> dict[str, Any] | None:
+        return self.query(self.keys.status, timeout_s)
+
+    def config(self, timeout_s: float = 2.0) -> dict[str, Any] | None:
+        return self.query(self.keys.config, timeout_s)
+
+    def alive(self, timeout_s: float = 2.0) -> bool:
+        return any(r.ok is not None for r in self.session.liveliness().get(self.keys.alive, timeout=timeout_s))
+
+    def close(self) -> None:
+        for s in self._subs:
+            try:
+                s.undeclare()
+            except Exception:
+                pass
+        self.session.close()
+
+    def __enter__(self) -> "GatewayClient":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()

@@ -1,0 +1,297 @@
+"""The gateway daemon: drain the bus → joint state → estimator → wrench → Zenoh, at a fixed rate.
+
+Threads: the main thread runs the control cycle (and receives signals); a monitor
+thread assembles status once per status period, prints it, publishes it and reopens
+a faulty bus with backoff; with the embedded simulator, a third thread plays the
+arm on the same in-process virtual bus.  Nothing in the cycle logs, raises or
+blocks; faults become flags and counters.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import sys
+import threading
+import time
+from typing import Any, Callable
+
+import can
+import numpy as np
+
+from drivers.bus import open_bus
+from estimator.quality import Flags, finalize
+from gateway import build
+from gateway.config import to_plain
+from gateway.config.schema import Config
+from gateway.loop import CycleStats, FixedRateLoop, WallClock
+from gateway.status import Rates, flags_text, status_line, to_json
+from gateway.wire import JointEncoder, WrenchEncoder
+from gateway.zenoh_io import Keys, open_session, realtime_publisher
+
+log = logging.getLogger(__name__)
+
+BUS_REOPEN_BACKOFF_S = (0.1, 0.2, 0.5, 1.0, 2.0)
+
+
+class Gateway:
+    """:param listen, connect: override the config's Zenoh endpoints (tests use free ports).
+    :param embed_sim: run the simulator in-process (default: ``simulator.enabled`` and a virtual bus).
+    :param status_sink: called with each one-line status (default: print to stdout)."""
+
+    def __init__(
+        self,
+        cfg: Config,
+        listen: list[str] | None = None,
+        connect: list[str] | None = None,
+        embed_sim: bool | None = None,
+        estimator_in_process: bool | None = None,
+        status_sink: Callable[[str], None] | None = None,
+    ) -> None:
+        self.cfg = cfg
+        z = cfg.gateway.zenoh
+        self.listen = list(z.listen) if listen is None else listen
+        self.connect = list(z.connect) if connect is None else connect
+        self.embed_sim = (cfg.simulator.enabled and cfg.can.interface == "virtual") if embed_sim is None else embed_sim
+        self.in_process = cfg.gateway.estimator_in_process if estimator_in_process is None else estimator_in_process
+        self.status_sink = status_sink or (lambda line: print(line, flush=True))
+        self.keys = Keys(z.key_prefix)
+        self.n = len(cfg.joints)
+        self.joint_names = cfg.joint_names
+
+        # models and pipeline, built once
+        self.robot = build.build_robot(cfg)
+        self.ingest = build.build_ingest(cfg)
+        self.builder = build.build_joint_state_builder(cfg)
+        self.stage = build.build_stage(cfg, self.robot) if self.in_process else None
+        self.stale_after_s = cfg.can.stale_after_ms * 1e-3
+        self.period_ns = int(round(1e9 / cfg.gateway.rate_hz))
+        self.stats = CycleStats()
+        self.loop = FixedRateLoop(self.period_ns, WallClock(int(cfg.gateway.spin_us * 1000)), self._cycle, self.stats)
+        self.wrench_enc = WrenchEncoder()
+        self.joint_enc = JointEncoder(self.n, 3)
+        self.tau_enc = JointEncoder(self.n, 1)
+        self._bit = (1 << np.arange(self.n)).astype(np.int64)
+
+        # state shared with the monitor (plain values, written by the cycle)
+        self.last_flags = int(Flags.NO_DATA)
+        self.last_mask = (1 << self.n) - 1
+        self.last_wrench = np.zeros(6)
+        self.last_condition = float("inf")
+        self.bus_fault = False
+        self.bus_reopens = 0
+        self.published = 0
+        self._needs_reset = True
+        self._started_at = time.monotonic()
+
+        self.session: Any = None
+        self.bus: can.BusABC | None = None
+        self.sim: Any = None
+        self._sim_bus: can.BusABC | None = None
+        self._monitor: threading.Thread | None = None
+        self._stop = threading.Event()
+        self._status_json = "{}"
+        self._rates = Rates()
+
+    # ------------------------------------------------------------------ lifecycle
+    def start(self) -> None:
+        cfg = self.cfg
+        self.session = open_session(cfg.gateway.zenoh.mode, self.listen, self.connect)
+        s, k = self.session, self.keys
+        self.pub_wrench = realtime_publisher(s, k.wrench) if self.in_process else None
+        self.pub_tau = realtime_publisher(s, k.tau_ext) if self.in_process else None
+        self.pub_joint = realtime_publisher(s, k.joint_state)
+        self.pub_status = s.declare_publisher(k.status)
+        self._config_json = json.dumps(to_plain(cfg))
+        self.q_status = s.declare_queryable(k.status, lambda q: q.reply(k.status, self._status_json))
+        self.q_config = s.declare_queryable(k.config, lambda q: q.reply(k.config, self._config_json))
+        self.token = s.liveliness().declare_token(k.alive)
+        self.bus = self._open_bus()
+        if self.embed_sim:
+            from simulator.runner import SimRunner
+
+            self._sim_bus = open_bus(cfg.can.interface, cfg.can.channel, cfg.can.bitrate)
+            truth_pub = s.declare_publisher(k.sub(cfg.simulator.truth_key))
+            self.sim = SimRunner(cfg, self._sim_bus, truth_pub)
+            self.sim.start()
+        self._monitor = threading.Thread(target=self._monitor_loop, name="proprio-monitor", daemon=True)
+        self._monitor.start()
+
+    def _open_bus(self) -> can.BusABC:
+        c = self.cfg.can
+        return open_bus(c.interface, c.channel, c.bitrate, self.ingest.can_filters() if c.kernel_filters else None)
+
+    def run(self, max_cycles: int | None = None) -> None:
+        """Run the cycle in the calling thread until :meth:`request_stop` (or ``max_cycles``)."""
+        if sys.getswitchinterval() > 0.001:
+            sys.setswitchinterval(0.001)  # bound how long another thread can hold the GIL from the cycle
+        self.loop.run(max_cycles)
+
+    def request_stop(self) -> None:
+        """Safe from a signal handler: the cycle ends at its next iteration."""
+        self._stop.set()
+        self.loop.stop()
+
+    def close(self) -> None:
+        self._stop.set()
+        self.loop.stop()
+        if self.sim is not None:
+            self.sim.stop()
+        if self._monitor is not None:
+            self._monitor.join(2.0)
+        for b in (self.bus, self._sim_bus):
+            if b is not None:
+                try:
+                    b.shutdown()
+                except Exception:  # shutting down: nothing more to do with a broken bus
+                    pass
+        if self.session is not None:
+            try:
+                self.token.undeclare()
+            except Exception:
+                pass
+            self.session.close()
+            self.session = None
+
+    # ------------------------------------------------------------------ the cycle
+    def _cycle(self, t_ns: int, dt_s: float, late: bool) -> None:
+        now_s = time.time()
+        ing = self.ingest
+        store = ing.store
+        flags = int(Flags.LATE) if late else 0
+        bus = self.bus
+        if bus is None or self.bus_fault:
+            flags |= Flags.BUS_FAULT
+        elif ing.drain(bus) < 0:
+            self.bus_fault = True
+            flags |= Flags.BUS_FAULT
+        seen = store.frames > 0
+        if not seen.all():
+            mask = int(self._bit[~seen].sum())
+            self._publish(flags | Flags.NO_DATA, mask, now_s, now_s, np.zeros(6), float("inf"), dt_s, publish_joint=False)
+            return
+        self.builder.update(store.position_history, store.p_a_pa, store.p_b_pa, store.current_a)
+        ages = now_s - store.rx_time_s
+        stale = ages > self.stale_after_s
+        faulty = stale | (store.status_bits != 0)
+        mask = int(self._bit[faulty].sum()) if faulty.any() else 0
+        if stale.any():
+            flags |= Flags.STALE_JOINT
+        if (store.status_bits != 0).any():
+            flags |= Flags.SENSOR_FAULT
+        newest = float(store.rx_time_s.max())
+        oldest = float(store.rx_time_s.min())
+        b = self.builder
+        stage = self.stage
+        if stage is None:  # estimator runs in its own process: publish joint state only
+            self._publish(flags, mask, newest, oldest, None, 0.0, dt_s)
+            return
+        if flags & (Flags.STALE_JOINT | Flags.BUS_FAULT):
+            self._needs_reset = True  # do not integrate frozen data; restart (with warm-up) when fresh
+            self._publish(flags | Flags.WARMING_UP, mask, newest, oldest, np.zeros(6), stage.condition, dt_s)
+            return
+        if self._needs_reset:
+            stage.reset(b.q_rad, b.dq_rad_s)
+            self._needs_reset = False
+        flags |= stage.step(b.q_rad, b.dq_rad_s, b.tau_m_nm, dt_s)
+        self._publish(flags, mask, newest, oldest, stage.wrench, stage.condition, dt_s)
+
+    def _publish(self, flags: int, mask: int, newest_s: float, oldest_s: float, wrench: Any, condition: float, dt_s: float, publish_joint: bool = True) -> None:
+        flags = finalize(flags)
+        pub_ns = time.time_ns()
+        sample_ns = int(newest_s * 1e9)
+        b = self.builder
+        if publish_joint:
+            self.pub_joint.put(bytes(self.joint_enc.pack(flags, mask, sample_ns, pub_ns, dt_s, b.q_rad, b.dq_rad_s, b.tau_m_nm)))
+        if wrench is not None and self.pub_wrench is not None:
+            age_ms = (pub_ns * 1e-9 - oldest_s) * 1e3
+            self.pub_wrench.put(bytes(self.wrench_enc.pack(flags, mask, sample_ns, pub_ns, wrench, condition, age_ms)))
+            tau = self.stage.tau_ext_nm if self.stage is not None and flags & Flags.VALID else np.zeros(self.n)
+            self.pub_tau.put(bytes(self.tau_enc.pack(flags, mask, sample_ns, pub_ns, dt_s, tau)))
+            self.last_wrench[:] = wrench
+            self.last_condition = condition
+        self.last_flags = flags
+        self.last_mask = mask
+        self.published += 1
+
+    # ------------------------------------------------------------------ monitor (off the RT path)
+    def _monitor_loop(self) -> None:
+        period = self.cfg.gateway.status_period_s
+        next_t = time.monotonic() + period
+        backoff_i = 0
+        next_reopen = 0.0
+        while not self._stop.wait(max(0.0, min(next_t - time.monotonic(), 0.05))):
+            now = time.monotonic()
+            if self.bus_fault and now >= next_reopen:
+                if self._try_reopen():
+                    backoff_i = 0
+                else:
+                    next_reopen = now + BUS_REOPEN_BACKOFF_S[min(backoff_i, len(BUS_REOPEN_BACKOFF_S) - 1)]
+                    backoff_i += 1
+            if now < next_t:
+                continue
+            next_t += period
+            try:
+                st = self.status()
+                self._status_json = to_json(st)
+                self.pub_status.put(self._status_json)
+                self.status_sink(status_line(st))
+            except Exception:  # the monitor must never take the daemon down
+                log.exception("status update failed")
+
+    def _try_reopen(self) -> bool:
+        old = self.bus
+        self.bus = None
+        if old is not None:
+            try:
+                old.shutdown()
+            except Exception:
+                pass
+        try:
+            self.bus = self._open_bus()
+        except Exception as e:  # python-can raises interface-specific errors
+            log.warning("CAN bus reopen failed: %s", e)
+            return False
+        self.bus_reopens += 1
+        self.bus_fault = False
+        log.info("CAN bus reopened")
+        return True
+
+    def status(self) -> dict[str, Any]:
+        c = self.ingest.counters
+        counters = c.as_dict()
+        rates = self._rates.update({"cycles": self.stats.cycles, "frames_decoded": c.frames_decoded})
+        p50, p99 = self.stats.lateness_percentiles()
+        mask = self.last_mask
+        st: dict[str, Any] = {
+            "version": 1,
+            "robot": self.cfg.robot.name,
+            "time_ns": time.time_ns(),
+            "uptime_s": time.monotonic() - self._started_at,
+            "rate_hz_configured": self.cfg.gateway.rate_hz,
+            "cycle_rate_hz": rates["cycles"],
+            "cycles": self.stats.cycles,
+            "overruns": self.stats.overruns,
+            "missed_cycles": self.stats.missed_cycles,
+            "lateness_us": {"p50": p50, "p99": p99, "max": self.stats.max_lateness_us},
+            "frames": {**counters, "dropped": c.dropped()},
+            "frames_decoded_per_s": rates["frames_decoded"],
+            "published": self.published,
+            "bus": {"interface": self.cfg.can.interface, "channel": self.cfg.can.channel, "fault": self.bus_fault, "reopens": self.bus_reopens},
+            "estimator": {"kind": self.cfg.estimator.kind, "in_process": self.in_process},
+            "flags": self.last_flags,
+            "flags_text": flags_text(self.last_flags),
+            "faulty_joints": [n for i, n in enumerate(self.joint_names) if mask >> i & 1],
+        }
+        if self.stage is not None:
+            st["estimator"].update({"numeric_faults": self.stage.numeric_faults, "tared": self.stage.tared})
+            st["wrench"] = {
+                "force_n": self.last_wrench[:3].tolist(),
+                "torque_nm": self.last_wrench[3:].tolist(),
+                "condition": self.last_condition,
+                "flags": self.last_flags,
+                "flags_text": flags_text(self.last_flags),
+            }
+        if self.sim is not None:
+            st["simulator"] = {"frames_sent": self.sim.frames_sent, "send_errors": self.sim.send_errors, "t_s": self.sim.arm.t_s, "error": repr(self.sim.error) if self.sim.error else None}
+        return st

@@ -1,0 +1,110 @@
+"""``proprio estimate``: the estimator stage as its own process, fed from Zenoh.
+
+Subscribes to ``P/joint_state`` (q, q̇, τm and the upstream flags), runs the
+configured estimator and wrench map on each message in the subscriber's callback
+(no extra queue, lowest latency), and publishes ``P/wrench`` and ``P/tau_ext`` in
+the same layouts as the in-process daemon, plus ``P/estimator/status``.
+Works the same on live data, on replayed data, or on another machine.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+import time
+from typing import Any
+
+import numpy as np
+
+from estimator.quality import Flags, finalize
+from gateway import build
+from gateway.config.schema import Config
+from gateway.errors import WireFormatError
+from gateway.status import to_json
+from gateway.wire import JointEncoder, WrenchEncoder, decode_joint
+from gateway.zenoh_io import Keys, open_session, realtime_publisher
+
+log = logging.getLogger(__name__)
+
+UPSTREAM_INVALID = int(Flags.STALE_JOINT | Flags.BUS_FAULT | Flags.NO_DATA)
+
+
+class EstimatorProcess:
+    def __init__(self, cfg: Config, listen: list[str], connect: list[str]) -> None:
+        self.cfg = cfg
+        self.keys = Keys(cfg.gateway.zenoh.key_prefix)
+        self.stage = build.build_stage(cfg)
+        self.n = len(cfg.joints)
+        self.listen, self.connect = listen, connect
+        self.wrench_enc = WrenchEncoder()
+        self.tau_enc = JointEncoder(self.n, 1)
+        self.received = 0
+        self.malformed = 0
+        self.gaps = 0
+        self._last_seq: int | None = None
+        self._needs_reset = True
+        self._lock = threading.Lock()
+        self._zeros = np.zeros(6)
+        self.stop_event = threading.Event()
+
+    def start(self) -> None:
+        self.session = open_session(self.cfg.gateway.zenoh.mode, self.listen, self.connect)
+        self.pub_wrench = realtime_publisher(self.session, self.keys.wrench)
+        self.pub_tau = realtime_publisher(self.session, self.keys.tau_ext)
+        self.pub_status = self.session.declare_publisher(self.keys.estimator_status)
+        self.sub = self.session.declare_subscriber(self.keys.joint_state, self._on_joint_state)
+
+    def _on_joint_state(self, sample: Any) -> None:
+        try:
+            js = decode_joint(sample.payload.to_bytes(), 3)
+        except WireFormatError:
+            self.malformed += 1
+            return
+        if len(js.arrays[0]) != self.n:
+            self.malformed += 1
+            return
+        with self._lock:  # Zenoh may call back from several threads
+            self._step(js)
+
+    def _step(self, js: Any) -> None:
+        self.received += 1
+        if self._last_seq is not None and js.seq != self._last_seq + 1:
+            self.gaps += 1
+            self._needs_reset = js.seq <= self._last_seq  # a restarted upstream: start over
+        self._last_seq = js.seq
+        q, dq, tau_m = js.arrays
+        flags = js.flags & ~int(Flags.VALID) & ~int(Flags.LATE)
+        if flags & UPSTREAM_INVALID:
+            self._needs_reset = True
+            self._publish(finalize(flags | Flags.WARMING_UP), js, self._zeros, float("inf"))
+            return
+        if self._needs_reset:
+            self.stage.reset(q, dq)
+            self._needs_reset = False
+        flags |= self.stage.step(q, dq, tau_m, js.dt_s)
+        self._publish(finalize(flags), js, self.stage.wrench, self.stage.condition)
+
+    def _publish(self, flags: int, js: Any, wrench: Any, condition: float) -> None:
+        pub_ns = time.time_ns()
+        age_ms = (pub_ns - js.sample_time_ns) * 1e-6
+        self.pub_wrench.put(bytes(self.wrench_enc.pack(flags, js.joint_fault_mask, js.sample_time_ns, pub_ns, wrench, condition, age_ms)))
+        tau = self.stage.tau_ext_nm if flags & Flags.VALID else np.zeros(self.n)
+        self.pub_tau.put(bytes(self.tau_enc.pack(flags, js.joint_fault_mask, js.sample_time_ns, pub_ns, js.dt_s, tau)))
+
+    def status(self) -> dict[str, Any]:
+        return {"version": 1, "received": self.received, "malformed": self.malformed, "seq_gaps": self.gaps, "numeric_faults": self.stage.numeric_faults, "estimator": self.cfg.estimator.kind}
+
+    def run(self) -> None:
+        period = self.cfg.gateway.status_period_s
+        while not self.stop_event.wait(period):
+            st = self.status()
+            self.pub_status.put(to_json(st))
+            print(f"estimator: received {st['received']} joint states, {st['seq_gaps']} gaps, {st['malformed']} malformed", flush=True)
+
+    def close(self) -> None:
+        self.stop_event.set()
+        try:
+            self.sub.undeclare()
+        except Exception:
+            pass
+        self.session.close()

@@ -1,0 +1,130 @@
+"""The fixed-rate cycle: absolute deadlines, a pluggable clock, overrun accounting.
+
+One loop, read → update → write: ``step(t_ns, dt_s, late)`` is called once per
+period with the time measured once at the start of the cycle.  The clock decides
+how to wait: ``WallClock`` sleeps until shortly before the deadline and then
+spins to it (never ``sleep(period)``, which would accumulate drift);
+``SimulatedClock`` jumps straight to the deadline, so the simulator, replay
+and tests run the same loop deterministically.
+
+When a cycle's work runs past the next deadline it is an overrun: it is counted,
+the missed periods are skipped (the schedule stays on its original grid, it
+neither drifts nor bursts to catch up).
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from typing import Callable, Protocol
+
+import numpy as np
+
+
+class Clock(Protocol):
+    def now_ns(self) -> int: ...
+
+    def sleep_until(self, deadline_ns: int) -> None: ...
+
+
+class WallClock:
+    """time.monotonic_ns; sleeps until ``spin_ns`` before the deadline, then busy-waits."""
+
+    def __init__(self, spin_ns: int = 200_000) -> None:
+        self.spin_ns = int(spin_ns)
+
+    def now_ns(self) -> int:
+        return time.monotonic_ns()
+
+    def sleep_until(self, deadline_ns: int) -> None:
+        remaining = deadline_ns - time.monotonic_ns()
+        if remaining > self.spin_ns:
+            time.sleep((remaining - self.spin_ns) * 1e-9)
+        while time.monotonic_ns() < deadline_ns:
+            pass
+
+
+class SimulatedClock:
+    """Simulated time: sleeping jumps to the deadline; work takes ``work_ns`` (default 0)."""
+
+    def __init__(self, start_ns: int = 0, work_ns: int = 0) -> None:
+        self.t_ns = int(start_ns)
+        self.work_ns = int(work_ns)
+
+    def now_ns(self) -> int:
+        return self.t_ns
+
+    def sleep_until(self, deadline_ns: int) -> None:
+        if deadline_ns > self.t_ns:
+            self.t_ns = deadline_ns
+
+    def spend(self, ns: int) -> None:
+        """Pretend the current cycle's work took ``ns`` nanoseconds."""
+        self.t_ns += int(ns)
+
+
+class CycleStats:
+    """Counters written by the loop, read by the monitor (plain ints and a lateness ring)."""
+
+    def __init__(self, ring: int = 8192) -> None:
+        self.cycles = 0
+        self.overruns = 0
+        self.missed_cycles = 0
+        self.lateness_us = np.zeros(ring)
+        self._i = 0
+        self.max_lateness_us = 0.0
+
+    def record_lateness(self, late_ns: int) -> None:
+        us = late_ns * 1e-3
+        self.lateness_us[self._i % len(self.lateness_us)] = us
+        self._i += 1
+        if us > self.max_lateness_us:
+            self.max_lateness_us = us
+
+    def lateness_percentiles(self) -> tuple[float, float]:
+        n = min(self._i, len(self.lateness_us))
+        if n == 0:
+            return 0.0, 0.0
+        a = self.lateness_us[:n]
+        p50, p99 = np.percentile(a, [50, 99])
+        return float(p50), float(p99)
+
+
+StepFn = Callable[[int, float, bool], None]
+
+
+class FixedRateLoop:
+    """:param period_ns: cycle period; ``step(t_ns, dt_s, late)`` runs once per period."""
+
+    def __init__(self, period_ns: int, clock: Clock, step: StepFn, stats: CycleStats | None = None) -> None:
+        if period_ns <= 0:
+            raise ValueError("period must be positive")
+        self.period_ns = int(period_ns)
+        self.clock = clock
+        self.step = step
+        self.stats = stats or CycleStats()
+        self.stop_event = threading.Event()
+
+    def run(self, max_cycles: int | None = None) -> None:
+        clock, period, stats = self.clock, self.period_ns, self.stats
+        deadline = clock.now_ns() + period
+        t_prev = deadline - period
+        late_flag = False
+        while not self.stop_event.is_set() and (max_cycles is None or stats.cycles < max_cycles):
+            clock.sleep_until(deadline)
+            t = clock.now_ns()
+            stats.record_lateness(t - deadline)
+            self.step(t, (t - t_prev) * 1e-9, late_flag)
+            t_prev = t
+            stats.cycles += 1
+            deadline += period
+            end = clock.now_ns()
+            late_flag = end > deadline
+            if late_flag:
+                missed = (end - deadline) // period + 1
+                stats.overruns += 1
+                stats.missed_cycles += int(missed)
+                deadline += int(missed) * period
+
+    def stop(self) -> None:
+        self.stop_event.set()

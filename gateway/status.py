@@ -1,0 +1,81 @@
+"""Status: the counters a user needs to trust the gateway, as one JSON document.
+
+Assembled off the real-time path (the monitor thread) from plain counters that the
+cycle writes.  Published on ``P/status`` every status period and answered by the
+``P/status`` queryable.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from estimator.quality import describe
+
+
+@dataclass
+class Rates:
+    """Turns monotonic counters into per-second rates between two snapshots."""
+
+    _last: dict[str, float] = field(default_factory=dict)
+    _t: float = 0.0
+
+    def update(self, counters: dict[str, float]) -> dict[str, float]:
+        now = time.monotonic()
+        dt = now - self._t if self._t else 0.0
+        out = {k: ((v - self._last.get(k, 0.0)) / dt if dt > 0 else 0.0) for k, v in counters.items()}
+        self._last = dict(counters)
+        self._t = now
+        return out
+
+
+def status_line(st: dict[str, Any]) -> str:
+    """The one-line status printed every second by ``proprio run``."""
+    f = st.get("wrench", {}).get("force_n", [0.0, 0.0, 0.0])
+    flags = st.get("wrench", {}).get("flags_text", [])
+    valid = "valid" if "valid" in flags else "INVALID(" + ",".join(x for x in flags if x != "valid") + ")"
+    fr = st.get("frames", {})
+    return (
+        f"rate {st.get('cycle_rate_hz', 0.0):7.1f} Hz | overruns {st.get('overruns', 0)} | "
+        f"frames {st.get('frames_decoded_per_s', 0.0):6.0f}/s decoded, {fr.get('dropped', 0)} dropped, {fr.get('frames_lost', 0)} lost | "
+        f"F [{f[0]:7.1f} {f[1]:7.1f} {f[2]:7.1f}] N {valid}"
+    )
+
+
+def flags_text(flags: int) -> list[str]:
+    return describe(flags)
+
+
+def to_json(st: dict[str, Any]) -> str:
+    def default(o: Any) -> Any:
+        if isinstance(o, np.generic):
+            return o.item()
+        if isinstance(o, np.ndarray):
+            return o.tolist()
+        raise TypeError(type(o))
+
+    return json.dumps(st, default=default, allow_nan=False) if _finite(st) else json.dumps(_sanitize(st), default=default)
+
+
+def _finite(x: Any) -> bool:
+    if isinstance(x, float):
+        return x == x and abs(x) != float("inf")
+    if isinstance(x, dict):
+        return all(_finite(v) for v in x.values())
+    if isinstance(x, (list, tuple)):
+        return all(_finite(v) for v in x)
+    return True
+
+
+def _sanitize(x: Any) -> Any:
+    if isinstance(x, float) and not _finite(x):
+        return None
+    if isinstance(x, dict):
+        return {k: _sanitize(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_sanitize(v) for v in x]
+    return x

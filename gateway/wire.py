@@ -1,0 +1,133 @@
+"""The Zenoh wire format, version 1: compact little-endian binary layouts.
+
+Documented in README.md ("Zenoh wire format") so a C++ haptic client can
+implement it.  Every message starts with the same 32-byte header:
+
+    offset size type  field
+    0      1    u8    version (= 1)
+    1      1    u8    kind-specific byte: wrench → frame id; joint messages → number of joints n
+    2      2    u16   flags (estimator.quality.Flags; bit 0 = VALID)
+    4      4    u32   joint fault mask (bit i: joint i stale, never seen or sensor fault)
+    8      8    u64   seq (per publisher, +1 per message, starts at 0)
+    16     8    i64   sample time, ns since the Unix epoch: bus timestamp of the newest joint frame used
+    24     8    i64   publish time, ns since the Unix epoch
+
+Wrench (88 bytes): header, then fx fy fz (N), tx ty tz (N·m) as 6 × f64 — the wrench
+applied by the environment to the tool, at the tip frame origin, axes given by the
+frame id (0 = world-aligned) — then f32 Jacobian condition number, f32 data age in
+ms (publish time minus the oldest joint frame used).
+
+Joint state (40 + 24n bytes): header, f64 cycle dt (s), then q (rad), q̇ (rad/s) and
+measured τm (N·m), each n × f64.
+
+Joint torques (40 + 8n bytes): header, f64 cycle dt (s), then τ̂ext (N·m), n × f64.
+"""
+
+from __future__ import annotations
+
+import struct
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from gateway.errors import WireFormatError
+
+VERSION = 1
+HEADER = struct.Struct("<BBHIQqq")
+WRENCH = struct.Struct("<BBHIQqq6dff")
+DT = struct.Struct("<d")
+FRAME_WORLD_ALIGNED = 0
+FRAME_NAMES = {FRAME_WORLD_ALIGNED: "tip (world-aligned axes)"}
+assert HEADER.size == 32 and WRENCH.size == 88
+
+
+@dataclass(frozen=True)
+class WrenchSample:
+    """A decoded wrench message.  Forces in N, torques in N·m, times in ns since the Unix epoch."""
+
+    seq: int
+    sample_time_ns: int
+    publish_time_ns: int
+    frame_id: int
+    flags: int
+    joint_fault_mask: int
+    force_n: tuple[float, float, float]
+    torque_nm: tuple[float, float, float]
+    condition: float
+    data_age_ms: float
+
+    @property
+    def valid(self) -> bool:
+        return bool(self.flags & 1)
+
+
+@dataclass(frozen=True)
+class JointSample:
+    """A decoded joint-state or joint-torque message; arrays are per joint, in config order."""
+
+    seq: int
+    sample_time_ns: int
+    publish_time_ns: int
+    flags: int
+    joint_fault_mask: int
+    dt_s: float
+    arrays: tuple[NDArray[np.float64], ...]
+
+
+class WrenchEncoder:
+    """Packs into one preallocated buffer (no allocation but the final ``bytes``)."""
+
+    def __init__(self, frame_id: int = FRAME_WORLD_ALIGNED) -> None:
+        self.buf = bytearray(WRENCH.size)
+        self.frame_id = frame_id
+        self.seq = 0
+
+    def pack(self, flags: int, mask: int, sample_ns: int, publish_ns: int, w: NDArray[np.float64], condition: float, age_ms: float) -> bytearray:
+        cond = condition if condition < 3.0e38 else 3.0e38
+        WRENCH.pack_into(self.buf, 0, VERSION, self.frame_id, flags, mask, self.seq, sample_ns, publish_ns, w[0], w[1], w[2], w[3], w[4], w[5], cond, age_ms)
+        self.seq += 1
+        return self.buf
+
+
+class JointEncoder:
+    """Joint state (3 arrays) or joint torques (1 array) for ``n`` joints."""
+
+    def __init__(self, n: int, n_arrays: int) -> None:
+        self.n = n
+        self.n_arrays = n_arrays
+        self.buf = bytearray(HEADER.size + DT.size + 8 * n * n_arrays)
+        self._view = np.frombuffer(self.buf, dtype="<f8", offset=HEADER.size + DT.size)
+        self.seq = 0
+
+    def pack(self, flags: int, mask: int, sample_ns: int, publish_ns: int, dt_s: float, *arrays: NDArray[np.float64]) -> bytearray:
+        HEADER.pack_into(self.buf, 0, VERSION, self.n, flags, mask, self.seq, sample_ns, publish_ns)
+        DT.pack_into(self.buf, HEADER.size, dt_s)
+        for k, a in enumerate(arrays):
+            self._view[k * self.n : (k + 1) * self.n] = a
+        self.seq += 1
+        return self.buf
+
+
+def decode_wrench(payload: bytes | bytearray | memoryview) -> WrenchSample:
+    if len(payload) != WRENCH.size:
+        raise WireFormatError(f"wrench payload must be {WRENCH.size} bytes, got {len(payload)}")
+    v = WRENCH.unpack(payload)
+    if v[0] != VERSION:
+        raise WireFormatError(f"unsupported wrench layout version {v[0]} (this client reads {VERSION})")
+    return WrenchSample(seq=v[4], sample_time_ns=v[5], publish_time_ns=v[6], frame_id=v[1], flags=v[2], joint_fault_mask=v[3], force_n=(v[7], v[8], v[9]), torque_nm=(v[10], v[11], v[12]), condition=v[13], data_age_ms=v[14])
+
+
+def decode_joint(payload: bytes | bytearray | memoryview, n_arrays: int) -> JointSample:
+    if len(payload) < HEADER.size + DT.size:
+        raise WireFormatError(f"joint payload too short: {len(payload)} bytes")
+    version, n, flags, mask, seq, sample, publish = HEADER.unpack_from(payload, 0)
+    if version != VERSION:
+        raise WireFormatError(f"unsupported joint layout version {version} (this client reads {VERSION})")
+    expected = HEADER.size + DT.size + 8 * n * n_arrays
+    if len(payload) != expected:
+        raise WireFormatError(f"joint payload for n={n} and {n_arrays} arrays must be {expected} bytes, got {len(payload)}")
+    (dt,) = DT.unpack_from(payload, HEADER.size)
+    flat = np.frombuffer(bytes(payload), dtype="<f8", offset=HEADER.size + DT.size)
+    arrays = tuple(flat[k * n : (k + 1) * n].copy() for k in range(n_arrays))
+    return JointSample(seq=seq, sample_time_ns=sample, publish_time_ns=publish, flags=flags, joint_fault_mask=mask, dt_s=dt, arrays=arrays)

@@ -1,0 +1,152 @@
+"""The simulated arm as a whole, built from the installation config: plant, controller,
+trajectory, sensors and DBC encoding.  ``tick()`` produces one sensor period's frames.
+
+Per tick at time t_k: the sensors sample the state and the chamber pressures of the
+torque acting now, frames are encoded (quantization comes from the DBC scaling);
+then the controller computes the next torque from the state at t_k and the plant
+is integrated to t_{k+1}.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pinocchio as pin
+from numpy.typing import NDArray
+
+from drivers.dbc import MessageCodec
+from estimator.model import RobotModel
+from gateway.build import build_actuators, build_codecs, build_robot
+from gateway.config.schema import Config
+from simulator.contact import FlatWall
+from simulator.controller import ImpedanceController
+from simulator.friction import LuGreFriction, MixedFriction, SmoothFriction
+from simulator.plant import Plant
+from simulator.trajectory import WaypointTrajectory
+
+
+@dataclass
+class Truth:
+    """Ground truth at a sample time (what no sensor on the real arm gives)."""
+
+    t_s: float
+    wrench_env: NDArray[np.float64]  # wrench on the tool at the tip, world axes (N, N·m)
+    tau_ext_nm: NDArray[np.float64]
+    tau_friction_nm: NDArray[np.float64]
+    tau_act_nm: NDArray[np.float64]
+    q_rad: NDArray[np.float64]
+    dq_rad_s: NDArray[np.float64]
+    in_contact: bool
+
+
+def build_plant_friction(cfg: Config, robot: RobotModel, q0: NDArray[np.float64]) -> MixedFriction:
+    n = len(cfg.joints)
+    data = robot.new_data()
+    m_diag = np.diag(pin.crba(robot.model, data, q0)).copy()
+    cols: dict[str, list[float]] = {k: [] for k in ("fc", "fs", "fv", "vs", "s0", "s1", "svs")}
+    use_lugre = []
+    for i, j in enumerate(cfg.joints):
+        fr = cfg.simulator.friction.get(j.name)
+        if fr is None:  # no plant friction configured: take the estimator's, smooth
+            cols["fc"].append(j.friction.coulomb_nm)
+            cols["fs"].append(j.friction.coulomb_nm)
+            cols["fv"].append(j.friction.viscous_nm_s_per_rad)
+            cols["vs"].append(0.02)
+            cols["s0"].append(1e4)
+            cols["s1"].append(0.0)
+            cols["svs"].append(j.friction.smooth_velocity_rad_s)
+            use_lugre.append(False)
+            continue
+        cols["fc"].append(fr.coulomb_nm)
+        cols["fs"].append(max(fr.static_nm, fr.coulomb_nm))
+        cols["fv"].append(fr.viscous_nm_s_per_rad)
+        cols["vs"].append(fr.stribeck_velocity_rad_s)
+        cols["s0"].append(fr.stiffness_nm_per_rad)
+        cols["s1"].append(2.0 * fr.damping_ratio * float(np.sqrt(fr.stiffness_nm_per_rad * m_diag[i])))
+        cols["svs"].append(fr.smooth_velocity_rad_s)
+        use_lugre.append(fr.kind == "lugre")
+    a = {k: np.array(v, dtype=float) for k, v in cols.items()}
+    lugre = LuGreFriction(a["fc"], a["fs"], a["fv"], a["vs"], a["s0"], a["s1"])
+    smooth = SmoothFriction(a["fc"], a["fv"], a["svs"])
+    assert len(use_lugre) == n
+    return MixedFriction(lugre, smooth, np.array(use_lugre))
+
+
+class SimulatedArm:
+    """:param robot: the plant's model (defaults to the config's URDF: the truth)."""
+
+    def __init__(self, cfg: Config, robot: RobotModel | None = None) -> None:
+        sim = cfg.simulator
+        self.cfg = cfg
+        self.robot = robot or build_robot(cfg)
+        n = self.robot.nv
+        q0 = np.array(sim.initial_q_rad, dtype=float) if sim.initial_q_rad else pin.neutral(self.robot.model)
+        w = sim.wall
+        wall = FlatWall(np.array(w.point_m), np.array(w.normal), w.stiffness_n_per_m, w.damping_n_s_per_m, w.friction_coefficient, w.slip_velocity_m_s) if w.enabled else None
+        self.plant = Plant(self.robot, build_plant_friction(cfg, self.robot, q0), wall, q0)
+        data = self.robot.new_data()
+        pin.framesForwardKinematics(self.robot.model, data, q0)
+        start = data.oMf[self.robot.tip_frame_id]
+        c = sim.controller
+        jd = np.array(c.joint_damping_nm_s_per_rad, dtype=float) if c.joint_damping_nm_s_per_rad else np.zeros(n)
+        self.controller = ImpedanceController(self.robot, c.stiffness_n_per_m, c.damping_n_s_per_m, c.rot_stiffness_nm_per_rad, c.rot_damping_nm_s_per_rad, jd, start.rotation.copy())
+        tr = sim.trajectory
+        if tr is None:
+            self.trajectory = WaypointTrajectory(start.translation, [1.0], [start.translation.tolist()], False, 0)
+        else:
+            self.trajectory = WaypointTrajectory(start.translation, [wp.t_s for wp in tr.waypoints], [wp.position_m for wp in tr.waypoints], tr.loop, tr.loop_from_index)
+        self.actuators = build_actuators(cfg)
+        self.codecs: list[MessageCodec] = build_codecs(cfg)
+        self.frame_period_s = 1.0 / sim.frame_rate_hz
+        self.substeps = max(1, int(round(sim.physics_rate_hz / sim.frame_rate_hz)))
+        self.rng = np.random.default_rng(sim.seed)
+        self.t_s = 0.0
+        self.tau_act_nm = self.controller.torque(self.plant.q, self.plant.v, start.translation, np.zeros(3))
+        self._counters = [0] * n
+        self._signal_names = [j.signals for j in cfg.joints]
+        self.extra_tau_nm = np.zeros(n)  # an unmodelled torque added to the plant (e.g. a payload); 0 by default
+
+    def sense(self) -> tuple[list[tuple[int, bytes]], Truth]:
+        """Sample the sensors now: encoded frames (frame id, data) and the truth at this instant."""
+        p = self.plant
+        sens = self.cfg.simulator.sensors
+        frames = []
+        for i, (j, codec, act) in enumerate(zip(self.cfg.joints, self.codecs, self.actuators)):
+            s = j.signals
+            p_a, p_b, cur = act.signals_for_torque(float(p.q[i]), float(self.tau_act_nm[i]), sens.mean_pressure_pa)
+            values: dict[str, float] = {s.position: (float(p.q[i]) - j.position_offset_rad) / j.position_scale}
+            if s.pressure_a and s.pressure_b:
+                noise = self.rng.normal(0.0, sens.pressure_noise_pa, 2) if sens.pressure_noise_pa > 0 else (0.0, 0.0)
+                values[s.pressure_a] = p_a + float(noise[0])
+                values[s.pressure_b] = p_b + float(noise[1])
+            if s.current:
+                values[s.current] = cur + (float(self.rng.normal(0.0, sens.current_noise_a)) if sens.current_noise_a > 0 else 0.0)
+            if s.counter:
+                values[s.counter] = self._counters[i]
+                self._counters[i] = (self._counters[i] + 1) % 16
+            frames.append((codec.frame_id, codec.encode(values)))
+        truth = Truth(
+            t_s=self.t_s,
+            wrench_env=p.wrench_env.copy(),
+            tau_ext_nm=p.tau_ext_nm.copy(),
+            tau_friction_nm=p.tau_friction_nm.copy(),
+            tau_act_nm=self.tau_act_nm.copy(),
+            q_rad=p.q.copy(),
+            dq_rad_s=p.v.copy(),
+            in_contact=bool(np.any(p.wrench_env[:3] != 0.0)),
+        )
+        return frames, truth
+
+    def advance(self) -> None:
+        """Compute the controller's next torque and integrate the plant over one sensor period."""
+        p = self.plant
+        x_d, xd_d = self.trajectory.sample(self.t_s)
+        self.tau_act_nm = self.controller.torque(p.q, p.v, x_d, xd_d)
+        p.advance(self.tau_act_nm + self.extra_tau_nm, self.frame_period_s, self.substeps)
+        self.t_s += self.frame_period_s
+
+    def tick(self) -> tuple[list[tuple[int, bytes]], Truth]:
+        frames, truth = self.sense()
+        self.advance()
+        return frames, truth

@@ -1,0 +1,40 @@
+"""The slave's own controller: Cartesian impedance on the tip + gravity compensation + joint damping.
+
+τ = g(q) + Jᵀ [Kp(x_d − x) + Kd(ẋ_d − ẋ);  Kr·log(R_d Rᵀ) − Dr·ω] − D_j q̇
+with J the LOCAL_WORLD_ALIGNED tip Jacobian.  Pushing the set point below a surface
+gives a contact force ≈ Kp·depth (the surface being much stiffer than Kp).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pinocchio as pin
+from numpy.typing import NDArray
+
+from estimator.model import RobotModel
+
+
+class ImpedanceController:
+    def __init__(self, robot: RobotModel, kp_n_per_m: float, kd_n_s_per_m: float, kr_nm_per_rad: float, dr_nm_s_per_rad: float, joint_damping: NDArray[np.float64], rotation_target: NDArray[np.float64]) -> None:
+        self.model = robot.model
+        self.data = robot.new_data()
+        self.tip = robot.tip_frame_id
+        self.kp, self.kd, self.kr, self.dr = kp_n_per_m, kd_n_s_per_m, kr_nm_per_rad, dr_nm_s_per_rad
+        self.joint_damping = np.asarray(joint_damping, dtype=float)
+        self.rotation_target = np.asarray(rotation_target, dtype=float)
+        self._task = np.zeros(6)
+
+    def torque(self, q: NDArray[np.float64], v: NDArray[np.float64], x_d: NDArray[np.float64], xd_d: NDArray[np.float64]) -> NDArray[np.float64]:
+        model, data = self.model, self.data
+        pin.forwardKinematics(model, data, q, v)
+        pin.updateFramePlacements(model, data)
+        jac = pin.computeFrameJacobian(model, data, q, self.tip, pin.LOCAL_WORLD_ALIGNED)
+        oMf = data.oMf[self.tip]
+        twist = jac @ v
+        task = self._task
+        task[:3] = self.kp * (x_d - oMf.translation) + self.kd * (xd_d - twist[:3])
+        task[3:] = self.kr * pin.log3(self.rotation_target @ oMf.rotation.T) - self.dr * twist[3:]
+        tau = pin.computeGeneralizedGravity(model, data, q).copy()
+        tau += jac.T @ task
+        tau -= self.joint_damping * v
+        return tau

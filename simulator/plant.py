@@ -1,0 +1,67 @@
+"""Rigid-body forward dynamics of the arm (Pinocchio ABA), semi-implicit Euler at a fixed step.
+
+    H(q)q̈ + C q̇ + g = τ_act − τf + Jᵀ F_env
+"""
+
+from __future__ import annotations
+
+from typing import Protocol
+
+import numpy as np
+import pinocchio as pin
+from numpy.typing import NDArray
+
+from estimator.model import RobotModel
+from simulator.contact import FlatWall
+
+
+class PlantFriction(Protocol):
+    torque: NDArray[np.float64]
+
+    def reset(self) -> None: ...
+
+    def step(self, v: NDArray[np.float64], dt_s: float) -> NDArray[np.float64]: ...
+
+
+class Plant:
+    def __init__(self, robot: RobotModel, friction: PlantFriction, wall: FlatWall | None, q0_rad: NDArray[np.float64]) -> None:
+        self.robot = robot
+        self.model = robot.model
+        self.data = robot.new_data()
+        self.tip = robot.tip_frame_id
+        self.friction = friction
+        self.wall = wall
+        self.q = np.asarray(q0_rad, dtype=float).copy()
+        self.v = np.zeros(robot.nv)
+        self.tau_ext_nm = np.zeros(robot.nv)  # true external joint torque, Jᵀ F_env
+        self.wrench_env = np.zeros(6)  # true wrench on the tool at the tip (world axes)
+        self.tau_friction_nm = np.zeros(robot.nv)
+        self.tip_pos_m = np.zeros(3)
+        self.tip_vel_m_s = np.zeros(3)
+        self._update_contact()
+
+    def _update_contact(self) -> None:
+        model, data = self.model, self.data
+        pin.forwardKinematics(model, data, self.q, self.v)
+        pin.updateFramePlacements(model, data)
+        self.tip_pos_m[:] = data.oMf[self.tip].translation
+        jac = pin.computeFrameJacobian(model, data, self.q, self.tip, pin.LOCAL_WORLD_ALIGNED)
+        self.tip_vel_m_s[:] = jac[:3] @ self.v
+        if self.wall is None:
+            self.wrench_env[:] = 0.0
+        else:
+            self.wrench_env[:3] = self.wall.force(self.tip_pos_m, self.tip_vel_m_s)
+            self.wrench_env[3:] = 0.0
+        np.dot(jac.T, self.wrench_env, out=self.tau_ext_nm)
+
+    def advance(self, tau_act_nm: NDArray[np.float64], duration_s: float, substeps: int) -> None:
+        """Hold ``tau_act_nm`` for ``duration_s``, integrated in ``substeps`` fixed steps."""
+        dt = duration_s / substeps
+        for _ in range(substeps):
+            tau_f = self.friction.step(self.v, dt)
+            tau = tau_act_nm - tau_f + self.tau_ext_nm
+            a = pin.aba(self.model, self.data, self.q, self.v, tau)
+            self.v += a * dt
+            self.q += self.v * dt
+            self._update_contact()
+        self.tau_friction_nm[:] = self.friction.torque
