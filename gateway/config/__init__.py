@@ -83,10 +83,12 @@ def parse_config(data: Any, base_dir: Path, source: Path | None = None) -> Confi
 
 
 def _set_dotted(data: dict[str, Any], dotted: str, value: Any) -> None:
-    node = data
+    node: Any = data
     parts = dotted.split(".")
-    for part in parts[:-1]:
-        node = node.setdefault(part, {})
+    for i, part in enumerate(parts[:-1]):
+        node = node.setdefault(part, {}) if isinstance(node, dict) else None
+        if not isinstance(node, dict):
+            raise ConfigError(".".join(parts[: i + 1]), "an override can only set keys inside mappings")
     node[parts[-1]] = value
 
 

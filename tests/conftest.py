@@ -1,0 +1,115 @@
+"""Shared fixtures: the default config, free loopback ports, config variants on disk."""
+
+from __future__ import annotations
+
+import os
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any, Callable, Iterator
+
+import pytest
+import yaml
+
+REPO = Path(__file__).resolve().parents[1]
+DEFAULT_YAML = REPO / "configs" / "grips6.yaml"
+
+
+def free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def set_dotted(data: dict[str, Any], dotted: str, value: Any) -> None:
+    node = data
+    parts = dotted.split(".")
+    for part in parts[:-1]:
+        if part.isdigit():
+            node = node[int(part)]
+        else:
+            node = node.setdefault(part, {})
+    last = parts[-1]
+    if value is DELETE:
+        del node[int(last) if last.isdigit() else last]
+    elif last.isdigit():
+        node[int(last)] = value
+    else:
+        node[last] = value
+
+
+DELETE = object()
+
+
+def smooth_plant_overrides() -> dict[str, Any]:
+    """Plant friction equal to the estimator's model, for model-exact closed tests."""
+    from gateway.config import load_config
+
+    cfg = load_config(DEFAULT_YAML)
+    return {
+        f"simulator.friction.{j.name}": {"kind": "smooth", "coulomb_nm": j.friction.coulomb_nm, "viscous_nm_s_per_rad": j.friction.viscous_nm_s_per_rad, "smooth_velocity_rad_s": j.friction.smooth_velocity_rad_s}
+        for j in cfg.joints
+    }
+
+
+@pytest.fixture
+def write_config(tmp_path: Path) -> Callable[..., Path]:
+    """Write a variant of the default config: ``write_config({"gateway.rate_hz": 500})``."""
+
+    def _write(changes: dict[str, Any] | None = None, name: str = "cfg.yaml", raw: dict[str, Any] | None = None) -> Path:
+        from gateway.config import read_yaml
+
+        data = raw if raw is not None else read_yaml(DEFAULT_YAML)
+        for sec, key in (("robot", "urdf"), ("can", "dbc")):
+            v = data.get(sec, {}).get(key)
+            if isinstance(v, str) and not Path(v).is_absolute():
+                data[sec][key] = str(REPO / "configs" / v)
+        for k, v in (changes or {}).items():
+            set_dotted(data, k, v)
+        p = tmp_path / name
+        p.write_text(yaml.safe_dump(data, sort_keys=False))
+        return p
+
+    return _write
+
+
+class Proc:
+    """A subprocess this test started; stopped by PID at teardown."""
+
+    def __init__(self, args: list[str], env: dict[str, str] | None = None) -> None:
+        self.args = args
+        self.p = subprocess.Popen([sys.executable, "-m", "gateway.cli", *args], cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env={**os.environ, **(env or {})})
+
+    def stop(self, sig: int, timeout_s: float) -> tuple[int | None, float, str]:
+        t0 = time.monotonic()
+        if self.p.poll() is None:
+            self.p.send_signal(sig)
+        try:
+            out, _ = self.p.communicate(timeout=timeout_s)
+            rc: int | None = self.p.returncode
+        except subprocess.TimeoutExpired:
+            rc = None
+            self.p.kill()
+            out, _ = self.p.communicate(timeout=5)
+        return rc, time.monotonic() - t0, out
+
+    def kill(self) -> None:
+        if self.p.poll() is None:
+            self.p.kill()
+            self.p.communicate(timeout=5)
+
+
+@pytest.fixture
+def spawn() -> Iterator[Callable[..., Proc]]:
+    procs: list[Proc] = []
+
+    def _spawn(*args: str, env: dict[str, str] | None = None) -> Proc:
+        pr = Proc(list(args), env)
+        procs.append(pr)
+        return pr
+
+    yield _spawn
+    for pr in procs:
+        pr.kill()
