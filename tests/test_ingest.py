@@ -1,0 +1,127 @@
+"""The ingest: decodes configured frames into the store; counts and drops the rest, never raises."""
+
+from __future__ import annotations
+
+import math
+
+import can
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from conftest import DEFAULT_YAML
+from drivers.bus import open_bus
+from drivers.ingest import FrameIngest
+from gateway import build
+from gateway.config import load_config
+
+TWO_PI_OVER_2_20 = 2 * math.pi / 2**20
+
+
+@pytest.fixture
+def ingest() -> FrameIngest:
+    return build.build_ingest(load_config(DEFAULT_YAML))
+
+
+def frame(ingest: FrameIngest, joint: int, counter: int, position_rad: float = 0.5, p_a_pa: float = 1.0e7, p_b_pa: float = 2.0e6, t: float = 1.0) -> can.Message:
+    codec = ingest.specs[joint].codec
+    n = codec.signal_names
+    data = codec.encode({n[0]: position_rad, n[1]: p_a_pa, n[2]: p_b_pa, n[3]: counter})
+    return can.Message(arbitration_id=codec.frame_id, is_extended_id=False, data=data, timestamp=t)
+
+
+def test_good_frame_lands_in_the_store(ingest: FrameIngest) -> None:
+    ingest.handle(frame(ingest, 1, 3, position_rad=0.5, p_a_pa=1.0e7, p_b_pa=2.0e6, t=12.5))
+    st_ = ingest.store
+    assert st_.position_history[1, -1] == pytest.approx(0.5, abs=TWO_PI_OVER_2_20)
+    assert st_.p_a_pa[1] == pytest.approx(1.0e7, abs=500) and st_.p_b_pa[1] == pytest.approx(2.0e6, abs=500)
+    assert st_.counter[1] == 3 and st_.rx_time_s[1] == 12.5 and st_.frames[1] == 1
+    assert ingest.counters.frames_decoded == 1 and ingest.counters.dropped() == 0
+
+
+def test_unknown_id_counted_and_dropped(ingest: FrameIngest) -> None:
+    ingest.handle(can.Message(arbitration_id=0x7A0, is_extended_id=False, data=bytes(8)))
+    good = frame(ingest, 0, 0)
+    ingest.handle(can.Message(arbitration_id=good.arbitration_id, is_extended_id=True, data=good.data))  # same number, 29-bit
+    assert ingest.counters.unknown_id == 2
+    assert ingest.store.frames.sum() == 0
+
+
+def test_wrong_length_counted_and_dropped(ingest: FrameIngest) -> None:
+    good = frame(ingest, 0, 0)
+    for n in (0, 7):
+        ingest.handle(can.Message(arbitration_id=good.arbitration_id, is_extended_id=False, data=bytes(good.data[:n]), dlc=n))
+    assert ingest.counters.wrong_length == 2
+    assert ingest.store.frames[0] == 0
+
+
+def test_error_and_remote_frames_counted(ingest: FrameIngest) -> None:
+    ingest.handle(can.Message(is_error_frame=True, arbitration_id=0x20000004, is_extended_id=True))
+    ingest.handle(can.Message(arbitration_id=0x111, is_remote_frame=True, dlc=8, is_extended_id=False))
+    assert ingest.counters.error_frames == 1 and ingest.counters.remote_frames == 1
+    assert ingest.store.frames.sum() == 0
+
+
+def test_duplicate_dropped_and_counter_jump_counted(ingest: FrameIngest) -> None:
+    ingest.handle(frame(ingest, 2, 5, position_rad=0.1))
+    ingest.handle(frame(ingest, 2, 5, position_rad=0.9))  # same counter again: a duplicate
+    assert ingest.counters.duplicate == 1
+    assert ingest.store.position_history[2, -1] == pytest.approx(0.1, abs=1e-5)
+    ingest.handle(frame(ingest, 2, 9, position_rad=0.2))  # 6, 7, 8 lost
+    assert ingest.counters.counter_jumps == 1 and ingest.counters.frames_lost == 3
+    assert ingest.store.position_history[2, -1] == pytest.approx(0.2, abs=1e-5)  # fresh data is kept
+    ingest.handle(frame(ingest, 2, 10))
+    ingest.handle(frame(ingest, 2, 15))
+    ingest.handle(frame(ingest, 2, 0))  # wrap-around 15 → 0 is in sequence
+    assert ingest.counters.counter_jumps == 2 and ingest.counters.frames_lost == 7
+
+
+def test_virtual_bus_drain_under_unrelated_traffic(ingest: FrameIngest) -> None:
+    """Unrelated ids interleaved with the joint frames must not stall one cycle's drain."""
+    channel = "proprio-test-ingest"
+    rx = open_bus("virtual", channel, can_filters=ingest.can_filters())
+    tx = open_bus("virtual", channel)
+    try:
+        for k in range(5):
+            for j in range(6):
+                tx.send(frame(ingest, j, k, position_rad=0.01 * k))
+            tx.send(can.Message(arbitration_id=0x500 + k, is_extended_id=False, data=bytes(8)))  # unrelated traffic
+        n = ingest.drain(rx)
+        assert n == 35, "one drain reads everything waiting"
+        assert ingest.counters.frames_decoded == 30 and ingest.counters.unknown_id == 5
+        assert np.allclose(ingest.store.position_history[:, -1], 0.04, atol=1e-5)
+        assert ingest.drain(rx) == 0
+    finally:
+        rx.shutdown()
+        tx.shutdown()
+
+
+def test_bus_that_raises_is_counted(ingest: FrameIngest) -> None:
+    class Broken(can.BusABC):
+        def __init__(self) -> None:
+            super().__init__(channel="x")
+
+        def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+            raise can.CanOperationError("interface went down")
+
+        def send(self, msg: can.Message, timeout: float | None = None) -> None:
+            pass
+
+    bus = Broken()
+    assert ingest.drain(bus) == -1
+    assert ingest.counters.bus_errors == 1
+    bus.shutdown()
+
+
+@settings(max_examples=400, deadline=None)
+@given(arb=st.sampled_from([0x111, 0x112, 0x116, 0x000, 0x7FF, 0x1FFFFFFF]), ext=st.booleans(), data=st.binary(max_size=8), remote=st.booleans())
+def test_hostile_frames_never_raise(arb: int, ext: bool, data: bytes, remote: bool) -> None:
+    ing = build.build_ingest(load_config(DEFAULT_YAML))
+    if not ext:
+        arb &= 0x7FF
+    ing.handle(can.Message(arbitration_id=arb, is_extended_id=ext, data=data, is_remote_frame=remote, dlc=len(data)))
+    c = ing.counters
+    assert c.frames_received == 1
+    assert c.frames_decoded + c.dropped() == 1
+    assert np.isfinite(ing.store.position_history).all()

@@ -1,0 +1,74 @@
+"""The fixed-rate loop on simulated time: absolute deadlines, overruns, no catch-up burst."""
+
+from __future__ import annotations
+
+from gateway.loop import CycleStats, FixedRateLoop, SimulatedClock, WallClock
+
+PERIOD = 1_000_000  # 1 ms
+
+
+def test_cycles_land_on_the_grid() -> None:
+    clock = SimulatedClock(start_ns=5_000)
+    times: list[int] = []
+    loop = FixedRateLoop(PERIOD, clock, lambda t, dt, late: (times.append(t), clock.spend(300_000)))
+    loop.run(max_cycles=100)
+    assert times == [5_000 + PERIOD * (k + 1) for k in range(100)]
+    assert loop.stats.overruns == 0 and loop.stats.missed_cycles == 0
+
+
+def test_overrun_is_counted_and_skipped_without_burst() -> None:
+    clock = SimulatedClock()
+    times: list[int] = []
+    lates: list[bool] = []
+
+    def step(t: int, dt: float, late: bool) -> None:
+        times.append(t)
+        lates.append(late)
+        clock.spend(3_500_000 if len(times) == 10 else 100_000)  # cycle 10 takes 3.5 periods
+
+    loop = FixedRateLoop(PERIOD, clock, step)
+    loop.run(max_cycles=20)
+    assert loop.stats.overruns == 1
+    assert loop.stats.missed_cycles == 3
+    # after the overrun the schedule resumes on the original grid: no cycles closer than a period
+    gaps = [b - a for a, b in zip(times, times[1:])]
+    assert min(gaps) == PERIOD
+    assert gaps.count(4 * PERIOD) == 1
+    assert all(t % PERIOD == 0 for t in times)
+    assert lates[10] is True and lates.count(True) == 1
+
+
+def test_dt_reports_the_measured_interval() -> None:
+    clock = SimulatedClock()
+    dts: list[float] = []
+    loop = FixedRateLoop(PERIOD, clock, lambda t, dt, late: dts.append(dt))
+    loop.run(max_cycles=5)
+    assert all(abs(d - 1e-3) < 1e-12 for d in dts)
+
+
+def test_wall_clock_keeps_the_average_rate() -> None:
+    """Real time, generous: 200 cycles at 1 kHz take about 200 ms, never less (no drift ahead)."""
+    clock = WallClock(spin_ns=50_000)
+    t: list[int] = []
+    loop = FixedRateLoop(PERIOD, clock, lambda tn, dt, late: t.append(tn), CycleStats())
+    loop.run(max_cycles=200)
+    span_ns = t[-1] - t[0]
+    assert span_ns >= 199 * PERIOD
+    assert loop.stats.cycles == 200
+    p50, p99 = loop.stats.lateness_percentiles()
+    assert p50 >= 0.0 and p99 >= p50
+
+
+def test_stop_ends_the_loop() -> None:
+    clock = SimulatedClock()
+    loop: FixedRateLoop
+    n = [0]
+
+    def step(t: int, dt: float, late: bool) -> None:
+        n[0] += 1
+        if n[0] == 7:
+            loop.stop()
+
+    loop = FixedRateLoop(PERIOD, clock, step)
+    loop.run()
+    assert n[0] == 7
