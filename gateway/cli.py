@@ -112,16 +112,16 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 def cmd_sim(args: argparse.Namespace) -> int:
     from drivers.bus import open_bus
-    from gateway.zenoh_io import Keys, open_session
+    from gateway.zenoh_io import Keys, open_session, realtime_publisher
     from simulator.runner import SimRunner
 
     cfg = _load(args)
     if cfg.can.interface == "virtual":
         print("proprio sim: note: the 'virtual' interface is in-process only; a gateway in another process will not see these frames (use socketcan/vcan)", file=sys.stderr)
     listen, connect = (args.listen or []), (args.connect or list(cfg.gateway.zenoh.listen))
-    session = open_session("peer", listen, connect)
+    session = open_session(cfg.gateway.zenoh.mode, listen, connect)  # a peer: plays even before the gateway is up
     bus = open_bus(cfg.can.interface, cfg.can.channel, cfg.can.bitrate)
-    runner = SimRunner(cfg, bus, session.declare_publisher(Keys(cfg.gateway.zenoh.key_prefix).sub(cfg.simulator.truth_key)))
+    runner = SimRunner(cfg, bus, realtime_publisher(session, Keys(cfg.gateway.zenoh.key_prefix).sub(cfg.simulator.truth_key), express=False))
     _install_stop(runner.loop.stop)
     print(f"proprio sim: {cfg.robot.name} on {cfg.can.interface}:{cfg.can.channel} at {cfg.simulator.frame_rate_hz:g} frames/s per joint; Ctrl-C to stop", flush=True)
     try:

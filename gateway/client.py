@@ -18,16 +18,18 @@ from typing import Any, Deque
 
 from gateway.errors import WireFormatError
 from gateway.wire import JointSample, WrenchSample, decode_joint, decode_wrench
-from gateway.zenoh_io import Keys, open_session
+from gateway.zenoh_io import Keys, open_leaf_session
 
 
 class GatewayClient:
     """:param connect: Zenoh endpoints of the gateway (explicit; scouting is off).
-    :param history: how many recent samples of each stream are kept."""
+    :param history: how many recent samples of each stream are kept.
+    :param connect_timeout_s: how long to keep trying to reach the gateway
+        (raises ``gateway.zenoh_io.NotReachable`` after that; None: until interrupted)."""
 
-    def __init__(self, connect: list[str], key_prefix: str, history: int = 20000, truth: bool = False, joints: bool = False) -> None:
+    def __init__(self, connect: list[str], key_prefix: str, history: int = 20000, truth: bool = False, joints: bool = False, tau: bool = False, connect_timeout_s: float | None = 10.0) -> None:
         self.keys = Keys(key_prefix)
-        self.session = open_session("peer", [], connect)
+        self.session = open_leaf_session(connect, connect_timeout_s)
         self._lock = threading.Lock()
         self.wrenches: Deque[tuple[int, WrenchSample]] = collections.deque(maxlen=history)  # (receive ns, sample)
         self.truths: Deque[tuple[int, WrenchSample]] = collections.deque(maxlen=history)
@@ -39,8 +41,9 @@ class GatewayClient:
         self._subs = [
             self.session.declare_subscriber(self.keys.wrench, self._on_wrench),
             self.session.declare_subscriber(self.keys.status, self._on_status),
-            self.session.declare_subscriber(self.keys.tau_ext, self._on_tau),
         ]
+        if tau:
+            self._subs.append(self.session.declare_subscriber(self.keys.tau_ext, self._on_tau))
         if truth:
             self._subs.append(self.session.declare_subscriber(self.keys.sub("truth/wrench"), self._on_truth))
         if joints:

@@ -99,19 +99,26 @@ class Gateway:
         self.session = open_session(cfg.gateway.zenoh.mode, self.listen, self.connect)
         s, k = self.session, self.keys
         self.pub_wrench = realtime_publisher(s, k.wrench) if self.in_process else None
-        self.pub_tau = realtime_publisher(s, k.tau_ext) if self.in_process else None
-        self.pub_joint = realtime_publisher(s, k.joint_state)
+        self.pub_tau = realtime_publisher(s, k.tau_ext, express=False) if self.in_process else None
+        # joint state is latency-critical only when the estimator process consumes it
+        self.pub_joint = realtime_publisher(s, k.joint_state, express=not self.in_process)
         self.pub_status = s.declare_publisher(k.status)
         self._config_json = json.dumps(to_plain(cfg))
+        self._status_json = to_json(self.status())  # answer queries before the first monitor period
         self.q_status = s.declare_queryable(k.status, lambda q: q.reply(k.status, self._status_json))
         self.q_config = s.declare_queryable(k.config, lambda q: q.reply(k.config, self._config_json))
         self.token = s.liveliness().declare_token(k.alive)
-        self.bus = self._open_bus()
+        try:
+            self.bus = self._open_bus()
+        except Exception as e:  # python-can raises interface-specific errors; the monitor retries with backoff
+            log.warning("CAN bus %s:%s could not be opened (%s); publishing invalid (bus fault) until it opens", cfg.can.interface, cfg.can.channel, e)
+            self.bus = None
+            self.bus_fault = True
         if self.embed_sim:
             from simulator.runner import SimRunner
 
             self._sim_bus = open_bus(cfg.can.interface, cfg.can.channel, cfg.can.bitrate)
-            truth_pub = s.declare_publisher(k.sub(cfg.simulator.truth_key))
+            truth_pub = realtime_publisher(s, k.sub(cfg.simulator.truth_key), express=False)
             self.sim = SimRunner(cfg, self._sim_bus, truth_pub)
             self.sim.start()
         self._monitor = threading.Thread(target=self._monitor_loop, name="proprio-monitor", daemon=True)

@@ -48,9 +48,10 @@ class EstimatorProcess:
         self.stop_event = threading.Event()
 
     def start(self) -> None:
+        # a peer (not a client): it opens without the gateway and connects when it comes up
         self.session = open_session(self.cfg.gateway.zenoh.mode, self.listen, self.connect)
         self.pub_wrench = realtime_publisher(self.session, self.keys.wrench)
-        self.pub_tau = realtime_publisher(self.session, self.keys.tau_ext)
+        self.pub_tau = realtime_publisher(self.session, self.keys.tau_ext, express=False)
         self.pub_status = self.session.declare_publisher(self.keys.estimator_status)
         self.sub = self.session.declare_subscriber(self.keys.joint_state, self._on_joint_state)
 

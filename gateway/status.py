@@ -35,15 +35,20 @@ class Rates:
 
 def status_line(st: dict[str, Any]) -> str:
     """The one-line status printed every second by ``proprio run``."""
-    f = st.get("wrench", {}).get("force_n", [0.0, 0.0, 0.0])
-    flags = st.get("wrench", {}).get("flags_text", [])
-    valid = "valid" if "valid" in flags else "INVALID(" + ",".join(x for x in flags if x != "valid") + ")"
     fr = st.get("frames", {})
-    return (
+    head = (
         f"rate {st.get('cycle_rate_hz', 0.0):7.1f} Hz | overruns {st.get('overruns', 0)} | "
         f"frames {st.get('frames_decoded_per_s', 0.0):6.0f}/s decoded, {fr.get('dropped', 0)} dropped, {fr.get('frames_lost', 0)} lost | "
-        f"F [{f[0]:7.1f} {f[1]:7.1f} {f[2]:7.1f}] N {valid}"
     )
+    w = st.get("wrench")
+    if w is None:  # split wiring: the wrench comes from `proprio estimate`
+        return head + f"joint state {_validity(st.get('flags_text', []))} (wrench from `proprio estimate`)"
+    f = w["force_n"]
+    return head + f"F [{f[0]:7.1f} {f[1]:7.1f} {f[2]:7.1f}] N {_validity(w.get('flags_text', []))}"
+
+
+def _validity(flags: list[str]) -> str:
+    return "valid" if "valid" in flags else "INVALID(" + ",".join(flags) + ")"
 
 
 def flags_text(flags: int) -> list[str]:

@@ -12,6 +12,7 @@ from rich.text import Text
 
 from estimator.quality import describe
 from gateway.client import GatewayClient
+from gateway.zenoh_io import NotReachable
 
 SPARK = "▁▂▃▄▅▆▇█"
 
@@ -61,7 +62,16 @@ def render(client: GatewayClient, status: dict[str, Any] | None) -> Group:
 
 def watch(connect: list[str], key_prefix: str, once: bool = False, timeout_s: float = 5.0) -> int:
     console = Console()
-    with GatewayClient(connect, key_prefix) as client:
+    if not once:
+        console.print(f"proprio watch: connecting to the gateway at {connect} (Ctrl-C to stop)")
+    try:
+        client = GatewayClient(connect, key_prefix, connect_timeout_s=timeout_s if once else None)
+    except NotReachable:
+        console.print(f"no wrench: no gateway reachable at {connect} within {timeout_s:.0f} s")
+        return 1
+    except KeyboardInterrupt:
+        return 0
+    with client:
         if once:
             w = client.wait_for_wrench(timeout_s)
             if w is None:

@@ -43,6 +43,7 @@ CASES: list[tuple[str, dict[str, Any], str, str]] = [
     ("bad endpoint", {"gateway.zenoh.listen": ["127.0.0.1:7447"]}, "gateway.zenoh.listen[0]", "explicit endpoint"),
     ("initial q length", {"simulator.initial_q_rad": [0.0, 0.1]}, "simulator.initial_q_rad", "expected 6 values"),
     ("plant friction for unknown joint", {"simulator.friction.j7": {"kind": "lugre"}}, "simulator.friction.j7", "not a configured joint"),
+    ("unknown CAN interface", {"can.interface": "socketcann"}, "can.interface", "unknown python-can interface"),
     ("non-finite number", {"estimator.momentum.gain_per_s": float("nan")}, "estimator.momentum.gain_per_s", "finite"),
 ]
 

@@ -125,6 +125,11 @@ def _cross_check(cfg: Config) -> None:
         if frame_names.index(j.frame) != i:
             raise ConfigError(f"joints[{i}].frame", f"frame {j.frame!r} is already used by joints[{frame_names.index(j.frame)}]")
 
+    import can  # python-can's own list of interface names
+
+    if cfg.can.interface not in can.VALID_INTERFACES:
+        raise ConfigError("can.interface", f"unknown python-can interface {cfg.can.interface!r} (one of {sorted(can.VALID_INTERFACES)})")
+
     z = cfg.gateway.zenoh
     for key, eps in (("gateway.zenoh.listen", z.listen), ("gateway.zenoh.connect", z.connect)):
         for i, ep in enumerate(eps):

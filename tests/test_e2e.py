@@ -1,0 +1,182 @@
+"""End to end: `proprio run` as a subprocess (embedded simulator on the virtual bus,
+Zenoh on a free loopback port), observed from this process with the client."""
+
+from __future__ import annotations
+
+import signal
+import time
+from pathlib import Path
+from typing import Any, Callable, Iterator
+
+import numpy as np
+import pytest
+
+from conftest import Proc, free_port, smooth_plant_overrides
+from gateway.client import GatewayClient
+
+KEY_PREFIX = "proprio/grips6"
+START_TIMEOUT_S = 30.0  # importing pinocchio and zenoh on a cold, shared 2-core machine
+
+
+def wait_for(pred: Callable[[], Any], timeout_s: float, what: str, proc: Proc | None = None) -> Any:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        v = pred()
+        if v:
+            return v
+        if proc is not None and proc.p.poll() is not None:
+            raise AssertionError(f"process exited early ({proc.p.returncode}) while waiting for {what}: {proc.p.stdout.read() if proc.p.stdout else ''}")
+        time.sleep(0.05)
+    raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
+
+
+@pytest.fixture
+def smooth_config(write_config: Callable[..., Path]) -> Path:
+    return write_config(smooth_plant_overrides())
+
+
+@pytest.fixture
+def endpoint() -> str:
+    return f"tcp/127.0.0.1:{free_port()}"
+
+
+@pytest.fixture
+def connect(endpoint: str) -> Iterator[Callable[..., GatewayClient]]:
+    """Connect a client once the gateway is starting (a client session needs its peer up)."""
+    clients: list[GatewayClient] = []
+
+    def _connect(joints: bool = False) -> GatewayClient:
+        c = GatewayClient([endpoint], KEY_PREFIX, truth=True, joints=joints, tau=joints, connect_timeout_s=START_TIMEOUT_S)
+        clients.append(c)
+        return c
+
+    yield _connect
+    for c in clients:
+        c.close()
+
+
+def match_truth(wrenches: list[tuple[int, Any]], truths: list[tuple[int, Any]]) -> tuple[np.ndarray, np.ndarray]:
+    """For each estimated wrench, the true wrench of the newest simulator step at or before its sample time."""
+    t_true = np.array([s.sample_time_ns for _, s in truths])
+    f_true = np.array([s.force_n for _, s in truths])
+    t_est = np.array([s.sample_time_ns for _, s in wrenches])
+    f_est = np.array([s.force_n for _, s in wrenches])
+    idx = np.searchsorted(t_true, t_est, side="right") - 1
+    ok = idx >= 0
+    return f_est[ok], f_true[idx[ok]]
+
+
+def test_run_publishes_at_rate_tracks_truth_and_stops_on_sigterm(spawn: Callable[..., Proc], smooth_config: Path, endpoint: str, connect: Callable[..., GatewayClient]) -> None:
+    proc = spawn("run", "--config", str(smooth_config), "--listen", endpoint)
+    client = connect()
+    wait_for(lambda: (w := client.latest()) is not None and w.valid, START_TIMEOUT_S, "a valid wrench", proc)
+    # the scripted trajectory: hover until 1.5 s, press down by 3 s, push until 5 s, slide until 7.5 s
+    client.clear()
+    t0 = time.monotonic()
+    time.sleep(6.0)
+    wrenches, truths = client.snapshot()
+    elapsed = time.monotonic() - t0
+
+    rate = len(wrenches) / elapsed
+    assert 700.0 < rate < 1100.0, f"wrench rate {rate:.0f} Hz, configured 1000"
+    seqs = np.array([s.seq for _, s in wrenches])
+    # Publishing is CongestionControl.DROP (the issue asks for it: a late wrench is
+    # worse than none), so a subscriber that lags on this shared 2-core machine may
+    # lose a sample; what must hold is order, no repeats, and losses that are rare
+    # and visible in seq.
+    gaps = np.diff(seqs)
+    assert np.all(gaps >= 1), "seq must increase strictly"
+    assert (gaps - 1).sum() <= 0.001 * len(seqs), f"seq gaps: {np.unique(gaps, return_counts=True)}"
+    assert all(s.valid for _, s in wrenches[100:]), "valid once warmed up"
+    assert client.malformed == 0
+
+    f_est, f_true = match_truth(wrenches, truths)
+    push = np.linalg.norm(f_true, axis=1) > 100.0
+    assert push.sum() > 500, "the run must include the push against the table"
+    rel = np.linalg.norm(f_est[push] - f_true[push], axis=1) / np.linalg.norm(f_true[push], axis=1)
+    assert np.median(rel) < 0.10, f"median relative force error in contact {np.median(rel):.3f}"
+    free = np.linalg.norm(f_true, axis=1) == 0.0
+    assert free.sum() > 200
+    assert np.median(np.linalg.norm(f_est[free], axis=1)) < 5.0
+
+    # every published wrench is data-stamped: age small, sample time before publish time
+    ages = np.array([s.data_age_ms for _, s in wrenches])
+    assert np.median(ages) < 5.0
+    assert all(s.sample_time_ns <= s.publish_time_ns for _, s in wrenches)
+
+    rc, stop_s, out = proc.stop(signal.SIGTERM, timeout_s=10.0)
+    assert rc == 0, out
+    assert stop_s < 2.0, f"took {stop_s:.2f} s to stop"
+    assert "rate" in out and "overruns" in out and "dropped" in out and "F [" in out  # the 1 Hz status line
+    assert "stopped" in out
+
+
+def test_status_config_liveliness_and_joint_topics(spawn: Callable[..., Proc], endpoint: str, connect: Callable[..., GatewayClient]) -> None:
+    proc = spawn("run", "--listen", endpoint)
+    client = connect(joints=True)
+    wait_for(lambda: client.latest() is not None, START_TIMEOUT_S, "a wrench", proc)
+    assert wait_for(client.alive, 5.0, "the liveliness token")
+    time.sleep(1.5)
+    st = wait_for(client.status, 5.0, "the status queryable")
+    assert st["version"] == 1 and st["robot"] and st["rate_hz_configured"] == 1000.0
+    assert st["cycles"] > 0 and st["frames"]["frames_decoded"] > 0
+    assert 500.0 < st["cycle_rate_hz"] < 1100.0
+    for k in ("unknown_id", "wrong_length", "duplicate", "counter_jumps", "frames_lost", "dropped"):
+        assert k in st["frames"]
+    assert st["estimator"]["kind"] == "momentum" and st["bus"]["fault"] is False
+    cfg = wait_for(client.config, 5.0, "the config queryable")
+    assert cfg["gateway"]["rate_hz"] == 1000.0 and len(cfg["joints"]) == 6
+    assert cfg["gateway"]["zenoh"]["key_prefix"] == KEY_PREFIX
+    assert len(client.status_updates) >= 1  # periodic status on the status key
+    js = list(client.joint_states)
+    assert js and len(js[-1].arrays) == 3 and js[-1].arrays[0].shape == (6,)
+    assert np.isfinite(js[-1].arrays[2]).all()
+    assert list(client.tau_ext)
+    rc, _, out = proc.stop(signal.SIGINT, timeout_s=10.0)
+    assert rc == 0, out
+    # after a clean stop the token is gone
+    assert wait_for(lambda: not client.alive(0.5), 5.0, "the token to disappear")
+
+
+def test_split_wiring_estimator_process(spawn: Callable[..., Proc], smooth_config: Path, endpoint: str, connect: Callable[..., GatewayClient]) -> None:
+    """`run --estimator-process` publishes joint state only; `proprio estimate` turns it into the wrench."""
+    gw = spawn("run", "--config", str(smooth_config), "--listen", endpoint, "--estimator-process")
+    client = connect(joints=True)
+    wait_for(lambda: list(client.joint_states), START_TIMEOUT_S, "joint state", gw)
+    assert client.latest() is None, "the daemon must not publish the wrench in split mode"
+    est = spawn("estimate", "--config", str(smooth_config), "--connect", endpoint)
+    wait_for(lambda: (w := client.latest()) is not None and w.valid, START_TIMEOUT_S, "a valid wrench from the estimator process", est)
+    client.clear()
+    time.sleep(5.0)
+    wrenches, truths = client.snapshot()
+    seqs = np.array([s.seq for _, s in wrenches])
+    assert len(wrenches) > 3000 and np.all(np.diff(seqs) >= 1)
+    f_est, f_true = match_truth(wrenches, truths)
+    push = np.linalg.norm(f_true, axis=1) > 100.0
+    assert push.sum() > 300
+    rel = np.linalg.norm(f_est[push] - f_true[push], axis=1) / np.linalg.norm(f_true[push], axis=1)
+    assert np.median(rel) < 0.10
+    for p in (est, gw):
+        rc, _, out = p.stop(signal.SIGTERM, timeout_s=10.0)
+        assert rc == 0, out
+
+
+def test_watch_once_prints_a_snapshot(spawn: Callable[..., Proc], endpoint: str) -> None:
+    gw = spawn("run", "--listen", endpoint)
+    w = spawn("watch", "--once", "--connect", endpoint, "--timeout", str(START_TIMEOUT_S))
+    try:
+        out, _ = w.p.communicate(timeout=START_TIMEOUT_S + 15.0)
+        rc = w.p.returncode
+    finally:
+        w.kill()
+    assert rc == 0, out
+    for text in ("fx", "fz", "VALID", "seq", "overruns", "frames: decoded"):
+        assert text in out, out
+    gw.stop(signal.SIGTERM, timeout_s=10.0)
+
+
+def test_watch_once_without_gateway_fails_cleanly(spawn: Callable[..., Proc], endpoint: str) -> None:
+    w = spawn("watch", "--once", "--connect", endpoint, "--timeout", "1.5")
+    out, _ = w.p.communicate(timeout=30.0)
+    assert w.p.returncode == 1
+    assert "no wrench" in out.lower()
