@@ -10,16 +10,16 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Literal
 
-from gateway.config.typed import num
+from gateway.config.typed import documented, num
 
 
 # --------------------------------------------------------------------- robot
 @dataclass(frozen=True)
 class RobotConfig:
-    name: str
-    urdf: Path
-    tip_frame: str
-    gravity_m_s2: tuple[float, float, float] = (0.0, 0.0, -9.81)
+    name: str = documented(doc="installation name, shown in status")
+    urdf: Path = documented(doc="the arm's URDF (relative to the config file)")
+    tip_frame: str = documented(doc="URDF link or joint frame where the wrench is estimated")
+    gravity_m_s2: tuple[float, float, float] = documented((0.0, 0.0, -9.81), "gravity in the URDF base frame")
 
 
 # --------------------------------------------------------------------- joints
@@ -27,12 +27,12 @@ class RobotConfig:
 class JointSignals:
     """DBC signal names of one joint's frame."""
 
-    position: str
-    counter: str | None = None
-    pressure_a: str | None = None
-    pressure_b: str | None = None
-    current: str | None = None
-    status: str | None = None
+    position: str = documented(doc="joint position signal (rad after DBC scaling)")
+    counter: str | None = documented(None, "rolling counter signal (gaps and duplicates are counted)")
+    pressure_a: str | None = documented(None, "chamber A pressure signal (Pa); hydraulic actuators")
+    pressure_b: str | None = documented(None, "chamber B pressure signal (Pa); hydraulic actuators")
+    current: str | None = documented(None, "motor current signal (A); electric actuators")
+    status: str | None = documented(None, "sensor status signal; non-zero marks the joint faulty")
 
 
 @dataclass(frozen=True)
@@ -81,12 +81,12 @@ class FrictionConfig:
 
 @dataclass(frozen=True)
 class JointConfig:
-    name: str
-    frame: str
+    name: str = documented(doc="URDF joint name; joints are listed in URDF order")
+    frame: str = documented(doc="DBC message carrying this joint's signals")
     signals: JointSignals
-    actuator: ActuatorConfig
+    actuator: ActuatorConfig = documented(doc="pressures/current → joint torque model, chosen by `kind`")
     friction: FrictionConfig = FrictionConfig()
-    position_offset_rad: float = 0.0
+    position_offset_rad: float = documented(0.0, "added to the scaled position (encoder zero)")
     position_scale: float = num(1.0, doc="multiplies the decoded position (use -1 to flip an encoder)")
     armature_kgm2: float = num(0.0, ge=0.0, doc="reflected actuator inertia added to the model's diagonal")
 
@@ -94,13 +94,13 @@ class JointConfig:
 # --------------------------------------------------------------------- CAN
 @dataclass(frozen=True)
 class CanConfig:
-    dbc: Path
-    interface: str = "virtual"
-    channel: str = "proprio0"
-    bitrate: int | None = num(None, gt=0)
+    dbc: Path = documented(doc="the CAN signal map (relative to the config file)")
+    interface: str = documented("virtual", "python-can interface: `virtual` (in-process), `socketcan` (Linux), ...")
+    channel: str = documented("proprio0", "python-can channel, e.g. `vcan0`, `can0`")
+    bitrate: int | None = num(None, gt=0, doc="bit/s, for interfaces that set it (not virtual/socketcan)")
     stale_after_ms: float = num(5.0, gt=0.0, le=1000.0, doc="a joint whose newest frame is older is stale")
     sensor_period_ms: float = num(1.0, gt=0.0, le=100.0, doc="nominal period of each joint's frames")
-    kernel_filters: bool = True
+    kernel_filters: bool = documented(True, "install receive filters for the configured ids (kernel-side on socketcan)")
 
 
 # --------------------------------------------------------------------- estimator
@@ -113,8 +113,8 @@ class MomentumParams:
 class VelocityFilterConfig:
     """Causal Savitzky-Golay differentiator of the encoder positions."""
 
-    window: int = num(7, ge=2, le=101)
-    polyorder: int = num(2, ge=1, le=5)
+    window: int = num(7, ge=2, le=101, doc="samples in the causal Savitzky-Golay window")
+    polyorder: int = num(2, ge=1, le=5, doc="polynomial order (< window)")
 
 
 @dataclass(frozen=True)
@@ -128,7 +128,7 @@ class WrenchMapConfig:
 
 @dataclass(frozen=True)
 class EstimatorConfig:
-    kind: Literal["momentum"] = "momentum"
+    kind: Literal["momentum"] = documented("momentum", "which estimator runs in the cycle")
     momentum: MomentumParams = MomentumParams()
     velocity_filter: VelocityFilterConfig = VelocityFilterConfig()
     wrench: WrenchMapConfig = WrenchMapConfig()
@@ -138,18 +138,18 @@ class EstimatorConfig:
 # --------------------------------------------------------------------- gateway
 @dataclass(frozen=True)
 class ZenohConfig:
-    mode: Literal["peer", "client", "router"] = "peer"
-    listen: tuple[str, ...] = ("tcp/127.0.0.1:7447",)
-    connect: tuple[str, ...] = ()
-    key_prefix: str = "proprio/grips6"
+    mode: Literal["peer", "client", "router"] = documented("peer", "Zenoh session mode of the daemon")
+    listen: tuple[str, ...] = documented(("tcp/127.0.0.1:7447",), "explicit endpoints, e.g. `tcp/127.0.0.1:7447` (scouting is always off)")
+    connect: tuple[str, ...] = documented((), "endpoints to connect to (a router, another peer)")
+    key_prefix: str = documented("proprio/grips6", "prefix P of every key (P/wrench, P/status, ...)")
 
 
 @dataclass(frozen=True)
 class GatewayConfig:
-    rate_hz: float = num(1000.0, ge=100.0, le=4000.0)
+    rate_hz: float = num(1000.0, ge=100.0, le=4000.0, doc="control cycle rate: one wrench per cycle")
     spin_us: float = num(50.0, ge=0.0, le=5000.0, doc="busy-wait this long before each deadline")
-    estimator_in_process: bool = True
-    status_period_s: float = num(1.0, gt=0.0, le=60.0)
+    estimator_in_process: bool = documented(True, "run the estimator in the daemon's cycle (measured faster than `proprio estimate`)")
+    status_period_s: float = num(1.0, gt=0.0, le=60.0, doc="status print/publish period")
     zenoh: ZenohConfig = ZenohConfig()
 
 
@@ -160,7 +160,7 @@ class PlantFrictionConfig:
     stiction whose value at rest depends on history), or ``smooth`` (exactly the
     estimator's Coulomb+viscous model, for closed tests)."""
 
-    kind: Literal["lugre", "smooth"] = "lugre"
+    kind: Literal["lugre", "smooth"] = documented("lugre", "plant friction law")
     coulomb_nm: float = num(0.0, ge=0.0)
     static_nm: float = num(0.0, ge=0.0, doc="breakaway torque (>= coulomb)")
     viscous_nm_s_per_rad: float = num(0.0, ge=0.0)
@@ -172,8 +172,8 @@ class PlantFrictionConfig:
 
 @dataclass(frozen=True)
 class Waypoint:
-    t_s: float = num(ge=0.0)
-    position_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    t_s: float = num(ge=0.0, doc="time of arrival (s from start)")
+    position_m: tuple[float, float, float] = documented((0.0, 0.0, 0.0), "tip position, world frame")
 
 
 @dataclass(frozen=True)
@@ -183,17 +183,17 @@ class TrajectoryConfig:
     ``loop_from_index``."""
 
     waypoints: tuple[Waypoint, ...]
-    loop: bool = True
-    loop_from_index: int = num(0, ge=0)
+    loop: bool = documented(True, "repeat after the last waypoint")
+    loop_from_index: int = num(0, ge=0, doc="waypoint the loop restarts from")
 
 
 @dataclass(frozen=True)
 class WallConfig:
     """A flat stiff surface: spring-damper normal force, Coulomb friction along it."""
 
-    enabled: bool = True
-    point_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    normal: tuple[float, float, float] = (0.0, 0.0, 1.0)
+    enabled: bool = documented(True, "simulate the wall")
+    point_m: tuple[float, float, float] = documented((0.0, 0.0, 0.0), "a point on the surface, world frame")
+    normal: tuple[float, float, float] = documented((0.0, 0.0, 1.0), "outward normal (normalized on load)")
     stiffness_n_per_m: float = num(2.0e5, gt=0.0)
     damping_n_s_per_m: float = num(500.0, ge=0.0)
     friction_coefficient: float = num(0.2, ge=0.0, le=2.0)
@@ -208,7 +208,7 @@ class ControllerConfig:
     damping_n_s_per_m: float = num(400.0, ge=0.0)
     rot_stiffness_nm_per_rad: float = num(300.0, gt=0.0)
     rot_damping_nm_s_per_rad: float = num(15.0, ge=0.0)
-    joint_damping_nm_s_per_rad: tuple[float, ...] = ()
+    joint_damping_nm_s_per_rad: tuple[float, ...] = documented((), "per-joint damping (one value per joint)")
 
 
 @dataclass(frozen=True)
@@ -220,17 +220,17 @@ class SensorNoiseConfig:
 
 @dataclass(frozen=True)
 class SimulatorConfig:
-    enabled: bool = True
+    enabled: bool = documented(True, "`proprio run` embeds the simulator when the interface is `virtual`")
     physics_rate_hz: float = num(2000.0, ge=500.0, le=20000.0)
     frame_rate_hz: float = num(1000.0, ge=10.0, le=4000.0)
-    seed: int = 0
-    initial_q_rad: tuple[float, ...] = ()
-    trajectory: TrajectoryConfig | None = None
+    seed: int = documented(0, "seed of the sensor noise")
+    initial_q_rad: tuple[float, ...] = documented((), "start configuration (one value per joint)")
+    trajectory: TrajectoryConfig | None = documented(None, "scripted tip trajectory; none = hold the start pose")
     wall: WallConfig = WallConfig()
     controller: ControllerConfig = ControllerConfig()
     sensors: SensorNoiseConfig = SensorNoiseConfig()
-    friction: dict[str, PlantFrictionConfig] = field(default_factory=dict)
-    truth_key: str = "truth/wrench"
+    friction: dict[str, PlantFrictionConfig] = field(default_factory=dict, metadata={"doc": "the plant's true friction per joint name (default: the estimator's model)"})
+    truth_key: str = documented("truth/wrench", "key under the prefix for the true wrench")
 
 
 # --------------------------------------------------------------------- root

@@ -225,3 +225,8 @@ def to_plain(obj: Any) -> Any:
     if isinstance(obj, Path):
         return str(obj)
     return obj
+
+
+def documented(default: Any = _MISSING, doc: str = "") -> Any:
+    """A dataclass field without range limits, carrying its one-line meaning for the config reference."""
+    return num(default, doc=doc)
