@@ -47,13 +47,13 @@ def test_dt_reports_the_measured_interval() -> None:
 
 
 def test_wall_clock_keeps_the_average_rate() -> None:
-    """Real time, generous: 200 cycles at 1 kHz take about 200 ms, never less (no drift ahead)."""
+    """Real time: no cycle ever starts before its deadline on the grid (no drift ahead)."""
     clock = WallClock(spin_ns=50_000)
     t: list[int] = []
     loop = FixedRateLoop(PERIOD, clock, lambda tn, dt, late: t.append(tn), CycleStats())
+    t_before = clock.now_ns()
     loop.run(max_cycles=200)
-    span_ns = t[-1] - t[0]
-    assert span_ns >= 199 * PERIOD
+    assert all(tk >= t_before + (k + 1) * PERIOD for k, tk in enumerate(t))
     assert loop.stats.cycles == 200
     p50, p99 = loop.stats.lateness_percentiles()
     assert p50 >= 0.0 and p99 >= p50
