@@ -180,3 +180,21 @@ def test_watch_once_without_gateway_fails_cleanly(spawn: Callable[..., Proc], en
     out, _ = w.p.communicate(timeout=30.0)
     assert w.p.returncode == 1
     assert "no wrench" in out.lower()
+
+
+def test_sim_alone_plays_and_publishes_truth(spawn: Callable[..., Proc], endpoint: str) -> None:
+    """`proprio sim` alone: runs the plant at its frame rate and publishes the true wrench."""
+    sim = spawn("sim", "--listen", endpoint)
+    c = GatewayClient([endpoint], KEY_PREFIX, truth=True, connect_timeout_s=START_TIMEOUT_S)
+    try:
+        wait_for(lambda: len(c.truths) > 0, START_TIMEOUT_S, "the true wrench", sim)
+        c.clear()
+        time.sleep(2.0)
+        _, truths = c.snapshot()
+        assert len(truths) > 1000, len(truths)
+        assert all(np.isfinite(s.force_n).all() for _, s in truths)
+    finally:
+        c.close()
+    rc, stop_s, out = sim.stop(signal.SIGTERM, timeout_s=10.0)
+    assert rc == 0 and stop_s < 2.0, out
+    assert "stopped after" in out
