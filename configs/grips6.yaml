@@ -67,11 +67,17 @@ can:
   sensor_period_ms: 1.0
 
 estimator:
-  kind: momentum
+  kind: momentum               # momentum | direct | luenberger | sliding (see `proprio bench accuracy`)
   momentum: {gain_per_s: 60.0}
+  direct: {window: 31, polyorder: 2, lowpass_hz: 30.0}
+  luenberger: {bandwidth_hz: 25.0, damping_ratio: 1.0}
+  sliding: {bandwidth_hz: 25.0, damping_ratio: 1.0, k3_rad_s: 0.0, k4_rad_s2: 20.0, boundary_layer_rad: 1.0e-3}
   velocity_filter: {window: 7, polyorder: 2}
-  wrench: {max_damping: 0.05, singular_threshold: 0.05, max_condition: 200.0}
+  # force: point contact at the tip, 3 forces fitted to the 6 joint torques weighted by
+  # 1/friction^2 (measured: ~4x less error from unobservable stiction than the 6-D map)
+  wrench: {mode: force, max_damping: 0.05, singular_threshold: 0.05, max_condition: 200.0}
   warmup_ms: 100.0
+  tare_ms: 100.0
 
 gateway:
   rate_hz: 1000.0

@@ -33,6 +33,9 @@ class Estimator(Protocol):
 # name -> "module:Class"; modules are imported only when their estimator is chosen
 ESTIMATORS: dict[str, str] = {
     "momentum": "estimator.momentum:MomentumObserver",
+    "direct": "estimator.direct:DirectEstimator",
+    "luenberger": "estimator.luenberger:StateObserver",
+    "sliding": "estimator.luenberger:StateObserver",
 }
 
 

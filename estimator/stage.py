@@ -31,19 +31,34 @@ class EstimationStage:
         self.tared = False
         self.run_time_s = 0.0
         self.numeric_faults = 0
+        self._tare_left = 0  # cycles still to average for a pending tare
+        self._tare_n = 0
+        self._tare_sum = np.zeros(6)
 
     def reset(self, q_rad: NDArray[np.float64], dq_rad_s: NDArray[np.float64]) -> None:
         self.estimator.reset(q_rad, dq_rad_s)
         self.run_time_s = 0.0
 
-    def tare(self) -> None:
-        """Zero the wrench at the current pose: subtract the present estimate from now on."""
-        self.tare_wrench[:] += self.wrench
-        self.tared = True
+    def tare(self, average_cycles: int = 1) -> None:
+        """Zero the wrench at the current pose, as one zeroes a force sensor: the mean
+        estimate over the next ``average_cycles`` cycles (1 = the present value) is
+        subtracted from then on.  Averaging keeps the estimator's noise out of the offset."""
+        if average_cycles <= 1:
+            self.tare_wrench[:] += self.wrench
+            self.tared = True
+            return
+        self._tare_sum[:] = 0.0
+        self._tare_n = 0
+        self._tare_left = int(average_cycles)
+
+    @property
+    def tare_pending(self) -> bool:
+        return self._tare_left > 0
 
     def clear_tare(self) -> None:
         self.tare_wrench[:] = 0.0
         self.tared = False
+        self._tare_left = 0
 
     def step(self, q_rad: NDArray[np.float64], dq_rad_s: NDArray[np.float64], tau_m_nm: NDArray[np.float64], dt_s: float) -> int:
         """One estimation step; returns flags (NUMERIC_FAULT, ILL_CONDITIONED, WARMING_UP, TARED)."""
@@ -63,6 +78,13 @@ class EstimationStage:
                 self.run_time_s = 0.0
             return int(Flags.NUMERIC_FAULT | Flags.WARMING_UP)
         np.subtract(self.wrench_map.wrench, self.tare_wrench, out=self.wrench)
+        if self._tare_left > 0:
+            self._tare_sum += self.wrench
+            self._tare_n += 1
+            self._tare_left -= 1
+            if self._tare_left == 0:
+                self.tare_wrench += self._tare_sum / self._tare_n
+                self.tared = True
         if self.wrench_map.condition > self.max_condition:
             flags |= Flags.ILL_CONDITIONED
         self.run_time_s += dt_s

@@ -5,6 +5,7 @@ estimator process, the simulator and the benchmarks)."""
 from __future__ import annotations
 
 from dataclasses import asdict
+from typing import Any
 
 import numpy as np
 
@@ -105,13 +106,37 @@ def build_friction(cfg: Config) -> CoulombViscous:
     )
 
 
-def build_stage(cfg: Config, robot: RobotModel | None = None) -> EstimationStage:
+def build_estimator(cfg: Config, robot: RobotModel, kind: str | None = None, friction: CoulombViscous | None = None) -> Any:
+    """The configured estimator (or ``kind``), with its gains; defaults derived from the rate."""
+    est_cfg = cfg.estimator
+    kind = kind or est_cfg.kind
+    friction = friction or build_friction(cfg)
+    cls = estimator_class(kind)
+    dt = 1.0 / cfg.gateway.rate_hz
+    if kind == "momentum":
+        return cls(robot, friction, est_cfg.momentum.gain_per_s)
+    if kind == "direct":
+        d = est_cfg.direct
+        return cls(robot, friction, d.window, d.polyorder, dt, d.lowpass_hz)
+    if kind in ("luenberger", "sliding"):
+        o = est_cfg.luenberger if kind == "luenberger" else est_cfg.sliding
+        bw = o.bandwidth_hz if o.bandwidth_hz is not None else cfg.gateway.rate_hz / 40.0
+        if kind == "luenberger":
+            return cls(robot, friction, bw, o.damping_ratio)
+        return cls(robot, friction, bw, o.damping_ratio, o.k3_rad_s, o.k4_rad_s2, o.boundary_layer_rad)
+    raise ValueError(f"estimator {kind!r} is registered but not wired in gateway.build")  # pragma: no cover
+
+
+def build_stage(cfg: Config, robot: RobotModel | None = None, kind: str | None = None, friction: CoulombViscous | None = None) -> EstimationStage:
     robot = robot or build_robot(cfg)
     est_cfg = cfg.estimator
-    cls = estimator_class(est_cfg.kind)
-    if est_cfg.kind == "momentum":
-        estimator = cls(robot, build_friction(cfg), est_cfg.momentum.gain_per_s)
-    else:  # pragma: no cover - every registered kind is wired above
-        raise ValueError(f"estimator {est_cfg.kind!r} is registered but not wired in gateway.build")
+    estimator = build_estimator(cfg, robot, kind, friction)
     wm = est_cfg.wrench
-    return EstimationStage(robot, estimator, WrenchMap(robot, wm.max_damping, wm.singular_threshold), wm.max_condition, est_cfg.warmup_ms * 1e-3)
+    return EstimationStage(robot, estimator, build_wrench_map(cfg, robot, friction), wm.max_condition, est_cfg.warmup_ms * 1e-3)
+
+
+def build_wrench_map(cfg: Config, robot: RobotModel, friction: CoulombViscous | None = None) -> WrenchMap:
+    wm = cfg.estimator.wrench
+    fr = friction or build_friction(cfg)
+    std = np.array(wm.joint_torque_std_nm, dtype=float) if wm.joint_torque_std_nm else np.maximum(fr.fc, 0.1)
+    return WrenchMap(robot, wm.max_damping, wm.singular_threshold, wm.mode, std)

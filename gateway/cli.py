@@ -12,6 +12,7 @@ Exit codes: 0 ok, 1 runtime failure, 2 configuration error (one line naming the 
 from __future__ import annotations
 
 import argparse
+import json
 import logging
 import signal
 import sys
@@ -50,12 +51,30 @@ def parser() -> argparse.ArgumentParser:
     _common(p)
     p.add_argument("--once", action="store_true", help="print one snapshot and exit")
     p.add_argument("--timeout", type=float, default=5.0, help="seconds to wait for data with --once")
+    p = sub.add_parser("tare", help="zero the estimated wrench at the current pose (as with a force sensor)")
+    _common(p)
+    p.add_argument("--clear", action="store_true", help="remove the tare offset instead")
+    p.add_argument("--timeout", type=float, default=10.0, help="seconds to wait for the gateway")
+    p = sub.add_parser("bench", help="benchmarks that print their figures and write JSON")
+    bsub = p.add_subparsers(dest="bench", required=True)
+    b = bsub.add_parser("accuracy", help="every estimator on the same simulated runs, against ground truth")
+    b.add_argument("--config", "-c", type=Path, default=None, help="config of the robot to benchmark (default: the embedded one)")
+    b.add_argument("--seed", type=int, default=0, help="seed of the sensor noise and the model perturbation")
+    b.add_argument("--quick", action="store_true", help="shorter holds, for CI (under a minute)")
+    b.add_argument("--json", type=Path, default=None, metavar="FILE", help="write the results as JSON")
+    b.add_argument("--plots", type=Path, default=None, metavar="DIR", help="write PNG plots of estimated vs true force per scenario")
+    b.add_argument("--estimators", default=None, help="comma-separated subset (default: all)")
+    b.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override one config value (VALUE is YAML; repeatable)")
     p = sub.add_parser("check-config", help="validate a config file and exit")
     p.add_argument("file", type=Path)
     return ap
 
 
 def _load(args: argparse.Namespace) -> Any:
+    return load_config(args.config or default_config_path(), _overrides(args))
+
+
+def _overrides(args: argparse.Namespace) -> dict[str, Any]:
     overrides: dict[str, Any] = {}
     for item in args.set:
         key, sep, value = item.partition("=")
@@ -65,7 +84,7 @@ def _load(args: argparse.Namespace) -> Any:
             overrides[key] = yaml.safe_load(value)
         except yaml.YAMLError as e:
             raise ConfigError(key, f"--set value is not valid YAML: {e}") from None
-    return load_config(args.config or default_config_path(), overrides)
+    return overrides
 
 
 def _install_stop(stop: Callable[[], None]) -> None:
@@ -157,6 +176,35 @@ def cmd_watch(args: argparse.Namespace) -> int:
     return watch(_client_endpoints(args, cfg), cfg.gateway.zenoh.key_prefix, once=args.once, timeout_s=args.timeout)
 
 
+def cmd_tare(args: argparse.Namespace) -> int:
+    from gateway.client import GatewayClient
+    from gateway.zenoh_io import NotReachable
+
+    cfg = _load(args)
+    endpoints = _client_endpoints(args, cfg)
+    try:
+        with GatewayClient(endpoints, cfg.gateway.zenoh.key_prefix, connect_timeout_s=args.timeout) as c:
+            reply = c.tare(clear=args.clear, timeout_s=args.timeout)
+    except NotReachable as e:
+        print(f"proprio tare: {e}", file=sys.stderr)
+        return 1
+    if reply is None:
+        print(f"proprio tare: no gateway answered on {cfg.gateway.zenoh.key_prefix}/tare", file=sys.stderr)
+        return 1
+    print(json.dumps(reply))
+    return 0 if reply.get("ok") else 1
+
+
+def cmd_bench(args: argparse.Namespace) -> int:
+    from bench import accuracy
+
+    est = tuple(args.estimators.split(",")) if args.estimators else accuracy.ESTIMATORS
+    unknown = [e for e in est if e not in accuracy.ESTIMATORS]
+    if unknown:
+        raise ConfigError("--estimators", f"unknown estimator(s) {unknown} (known: {list(accuracy.ESTIMATORS)})")
+    return accuracy.main(args.config or default_config_path(), args.seed, args.quick, args.json, args.plots, est, _overrides(args))
+
+
 def cmd_check_config(args: argparse.Namespace) -> int:
     cfg = load_config(args.file)
     from gateway.build import build_ingest, build_robot
@@ -167,7 +215,7 @@ def cmd_check_config(args: argparse.Namespace) -> int:
     return 0
 
 
-COMMANDS = {"run": cmd_run, "sim": cmd_sim, "estimate": cmd_estimate, "watch": cmd_watch, "check-config": cmd_check_config}
+COMMANDS = {"tare": cmd_tare, "bench": cmd_bench, "run": cmd_run, "sim": cmd_sim, "estimate": cmd_estimate, "watch": cmd_watch, "check-config": cmd_check_config}
 
 
 def main(argv: list[str] | None = None) -> int:

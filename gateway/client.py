@@ -140,6 +140,10 @@ class GatewayClient:
     def config(self, timeout_s: float = 2.0) -> dict[str, Any] | None:
         return self.query(self.keys.config, timeout_s)
 
+    def tare(self, clear: bool = False, timeout_s: float = 5.0) -> dict[str, Any] | None:
+        """Zero the gateway's estimate at the current pose (or remove the offset); its JSON reply."""
+        return self.query(self.keys.tare + ("/clear" if clear else ""), timeout_s)
+
     def alive(self, timeout_s: float = 2.0) -> bool:
         return any(r.ok is not None for r in self.session.liveliness().get(self.keys.alive, timeout=timeout_s))
 

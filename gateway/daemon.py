@@ -26,6 +26,7 @@ from gateway.config import to_plain
 from gateway.config.schema import Config
 from gateway.loop import CycleStats, FixedRateLoop, WallClock
 from gateway.status import Rates, flags_text, status_line, to_json
+from gateway.tare import TareControl
 from gateway.wire import JointEncoder, WrenchEncoder
 from gateway.zenoh_io import Keys, open_session, realtime_publisher
 
@@ -92,6 +93,7 @@ class Gateway:
         self._stop = threading.Event()
         self._status_json = "{}"
         self._rates = Rates()
+        self.tare = TareControl(self.stage, int(round(cfg.estimator.tare_ms * 1e-3 * cfg.gateway.rate_hz)))
 
     # ------------------------------------------------------------------ lifecycle
     def start(self) -> None:
@@ -107,6 +109,7 @@ class Gateway:
         self._status_json = to_json(self.status())  # answer queries before the first monitor period
         self.q_status = s.declare_queryable(k.status, lambda q: q.reply(k.status, self._status_json))
         self.q_config = s.declare_queryable(k.config, lambda q: q.reply(k.config, self._config_json))
+        self.q_tare = self.tare.declare(s, k.tare)
         self.token = s.liveliness().declare_token(k.alive)
         try:
             self.bus = self._open_bus()
@@ -200,7 +203,12 @@ class Gateway:
         if self._needs_reset:
             stage.reset(b.q_rad, b.dq_rad_s)
             self._needs_reset = False
+        tare = self.tare
+        if tare.request:
+            tare.apply()
         flags |= stage.step(b.q_rad, b.dq_rad_s, b.tau_m_nm, dt_s)
+        if tare.applying:
+            tare.poll_done()
         self._publish(flags, mask, newest, oldest, stage.wrench, stage.condition, dt_s)
 
     def _publish(self, flags: int, mask: int, newest_s: float, oldest_s: float, wrench: Any, condition: float, dt_s: float, publish_joint: bool = True) -> None:
@@ -291,7 +299,7 @@ class Gateway:
             "faulty_joints": [n for i, n in enumerate(self.joint_names) if mask >> i & 1],
         }
         if self.stage is not None:
-            st["estimator"].update({"numeric_faults": self.stage.numeric_faults, "tared": self.stage.tared})
+            st["estimator"].update({"numeric_faults": self.stage.numeric_faults, "tared": self.stage.tared, "tare_wrench": self.stage.tare_wrench.tolist(), "tare_requests": self.tare.count})
             st["wrench"] = {
                 "force_n": self.last_wrench[:3].tolist(),
                 "torque_nm": self.last_wrench[3:].tolist(),

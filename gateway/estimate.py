@@ -21,6 +21,7 @@ from gateway import build
 from gateway.config.schema import Config
 from gateway.errors import WireFormatError
 from gateway.status import to_json
+from gateway.tare import TareControl
 from gateway.wire import JointEncoder, WrenchEncoder, decode_joint
 from gateway.zenoh_io import Keys, open_session, realtime_publisher
 
@@ -46,6 +47,7 @@ class EstimatorProcess:
         self._lock = threading.Lock()
         self._zeros = np.zeros(6)
         self.stop_event = threading.Event()
+        self.tare = TareControl(self.stage, int(round(cfg.estimator.tare_ms * 1e-3 * cfg.gateway.rate_hz)))
 
     def start(self) -> None:
         # a peer (not a client): it opens without the gateway and connects when it comes up
@@ -54,6 +56,7 @@ class EstimatorProcess:
         self.pub_tau = realtime_publisher(self.session, self.keys.tau_ext, express=False)
         self.pub_status = self.session.declare_publisher(self.keys.estimator_status)
         self.sub = self.session.declare_subscriber(self.keys.joint_state, self._on_joint_state)
+        self.q_tare = self.tare.declare(self.session, self.keys.tare)
 
     def _on_joint_state(self, sample: Any) -> None:
         try:
@@ -82,7 +85,11 @@ class EstimatorProcess:
         if self._needs_reset:
             self.stage.reset(q, dq)
             self._needs_reset = False
+        if self.tare.request:
+            self.tare.apply()
         flags |= self.stage.step(q, dq, tau_m, js.dt_s)
+        if self.tare.applying:
+            self.tare.poll_done()
         self._publish(finalize(flags), js, self.stage.wrench, self.stage.condition)
 
     def _publish(self, flags: int, js: Any, wrench: Any, condition: float) -> None:

@@ -11,6 +11,7 @@ Keys under the configured prefix P (e.g. ``proprio/grips6``):
     P/tau_ext       τ̂ext, binary                          publisher, 1 per cycle
     P/status        status JSON                            publisher (status period) + queryable
     P/config        effective config JSON                  queryable (read-only)
+    P/tare          zero the estimate now (JSON reply)     queryable; P/tare/clear removes the offset
     P/alive         liveliness token of the daemon
     P/truth/wrench  the simulator's true wrench, binary    publisher (simulator only)
 """
@@ -53,6 +54,10 @@ class Keys:
     @property
     def config(self) -> str:
         return f"{self.prefix}/config"
+
+    @property
+    def tare(self) -> str:
+        return f"{self.prefix}/tare"
 
     @property
     def alive(self) -> str:

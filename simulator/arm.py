@@ -37,7 +37,7 @@ class Truth:
     tau_act_nm: NDArray[np.float64]
     q_rad: NDArray[np.float64]
     dq_rad_s: NDArray[np.float64]
-    in_contact: bool
+    in_contact: bool  # the tool touches the wall
 
 
 def build_plant_friction(cfg: Config, robot: RobotModel, q0: NDArray[np.float64]) -> MixedFriction:
@@ -134,7 +134,7 @@ class SimulatedArm:
             tau_act_nm=self.tau_act_nm.copy(),
             q_rad=p.q.copy(),
             dq_rad_s=p.v.copy(),
-            in_contact=bool(np.any(p.wrench_env[:3] != 0.0)),
+            in_contact=bool(np.any(p.wall_force_n != 0.0)),
         )
         return frames, truth
 

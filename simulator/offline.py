@@ -1,12 +1,18 @@
-"""Closed simulation without a bus or real time: the simulated arm's frames go
-straight through the same decoder, joint-state builder and estimation stage as the
-daemon's, in lockstep, on simulated time.  Deterministic for a given seed; used by
-tests and benchmarks to compare estimates with the simulator's ground truth.
+"""Closed simulation without a bus or real time, deterministic for a given seed.
+
+``record`` plays the simulated arm and passes its frames through the same decoder
+and joint-state builder as the daemon, in lockstep on simulated time, keeping what
+an estimator sees (q, q̇, τm per cycle) beside the ground truth.  ``replay`` runs
+an estimation stage over such a recording.  Estimators only observe the arm, so
+one recording serves every estimator and model condition of a benchmark.
+``run_closed`` is the two together.
 """
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
+from typing import Callable
 
 import can
 import numpy as np
@@ -20,45 +26,65 @@ from simulator.arm import SimulatedArm
 
 
 @dataclass
+class Recording:
+    """One row per control cycle.  Times in s; wrenches (N, N·m) on the tool at the tip, world axes."""
+
+    dt_s: float
+    t_s: NDArray[np.float64]
+    q_rad: NDArray[np.float64]  # (N, n) as decoded (quantized)
+    dq_rad_s: NDArray[np.float64]  # (N, n) from the causal SG differentiator
+    tau_m_nm: NDArray[np.float64]  # (N, n) from the actuator models (pressure noise included)
+    wrench_true: NDArray[np.float64]  # (N, 6)
+    tau_ext_true: NDArray[np.float64]  # (N, n)
+    tau_friction_true: NDArray[np.float64]  # (N, n) the plant's actual friction torque
+    q_true: NDArray[np.float64]
+    dq_true: NDArray[np.float64]
+    in_contact: NDArray[np.bool_]
+
+
+@dataclass
 class ClosedRun:
-    """Time series (one row per control cycle): times in s, wrenches (N, N·m) in world axes at the tip."""
+    """A recording's truth beside an estimator's output."""
 
     t_s: NDArray[np.float64]
-    wrench_true: NDArray[np.float64]  # (N, 6)
-    wrench_est: NDArray[np.float64]  # (N, 6)
-    tau_ext_true: NDArray[np.float64]  # (N, n)
-    tau_ext_est: NDArray[np.float64]  # (N, n)
+    wrench_true: NDArray[np.float64]
+    wrench_est: NDArray[np.float64]
+    tau_ext_true: NDArray[np.float64]
+    tau_ext_est: NDArray[np.float64]
     flags: NDArray[np.int64]
     in_contact: NDArray[np.bool_]
     dq_rad_s: NDArray[np.float64]
+    cpu_ns_per_step: float = 0.0
 
     @property
     def valid(self) -> NDArray[np.bool_]:
         return (self.flags & int(Flags.VALID)) != 0
 
 
-def run_closed(cfg: Config, duration_s: float, stage: EstimationStage | None = None, arm: SimulatedArm | None = None) -> ClosedRun:
-    """Run the simulator and the estimator together for ``duration_s`` at the gateway rate.
+Hook = Callable[[int, float, SimulatedArm], None]
 
-    The sensor frame rate must equal the gateway rate here (one frame per joint per cycle).
-    """
+
+def record(cfg: Config, duration_s: float, arm: SimulatedArm | None = None, before_tick: Hook | None = None) -> Recording:
+    """Play the arm for ``duration_s`` at the gateway rate (needs frame rate == gateway rate).
+
+    ``before_tick(k, t_s, arm)`` may change the plant (e.g. attach a payload)."""
     arm = arm or SimulatedArm(cfg)
-    stage = stage or build.build_stage(cfg)
     ingest = build.build_ingest(cfg)
     builder = build.build_joint_state_builder(cfg)
     dt = 1.0 / cfg.gateway.rate_hz
     if abs(arm.frame_period_s - dt) > 1e-12:
-        raise ValueError("run_closed needs simulator.frame_rate_hz == gateway.rate_hz")
+        raise ValueError("offline runs need simulator.frame_rate_hz == gateway.rate_hz")
     steps = int(round(duration_s / dt))
     n = len(cfg.joints)
-    out = ClosedRun(
-        t_s=np.zeros(steps), wrench_true=np.zeros((steps, 6)), wrench_est=np.zeros((steps, 6)),
-        tau_ext_true=np.zeros((steps, n)), tau_ext_est=np.zeros((steps, n)), flags=np.zeros(steps, dtype=np.int64),
-        in_contact=np.zeros(steps, dtype=bool), dq_rad_s=np.zeros((steps, n)),
-    )
+
+    def z(*shape: int) -> NDArray[np.float64]:
+        return np.zeros((steps, *shape))
+
+    rec = Recording(dt, np.zeros(steps), z(n), z(n), z(n), z(6), z(n), z(n), z(n), z(n), np.zeros(steps, dtype=bool))
     msgs = [can.Message(arbitration_id=c.frame_id, is_extended_id=c.is_extended, data=bytes(c.length)) for c in arm.codecs]
-    started = False
     for k in range(steps):
+        if before_tick is not None:
+            before_tick(k, arm.t_s, arm)
         frames, truth = arm.tick()
         for msg, (_fid, data) in zip(msgs, frames):
             msg.data = bytearray(data)
@@ -66,16 +92,39 @@ def run_closed(cfg: Config, duration_s: float, stage: EstimationStage | None = N
             msg.timestamp = truth.t_s
             ingest.handle(msg)
         builder.update(ingest.store.position_history, ingest.store.p_a_pa, ingest.store.p_b_pa, ingest.store.current_a)
-        if not started:
-            stage.reset(builder.q_rad, builder.dq_rad_s)
-            started = True
-        flags = finalize(stage.step(builder.q_rad, builder.dq_rad_s, builder.tau_m_nm, dt))
-        out.t_s[k] = truth.t_s
-        out.wrench_true[k] = truth.wrench_env
+        rec.t_s[k] = truth.t_s
+        rec.q_rad[k] = builder.q_rad
+        rec.dq_rad_s[k] = builder.dq_rad_s
+        rec.tau_m_nm[k] = builder.tau_m_nm
+        rec.wrench_true[k] = truth.wrench_env
+        rec.tau_ext_true[k] = truth.tau_ext_nm
+        rec.tau_friction_true[k] = truth.tau_friction_nm
+        rec.q_true[k] = truth.q_rad
+        rec.dq_true[k] = truth.dq_rad_s
+        rec.in_contact[k] = truth.in_contact
+    return rec
+
+
+def replay(stage: EstimationStage, rec: Recording, on_step: Callable[[int, EstimationStage], None] | None = None) -> ClosedRun:
+    """Run ``stage`` over a recording; ``on_step(k, stage)`` runs before step k (e.g. to tare)."""
+    steps, n = rec.q_rad.shape
+    out = ClosedRun(rec.t_s, rec.wrench_true, np.zeros((steps, 6)), rec.tau_ext_true, np.zeros((steps, n)), np.zeros(steps, dtype=np.int64), rec.in_contact, rec.dq_rad_s)
+    stage.reset(rec.q_rad[0], rec.dq_rad_s[0])
+    dt = rec.dt_s
+    cpu_ns = 0
+    for k in range(steps):
+        if on_step is not None:
+            on_step(k, stage)
+        t0 = time.perf_counter_ns()
+        flags = stage.step(rec.q_rad[k], rec.dq_rad_s[k], rec.tau_m_nm[k], dt)
+        cpu_ns += time.perf_counter_ns() - t0
+        out.flags[k] = finalize(flags)
         out.wrench_est[k] = stage.wrench
-        out.tau_ext_true[k] = truth.tau_ext_nm
         out.tau_ext_est[k] = stage.tau_ext_nm
-        out.flags[k] = flags
-        out.in_contact[k] = truth.in_contact
-        out.dq_rad_s[k] = builder.dq_rad_s
+    out.cpu_ns_per_step = cpu_ns / max(steps, 1)
     return out
+
+
+def run_closed(cfg: Config, duration_s: float, stage: EstimationStage | None = None, arm: SimulatedArm | None = None) -> ClosedRun:
+    """Simulate and estimate together (the estimator does not act on the arm)."""
+    return replay(stage or build.build_stage(cfg), record(cfg, duration_s, arm))

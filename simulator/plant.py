@@ -37,6 +37,10 @@ class Plant:
         self.wrench_env = np.zeros(6)  # true wrench on the tool at the tip (world axes)
         self.tau_friction_nm = np.zeros(robot.nv)
         self.tip_pos_m = np.zeros(3)
+        # a constant world-frame force on the tool besides the wall, e.g. the weight of a
+        # grasped payload the estimator does not model; part of the true wrench
+        self.extra_force_n = np.zeros(3)
+        self.wall_force_n = np.zeros(3)
         self.tip_vel_m_s = np.zeros(3)
         self._update_contact()
 
@@ -48,10 +52,11 @@ class Plant:
         jac = pin.computeFrameJacobian(model, data, self.q, self.tip, pin.LOCAL_WORLD_ALIGNED)
         self.tip_vel_m_s[:] = jac[:3] @ self.v
         if self.wall is None:
-            self.wrench_env[:] = 0.0
+            self.wall_force_n[:] = 0.0
         else:
-            self.wrench_env[:3] = self.wall.force(self.tip_pos_m, self.tip_vel_m_s)
-            self.wrench_env[3:] = 0.0
+            self.wall_force_n[:] = self.wall.force(self.tip_pos_m, self.tip_vel_m_s)
+        np.add(self.wall_force_n, self.extra_force_n, out=self.wrench_env[:3])
+        self.wrench_env[3:] = 0.0
         np.dot(jac.T, self.wrench_env, out=self.tau_ext_nm)
 
     def advance(self, tau_act_nm: NDArray[np.float64], duration_s: float, substeps: int) -> None:

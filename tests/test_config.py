@@ -44,6 +44,9 @@ CASES: list[tuple[str, dict[str, Any], str, str]] = [
     ("initial q length", {"simulator.initial_q_rad": [0.0, 0.1]}, "simulator.initial_q_rad", "expected 6 values"),
     ("plant friction for unknown joint", {"simulator.friction.j7": {"kind": "lugre"}}, "simulator.friction.j7", "not a configured joint"),
     ("unknown CAN interface", {"can.interface": "socketcann"}, "can.interface", "unknown python-can interface"),
+    ("torque std length", {"estimator.wrench.joint_torque_std_nm": [1.0, 2.0]}, "estimator.wrench.joint_torque_std_nm", "expected 6 positive"),
+    ("SG order vs window", {"estimator.direct.window": 3, "estimator.direct.polyorder": 3}, "estimator.direct.polyorder", "smaller than"),
+    ("unknown estimator section key", {"estimator.sliding.k5": 1.0}, "estimator.sliding.k5", "unknown key"),
     ("non-finite number", {"estimator.momentum.gain_per_s": float("nan")}, "estimator.momentum.gain_per_s", "finite"),
 ]
 

@@ -198,3 +198,22 @@ def test_sim_alone_plays_and_publishes_truth(spawn: Callable[..., Proc], endpoin
     rc, stop_s, out = sim.stop(signal.SIGTERM, timeout_s=10.0)
     assert rc == 0 and stop_s < 2.0, out
     assert "stopped after" in out
+
+
+def test_tare_over_zenoh_and_cli(spawn: Callable[..., Proc], endpoint: str, connect: Callable[..., GatewayClient]) -> None:
+    """`proprio tare` zeroes the estimate at the current pose; `--clear` removes the offset."""
+    gw = spawn("run", "--listen", endpoint)
+    client = connect()
+    wait_for(lambda: (w := client.latest()) is not None and w.valid, START_TIMEOUT_S, "a valid wrench", gw)
+    t = spawn("tare", "--connect", endpoint)
+    out, _ = t.p.communicate(timeout=60)
+    assert t.p.returncode == 0, out
+    reply = __import__("json").loads(out.strip().splitlines()[-1])
+    assert reply["ok"] and reply["tared"] and len(reply["tare_wrench"]) == 6
+    w = wait_for(lambda: (s := client.latest()) is not None and s.flags & (1 << 8) and s, 5.0, "the tared flag")
+    assert w.valid  # tared is informational
+    wait_for(lambda: (st := client.status()) is not None and st["estimator"]["tared"] is True, 5.0, "status to report the tare")
+    rep = client.tare(clear=True)
+    assert rep is not None and rep["ok"] and not rep["tared"] and rep["tare_wrench"] == [0.0] * 6
+    wait_for(lambda: (s := client.latest()) is not None and not s.flags & (1 << 8), 5.0, "the tared flag to clear")
+    gw.stop(signal.SIGTERM, timeout_s=10.0)

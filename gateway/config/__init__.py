@@ -83,13 +83,26 @@ def parse_config(data: Any, base_dir: Path, source: Path | None = None) -> Confi
 
 
 def _set_dotted(data: dict[str, Any], dotted: str, value: Any) -> None:
+    """Set ``a.b.c`` (mapping keys) or ``joints.1.friction`` (a list index) to ``value``."""
     node: Any = data
     parts = dotted.split(".")
-    for i, part in enumerate(parts[:-1]):
-        node = node.setdefault(part, {}) if isinstance(node, dict) else None
-        if not isinstance(node, dict):
-            raise ConfigError(".".join(parts[: i + 1]), "an override can only set keys inside mappings")
-    node[parts[-1]] = value
+    for i, part in enumerate(parts):
+        last = i == len(parts) - 1
+        where = ".".join(parts[: i + 1])
+        if isinstance(node, list):
+            if not part.isdigit() or int(part) >= len(node):
+                raise ConfigError(where, f"expected a list index below {len(node)}")
+            if last:
+                node[int(part)] = value
+                return
+            node = node[int(part)]
+        elif isinstance(node, dict):
+            if last:
+                node[part] = value
+                return
+            node = node.setdefault(part, {})
+        else:
+            raise ConfigError(".".join(parts[:i]), "an override can only set keys inside mappings or lists")
 
 
 def urdf_joint_names(urdf: Path) -> tuple[list[str], set[str]]:
@@ -141,8 +154,18 @@ def _cross_check(cfg: Config) -> None:
     if not re.fullmatch(r"[A-Za-z0-9_\-]+(/[A-Za-z0-9_\-]+)*", z.key_prefix):
         raise ConfigError("gateway.zenoh.key_prefix", f"expected a plain key like 'proprio/grips6', got {z.key_prefix!r}")
 
-    sim = cfg.simulator
     n = len(cfg.joints)
+    std = cfg.estimator.wrench.joint_torque_std_nm
+    if std and (len(std) != n or min(std) <= 0.0):
+        raise ConfigError("estimator.wrench.joint_torque_std_nm", f"expected {n} positive values (one per joint), got {list(std)}")
+    o = cfg.estimator.direct
+    if o.polyorder >= o.window:
+        raise ConfigError("estimator.direct.polyorder", f"must be smaller than estimator.direct.window ({o.window})")
+    vf = cfg.estimator.velocity_filter
+    if vf.polyorder >= vf.window:
+        raise ConfigError("estimator.velocity_filter.polyorder", f"must be smaller than estimator.velocity_filter.window ({vf.window})")
+
+    sim = cfg.simulator
     if sim.initial_q_rad and len(sim.initial_q_rad) != n:
         raise ConfigError("simulator.initial_q_rad", f"expected {n} values (one per joint), got {len(sim.initial_q_rad)}")
     jd = sim.controller.joint_damping_nm_s_per_rad

@@ -110,6 +110,26 @@ class MomentumParams:
 
 
 @dataclass(frozen=True)
+class DirectParams:
+    """Direct evaluation of the dynamics with q̇, q̈ from a causal Savitzky-Golay filter."""
+
+    window: int = num(31, ge=3, le=201, doc="Savitzky-Golay window (cycles) for q̇ and q̈")
+    polyorder: int = num(2, ge=2, le=5, doc="Savitzky-Golay order (≥ 2 for q̈)")
+    lowpass_hz: float = num(30.0, ge=0.0, doc="first-order output low-pass cut-off (0 = none)")
+
+
+@dataclass(frozen=True)
+class ObserverParams:
+    """State observer on (q, q̇): Luenberger, or with sliding terms (``kind: sliding``)."""
+
+    bandwidth_hz: float | None = num(None, gt=0.0, doc="linear observer bandwidth; null = gateway.rate_hz / 40")
+    damping_ratio: float = num(1.0, gt=0.0, doc="zeta of the linear error dynamics")
+    k3_rad_s: float = num(0.0, ge=0.0, doc="sliding gain on the position equation (sliding only)")
+    k4_rad_s2: float = num(20.0, ge=0.0, doc="sliding gain on the velocity equation (sliding only); tau gets H*k4*s")
+    boundary_layer_rad: float = num(1.0e-3, ge=0.0, doc="phi of sat(e/phi) against chattering; 0 = pure sign (sliding only)")
+
+
+@dataclass(frozen=True)
 class VelocityFilterConfig:
     """Causal Savitzky-Golay differentiator of the encoder positions."""
 
@@ -124,15 +144,21 @@ class WrenchMapConfig:
     max_damping: float = num(0.05, ge=0.0, doc="lambda_max of the adaptive damping")
     singular_threshold: float = num(0.05, gt=0.0, doc="smallest singular value of J below which damping starts")
     max_condition: float = num(200.0, gt=1.0, doc="above this condition number the wrench is flagged ill-conditioned")
+    mode: Literal["wrench", "force"] = documented("force", "`wrench`: full 6-D map; `force`: point contact, 3 forces fitted to all joints by weighted least squares, torques 0")
+    joint_torque_std_nm: tuple[float, ...] = documented((), "force mode: expected torque error per joint (weights 1/std²); empty = each joint's Coulomb friction (min 0.1)")
 
 
 @dataclass(frozen=True)
 class EstimatorConfig:
-    kind: Literal["momentum"] = documented("momentum", "which estimator runs in the cycle")
+    kind: Literal["momentum", "direct", "luenberger", "sliding"] = documented("momentum", "which estimator runs in the cycle")
     momentum: MomentumParams = MomentumParams()
+    direct: DirectParams = DirectParams()
+    luenberger: ObserverParams = ObserverParams()
+    sliding: ObserverParams = ObserverParams()
     velocity_filter: VelocityFilterConfig = VelocityFilterConfig()
     wrench: WrenchMapConfig = WrenchMapConfig()
     warmup_ms: float = num(100.0, ge=0.0, doc="outputs are flagged invalid until the estimator has run this long")
+    tare_ms: float = num(100.0, ge=0.0, le=10000.0, doc="a tare averages the estimate over this long before zeroing it")
 
 
 # --------------------------------------------------------------------- gateway

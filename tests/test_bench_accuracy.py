@@ -1,0 +1,103 @@
+"""The accuracy benchmark: its JSON shape, the floor, and the seed's claim, checked on one quick run."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from bench.accuracy import CONDITIONS, ESTIMATORS, run_benchmark
+from conftest import DEFAULT_YAML, REPO
+from gateway.config import load_config
+
+METRICS = ("rms_error_pct_of_peak", "steady_state_error_pct", "floor_pct", "free_space_bias_n", "delay_ms", "cpu_us_per_step")
+SCENARIOS = ("free_space", "contact_step", "sustained_push", "sliding", "payload")
+
+
+@pytest.fixture(scope="module")
+def quick(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
+    plots = tmp_path_factory.mktemp("plots")
+    res = run_benchmark(DEFAULT_YAML, seed=0, quick=True, plots=plots, log=lambda s: None)
+    res["_plots_dir"] = plots
+    return res
+
+
+def test_json_shape(quick: dict[str, Any]) -> None:
+    assert isinstance(quick["robot"], str) and quick["seed"] == 0
+    json.dumps({k: v for k, v in quick.items() if k != "_plots_dir"})  # serializable
+    for cond in CONDITIONS:
+        ests = quick["conditions"][cond]["estimators"]
+        assert set(ests) == set(ESTIMATORS)
+        for e in ests.values():
+            for m in METRICS:
+                assert m in e and isinstance(e[m], float), (cond, m, e.get(m))
+            assert set(e["scenarios"]) == set(SCENARIOS)
+            for s in e["scenarios"].values():
+                for m in METRICS:
+                    assert m in s
+    pngs = sorted(p.name for p in Path(quick["_plots_dir"]).glob("*.png"))
+    assert pngs == sorted(f"accuracy_{s}.png" for s in SCENARIOS)
+
+
+def test_every_estimator_reaches_the_floor(quick: dict[str, Any]) -> None:
+    """Steady state in the sustained push within 2 percentage points of the model-error floor."""
+    for cond in CONDITIONS:
+        for name, e in quick["conditions"][cond]["estimators"].items():
+            assert abs(e["steady_state_error_pct"] - e["floor_pct"]) < 2.0, (cond, name, e["steady_state_error_pct"], e["floor_pct"])
+            assert e["steady_state_error_pct"] > e["floor_pct"] - 2.0
+
+
+def test_observers_rise_within_10_ms(quick: dict[str, Any]) -> None:
+    for cond in CONDITIONS:
+        for name in ("momentum", "luenberger", "sliding"):
+            d = quick["conditions"][cond]["estimators"][name]["delay_ms"]
+            assert d is not None and d <= 10.0, (cond, name, d)
+
+
+def test_seed_claim_sliding_vs_luenberger(quick: dict[str, Any]) -> None:
+    """The seed: under model error, sliding beats Luenberger in steady state.  Checked here:
+    both have the same fixed point (H(K2·e + K4·s(e)) = τext + model error), so with gains
+    high enough to converge they reach the same floor; sliding's gain shows in the
+    transient (the force step's RMS error), not in the steady state."""
+    p = quick["conditions"]["perturbed"]["estimators"]
+    sl, lu = p["sliding"], p["luenberger"]
+    assert abs(sl["steady_state_error_pct"] - lu["steady_state_error_pct"]) < 0.5
+    assert sl["scenarios"]["contact_step"]["rms_error_pct_of_peak"] < lu["scenarios"]["contact_step"]["rms_error_pct_of_peak"]
+
+
+def test_tare_lowers_the_error_under_model_error(quick: dict[str, Any]) -> None:
+    c = quick["conditions"]
+    for name in ESTIMATORS:
+        assert c["tared"]["estimators"][name]["steady_state_error_pct"] < c["perturbed"]["estimators"][name]["steady_state_error_pct"]
+
+
+def test_floor_is_zero_without_model_error() -> None:
+    """Plant and estimator share the model and neither has friction: floor ~0, error ~0."""
+    cfg = load_config(DEFAULT_YAML)
+    ov: dict[str, Any] = {}
+    for i, j in enumerate(cfg.joints):
+        ov[f"joints.{i}.friction"] = {"coulomb_nm": 0.0, "viscous_nm_s_per_rad": 0.0}
+        ov[f"simulator.friction.{j.name}"] = {"kind": "smooth", "coulomb_nm": 0.0, "viscous_nm_s_per_rad": 0.0}
+    ov["simulator.friction"] = {j.name: {"kind": "smooth", "coulomb_nm": 0.0, "viscous_nm_s_per_rad": 0.0} for j in cfg.joints}
+    res = run_benchmark(DEFAULT_YAML, quick=True, estimators=("momentum",), log=lambda s: None, overrides=ov)
+    e = res["conditions"]["exact"]["estimators"]["momentum"]
+    assert e["floor_pct"] < 0.1
+    assert e["steady_state_error_pct"] < 1.5  # pressure noise and quantization only
+    for s in e["scenarios"].values():
+        if s["floor_pct"] is not None:
+            assert s["floor_pct"] < 0.1
+
+
+def test_cli_writes_json(tmp_path: Path) -> None:
+    out = tmp_path / "acc.json"
+    r = subprocess.run([sys.executable, "-m", "gateway.cli", "bench", "accuracy", "--quick", "--estimators", "momentum", "--json", str(out)], cwd=REPO, capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert "| momentum |" in r.stdout and "steady-state error %" in r.stdout
+    data = json.loads(out.read_text())
+    assert set(data["conditions"]) == set(CONDITIONS)
+    r = subprocess.run([sys.executable, "-m", "gateway.cli", "bench", "accuracy", "--estimators", "kalman"], cwd=REPO, capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and "--estimators" in r.stderr
