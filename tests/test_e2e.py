@@ -217,3 +217,17 @@ def test_tare_over_zenoh_and_cli(spawn: Callable[..., Proc], endpoint: str, conn
     assert rep is not None and rep["ok"] and not rep["tared"] and rep["tare_wrench"] == [0.0] * 6
     wait_for(lambda: (s := client.latest()) is not None and not s.flags & (1 << 8), 5.0, "the tared flag to clear")
     gw.stop(signal.SIGTERM, timeout_s=10.0)
+
+
+@pytest.mark.parametrize("kind", ["direct", "luenberger", "sliding"])
+def test_every_estimator_runs_in_the_daemon(spawn: Callable[..., Proc], endpoint: str, connect: Callable[..., GatewayClient], kind: str) -> None:
+    gw = spawn("run", "--listen", endpoint, "--set", f"estimator.kind={kind}")
+    client = connect()
+    wait_for(lambda: (w := client.latest()) is not None and w.valid, START_TIMEOUT_S, f"a valid wrench from {kind}", gw)
+    time.sleep(0.5)
+    wrenches, _ = client.snapshot()
+    assert all(np.isfinite(s.force_n).all() for _, s in wrenches)
+    st = wait_for(client.status, 5.0, "status")
+    assert st["estimator"]["kind"] == kind
+    rc, _, out = gw.stop(signal.SIGTERM, timeout_s=10.0)
+    assert rc == 0, out
