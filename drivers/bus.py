@@ -27,3 +27,20 @@ def open_bus(interface: str, channel: str, bitrate: int | None = None, can_filte
     if can_filters and interface in KERNEL_FILTERING_INTERFACES:
         params["can_filters"] = can_filters
     return can.Bus(**params)
+
+
+def interface_is_up(interface: str, channel: str) -> bool | None:
+    """For ``socketcan``: whether the network interface is up (sysfs: the IFF_UP flag
+    and an operstate that is not down; sysfs ``flags`` never shows IFF_RUNNING, and
+    vcan reports operstate ``unknown`` when up).  None where this cannot be told."""
+    if interface != "socketcan":
+        return None
+    base = f"/sys/class/net/{channel}"
+    try:
+        with open(f"{base}/flags") as f:
+            flags = int(f.read().strip(), 16)
+        with open(f"{base}/operstate") as f:
+            oper = f.read().strip()
+    except (OSError, ValueError):
+        return False  # no such interface
+    return bool(flags & 0x1) and oper not in ("down", "lowerlayerdown", "notpresent")

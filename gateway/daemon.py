@@ -19,7 +19,7 @@ from typing import Any, Callable
 import can
 import numpy as np
 
-from drivers.bus import open_bus
+from drivers.bus import interface_is_up, open_bus
 from estimator.quality import Flags, finalize
 from gateway import build
 from gateway.config import to_plain
@@ -81,6 +81,7 @@ class Gateway:
         self.last_condition = float("inf")
         self.bus_fault = False
         self.bus_reopens = 0
+        self.bus_down_events = 0
         self.published = 0
         self._needs_reset = True
         self._started_at = time.monotonic()
@@ -237,6 +238,9 @@ class Gateway:
         next_reopen = 0.0
         while not self._stop.wait(max(0.0, min(next_t - time.monotonic(), 0.05))):
             now = time.monotonic()
+            if not self.bus_fault and interface_is_up(self.cfg.can.interface, self.cfg.can.channel) is False:
+                self.bus_fault = True  # the interface went down (the socket may not report it)
+                self.bus_down_events += 1
             if self.bus_fault and now >= next_reopen:
                 if self._try_reopen():
                     backoff_i = 0
@@ -255,6 +259,9 @@ class Gateway:
                 log.exception("status update failed")
 
     def _try_reopen(self) -> bool:
+        c = self.cfg.can
+        if interface_is_up(c.interface, c.channel) is False:
+            return False  # a socket would bind to a down interface and then see nothing: wait
         old = self.bus
         self.bus = None
         if old is not None:
@@ -292,7 +299,7 @@ class Gateway:
             "frames": {**counters, "dropped": c.dropped()},
             "frames_decoded_per_s": rates["frames_decoded"],
             "published": self.published,
-            "bus": {"interface": self.cfg.can.interface, "channel": self.cfg.can.channel, "fault": self.bus_fault, "reopens": self.bus_reopens},
+            "bus": {"interface": self.cfg.can.interface, "channel": self.cfg.can.channel, "fault": self.bus_fault, "reopens": self.bus_reopens, "down_events": self.bus_down_events},
             "estimator": {"kind": self.cfg.estimator.kind, "in_process": self.in_process},
             "flags": self.last_flags,
             "flags_text": flags_text(self.last_flags),

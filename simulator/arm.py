@@ -145,6 +145,8 @@ class SimulatedArm:
         self.tau_act_nm = self.controller.torque(p.q, p.v, x_d, xd_d)
         p.advance(self.tau_act_nm + self.extra_tau_nm, self.frame_period_s, self.substeps)
         self.t_s += self.frame_period_s
+        if not (np.isfinite(p.q).all() and np.isfinite(p.v).all()):
+            raise FloatingPointError(f"the simulated plant diverged at t = {self.t_s:.3f} s: raise simulator.physics_rate_hz (now {self.cfg.simulator.physics_rate_hz:g}) or, at a low frame_rate_hz (the controller's update rate), lower the controller gains")
 
     def tick(self) -> tuple[list[tuple[int, bytes]], Truth]:
         frames, truth = self.sense()

@@ -113,3 +113,40 @@ def spawn() -> Iterator[Callable[..., Proc]]:
     yield _spawn
     for pr in procs:
         pr.kill()
+
+
+VCAN = "vcan0"
+
+
+@pytest.fixture
+def vcan() -> str:
+    """The SocketCAN test interface.  Skipped where it does not exist, unless
+    PROPRIO_REQUIRE_VCAN=1 (set by tools/vcan-test), where its absence fails."""
+    if not Path(f"/sys/class/net/{VCAN}").exists():
+        if os.environ.get("PROPRIO_REQUIRE_VCAN") == "1":
+            pytest.fail(f"{VCAN} does not exist but PROPRIO_REQUIRE_VCAN=1")
+        pytest.skip(f"no {VCAN} here: run tools/vcan-test")
+    return VCAN
+
+
+def vcan_overrides(rate_hz: float = 50.0) -> dict[str, Any]:
+    """The reference arm on vcan0 at a rate an emulated guest sustains (Python there is
+    ~25x slower): 50 Hz frames, physics at 250 Hz, no wall, and a soft smooth plant
+    friction that this coarse step integrates stably."""
+    from gateway.config import load_config
+
+    cfg = load_config(DEFAULT_YAML)
+    return {
+        "simulator.friction": {j.name: {"kind": "smooth", "coulomb_nm": j.friction.coulomb_nm, "viscous_nm_s_per_rad": j.friction.viscous_nm_s_per_rad, "smooth_velocity_rad_s": 0.5} for j in cfg.joints},
+        "can.interface": "socketcan",
+        "can.channel": VCAN,
+        "gateway.rate_hz": 100.0,  # the lowest the daemon allows; frames come at rate_hz
+        "can.sensor_period_ms": 1000.0 / rate_hz,
+        "can.stale_after_ms": 20000.0 / rate_hz,
+        "simulator.frame_rate_hz": rate_hz,
+        "simulator.physics_rate_hz": 5 * rate_hz,
+        "simulator.wall.enabled": False,
+        # the controller updates once per frame: at 50 Hz the default gains are unstable (measured), 0.3x are not
+        "simulator.controller": {"stiffness_n_per_m": 3600.0, "damping_n_s_per_m": 150.0, "rot_stiffness_nm_per_rad": 90.0, "rot_damping_nm_s_per_rad": 4.5, "joint_damping_nm_s_per_rad": [6.0, 9.0, 6.0, 0.6, 0.3, 0.09]},
+        "gateway.status_period_s": 0.5,
+    }

@@ -1,9 +1,13 @@
 """Run the whole test suite the way CI does (``make test``).
 
-pytest's exit code 5 ("no tests collected") is turned into a failure so that a
-broken collection can never pass as green.  Tests marked ``vcan`` need a real
-SocketCAN interface; they are deselected here and run by ``tools/vcan-test``
-when that harness exists.
+1. pytest over ``tests/`` without the ``vcan`` tests;
+2. ``tools/vcan-test``: the tests that need a real SocketCAN bus, natively where
+   vcan0 exists, otherwise in a Linux guest under QEMU (it installs what it needs
+   when it can, and fails loudly when it cannot).
+
+pytest's exit code 5 ("no tests collected") is a failure in both.  The exit
+code is non-zero if either part fails.  ``--no-vcan`` skips part 2 for quick
+local runs and says so; CI never passes it.
 """
 
 from __future__ import annotations
@@ -17,13 +21,23 @@ REPO = Path(__file__).resolve().parents[1]
 
 def main(argv: list[str] | None = None) -> int:
     extra = list(sys.argv[1:] if argv is None else argv)
+    skip_vcan = "--no-vcan" in extra
+    extra = [a for a in extra if a != "--no-vcan"]
     cmd = [sys.executable, "-m", "pytest", "-m", "not vcan", *extra]
     print("+", " ".join(cmd), flush=True)
     rc = subprocess.call(cmd, cwd=REPO)
     if rc == 5:
         print("error: pytest collected no tests (exit 5): treating as a failure", file=sys.stderr)
-        return 1
-    return rc
+        rc = 1
+    if skip_vcan:
+        print("warning: --no-vcan: the SocketCAN tests were NOT run", file=sys.stderr)
+        return rc
+    vcmd = [sys.executable, str(REPO / "tools" / "vcan-test")]
+    print("+", " ".join(vcmd), flush=True)
+    vrc = subprocess.call(vcmd, cwd=REPO)
+    if vrc != 0:
+        print(f"error: the vcan tests failed (exit {vrc})", file=sys.stderr)
+    return rc or vrc
 
 
 if __name__ == "__main__":

@@ -247,7 +247,7 @@ class SensorNoiseConfig:
 @dataclass(frozen=True)
 class SimulatorConfig:
     enabled: bool = documented(True, "`proprio run` embeds the simulator when the interface is `virtual`")
-    physics_rate_hz: float = num(2000.0, ge=500.0, le=20000.0)
+    physics_rate_hz: float = num(2000.0, ge=100.0, le=20000.0, doc="plant integration rate (a multiple of frame_rate_hz; ≥ 1 kHz with the stiff wall)")
     frame_rate_hz: float = num(1000.0, ge=10.0, le=4000.0)
     seed: int = documented(0, "seed of the sensor noise")
     initial_q_rad: tuple[float, ...] = documented((), "start configuration (one value per joint)")

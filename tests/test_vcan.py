@@ -1,0 +1,279 @@
+"""Against the real kernel bus (SocketCAN vcan0), with real CAN tools as peers.
+
+Run by ``tools/vcan-test`` (natively where vcan exists, otherwise in a Linux guest
+under QEMU); deselected from the plain suite by the ``vcan`` marker.  Rates are
+reduced: Python in the emulated guest is ~25x slower than on the host.
+"""
+
+from __future__ import annotations
+
+import signal
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import Any, Callable
+
+import can
+import numpy as np
+import pytest
+
+from conftest import DEFAULT_YAML, REPO, Proc, free_port, vcan_overrides
+from drivers.bus import open_bus
+from drivers.ingest import FrameIngest
+from gateway import build
+from gateway.config import load_config
+from gateway.config.schema import Config
+from simulator.arm import SimulatedArm
+
+pytestmark = pytest.mark.vcan
+
+
+@pytest.fixture
+def cfg(vcan: str) -> Config:
+    return load_config(DEFAULT_YAML, vcan_overrides())
+
+
+def drain_until(ingest: FrameIngest, bus: can.BusABC, n_frames: int, timeout_s: float = 10.0) -> None:
+    deadline = time.monotonic() + timeout_s
+    while ingest.counters.frames_received < n_frames and time.monotonic() < deadline:
+        if ingest.drain(bus) == 0:
+            time.sleep(0.01)
+
+
+def test_cansend_frames_decode_as_the_dbc_says(cfg: Config, vcan: str) -> None:
+    ingest = build.build_ingest(cfg)
+    rx = open_bus("socketcan", vcan, can_filters=ingest.can_filters())
+    try:
+        codec = ingest.specs[1].codec
+        msg = codec.message  # cantools' own encoding of known physical values
+        values = {s.name: 0 for s in msg.signals}
+        values.update({"J2_Position": 0.75, "J2_PressureA": 1.25e7, "J2_PressureB": 3.0e6, "J2_Counter": 7, "J2_Status": 0})
+        data = msg.encode(values, scaling=True)
+        subprocess.run(["cansend", vcan, "7A0#0102030405060708"], check=True)  # not configured: filtered by the kernel
+        subprocess.run(["cansend", vcan, f"{codec.frame_id:03X}#{data.hex().upper()}"], check=True)
+        drain_until(ingest, rx, 1)
+        time.sleep(0.2)
+        ingest.drain(rx)
+        c = ingest.counters
+        assert c.frames_decoded == 1 and c.unknown_id == 0 and c.frames_received == 1, c
+        st = ingest.store
+        expect = msg.decode(data)
+        assert st.position_history[1, -1] == pytest.approx(expect["J2_Position"], abs=1e-12)
+        assert st.p_a_pa[1] == pytest.approx(expect["J2_PressureA"]) and st.p_b_pa[1] == pytest.approx(expect["J2_PressureB"])
+        assert st.counter[1] == 7
+    finally:
+        rx.shutdown()
+
+
+def test_candump_sees_the_simulator_frames_byte_identical(cfg: Config, vcan: str, tmp_path: Path) -> None:
+    arm = SimulatedArm(cfg)
+    dump = subprocess.Popen(["candump", "-L", vcan], stdout=subprocess.PIPE, text=True)
+    tx = open_bus("socketcan", vcan)
+    try:
+        time.sleep(1.0)  # candump is listening
+        sent: list[tuple[int, bytes]] = []
+        for _ in range(5):
+            frames, _truth = arm.tick()
+            for fid, data in frames:
+                tx.send(can.Message(arbitration_id=fid, is_extended_id=False, data=data))
+                sent.append((fid, data))
+        time.sleep(1.0)
+    finally:
+        tx.shutdown()
+        dump.send_signal(signal.SIGINT)
+        out, _ = dump.communicate(timeout=10)
+    got = []
+    for line in out.splitlines():  # "(1234.5678) vcan0 111#0011223344556677"
+        fid, data = line.split()[2].split("#")
+        got.append((int(fid, 16), bytes.fromhex(data)))
+    assert got == sent
+    # and each is exactly the DBC's encoding of the simulator's values (cantools decodes them back)
+    for (fid, data), codec in zip(got[:6], arm.codecs):
+        assert codec.message.frame_id == fid
+        assert codec.message.encode(codec.message.decode(data), scaling=True) == data
+
+
+def test_can_logger_recording_is_read_back(cfg: Config, vcan: str, tmp_path: Path) -> None:
+    """python-can's own logger records the bus; the project's decoder reads the file."""
+    log_file = tmp_path / "bus.log"
+    logger = subprocess.Popen([sys.executable, "-m", "can.logger", "-i", "socketcan", "-c", vcan, "-f", str(log_file)], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    arm = SimulatedArm(cfg)
+    tx = open_bus("socketcan", vcan)
+    sent_q = []
+    try:
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline and not log_file.exists():  # the logger opened its file
+            time.sleep(0.2)
+        time.sleep(1.0)
+        for _ in range(10):
+            frames, truth = arm.tick()
+            sent_q.append(truth.q_rad.copy())
+            for fid, data in frames:
+                tx.send(can.Message(arbitration_id=fid, is_extended_id=False, data=data))
+            time.sleep(0.01)
+        time.sleep(1.0)
+    finally:
+        tx.shutdown()
+        logger.send_signal(signal.SIGINT)
+        logger.communicate(timeout=30)
+    ingest = build.build_ingest(cfg)
+    decoded_q = []
+    for msg in can.LogReader(str(log_file)):
+        ingest.handle(msg)
+        if ingest.store.frames.min() > len(decoded_q):
+            decoded_q.append(ingest.store.position_history[:, -1].copy())
+    assert ingest.counters.frames_decoded == 60 and ingest.counters.dropped() == 0 and ingest.counters.frames_lost == 0
+    assert len(decoded_q) == 10
+    for q_dec, q_true in zip(decoded_q, sent_q):
+        assert np.allclose(q_dec, q_true, atol=2 * np.pi / 2**20)
+
+
+def test_kernel_filters_and_error_frames(cfg: Config, vcan: str) -> None:
+    ingest = build.build_ingest(cfg)
+    rx = open_bus("socketcan", vcan, can_filters=ingest.can_filters())
+    tx = open_bus("socketcan", vcan)
+    try:
+        arm = SimulatedArm(cfg)
+        frames, _ = arm.tick()
+        for k in range(50):
+            tx.send(can.Message(arbitration_id=0x600 + k, is_extended_id=False, data=bytes(8)))
+        for fid, data in frames:
+            tx.send(can.Message(arbitration_id=fid, is_extended_id=False, data=data))
+        tx.send(can.Message(arbitration_id=0x20000004, is_extended_id=True, is_error_frame=True, data=bytes(8)))
+        drain_until(ingest, rx, 7)
+        time.sleep(0.2)
+        ingest.drain(rx)
+        c = ingest.counters
+        assert c.unknown_id == 0, "ids outside the config must never reach Python"
+        assert c.frames_decoded == 6 and c.error_frames == 1
+    finally:
+        rx.shutdown()
+        tx.shutdown()
+
+
+def test_flood_of_unrelated_ids_does_not_stall_decoding(cfg: Config, vcan: str) -> None:
+    """cangen floods the bus at the highest rate it can while the joint frames flow."""
+    ingest = build.build_ingest(cfg)
+    rx = open_bus("socketcan", vcan, can_filters=ingest.can_filters())
+    tx = open_bus("socketcan", vcan)
+    flood = subprocess.Popen(["cangen", vcan, "-g", "0", "-I", "6A5", "-L", "8", "-D", "r", "-p", "1"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    arm = SimulatedArm(cfg)
+    try:
+        time.sleep(0.5)
+        for _ in range(50):
+            frames, _ = arm.tick()
+            for fid, data in frames:
+                tx.send(can.Message(arbitration_id=fid, is_extended_id=False, data=data))
+            ingest.drain(rx)
+            time.sleep(0.005)
+        deadline = time.monotonic() + 10
+        while ingest.counters.frames_decoded < 300 and time.monotonic() < deadline:
+            ingest.drain(rx)
+            time.sleep(0.01)
+    finally:
+        flood.send_signal(signal.SIGINT)
+        flood.communicate(timeout=10)
+        rx.shutdown()
+        tx.shutdown()
+    c = ingest.counters
+    assert c.frames_decoded == 300 and c.frames_lost == 0 and c.unknown_id == 0, c
+
+
+def _ip(*args: str) -> None:
+    subprocess.run(["ip", "link", "set", *args], check=True)
+
+
+def test_interface_down_is_a_bus_fault_and_recovers(cfg: Config, vcan: str) -> None:
+    """The daemon (in this process) reads vcan0 while a thread plays the arm on it;
+    `ip link set vcan0 down` → bus_fault and invalid outputs, the daemon keeps
+    cycling and reporting; `up` → it reopens by itself and is valid again."""
+    from estimator.quality import Flags
+    from gateway.daemon import Gateway
+
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    lines: list[str] = []
+    gw = Gateway(cfg, listen=[ep], connect=[], embed_sim=False, status_sink=lines.append)
+    gw.start()
+    arm = SimulatedArm(cfg)
+    tx = open_bus("socketcan", vcan)
+    stop = threading.Event()
+
+    def play() -> None:
+        while not stop.is_set():
+            frames, _ = arm.tick()
+            for fid, data in frames:
+                try:
+                    tx.send(can.Message(arbitration_id=fid, is_extended_id=False, data=data))
+                except can.CanError:
+                    pass
+            time.sleep(1.0 / cfg.simulator.frame_rate_hz)
+
+    player = threading.Thread(target=play, daemon=True)
+    runner = threading.Thread(target=gw.run, daemon=True)
+    player.start()
+    runner.start()
+
+    def wait(pred: Callable[[], bool], timeout_s: float, what: str) -> None:
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            if pred():
+                return
+            time.sleep(0.02)
+        raise AssertionError(f"timed out waiting for {what}; flags {gw.last_flags}, status {lines[-1:]}")
+
+    try:
+        wait(lambda: bool(gw.last_flags & Flags.VALID), 60.0, "valid output")
+        _ip(vcan, "down")
+        t_down = time.monotonic()
+        wait(lambda: bool(gw.last_flags & Flags.BUS_FAULT), 5.0, "bus fault")
+        detect_s = time.monotonic() - t_down
+        assert not gw.last_flags & Flags.VALID
+        n_status, cycles = len(lines), gw.stats.cycles
+        time.sleep(1.5)
+        assert gw.stats.cycles > cycles and len(lines) > n_status, "the daemon keeps cycling and reporting"
+        assert gw.bus_fault
+        _ip(vcan, "up")
+        wait(lambda: bool(gw.last_flags & Flags.VALID), 30.0, "recovery")
+        assert gw.bus_reopens >= 1
+        print(f"bus fault detected {detect_s * 1e3:.0f} ms after the interface went down")
+    finally:
+        subprocess.run(["ip", "link", "set", vcan, "up"])
+        stop.set()
+        gw.request_stop()
+        runner.join(10)
+        player.join(5)
+        tx.shutdown()
+        gw.close()
+
+
+def test_daemon_and_simulator_in_separate_processes(cfg: Config, vcan: str, spawn: Callable[..., Proc], write_config: Callable[..., Path]) -> None:
+    """`proprio sim` plays the arm on vcan0, `proprio run --no-sim` reads it over socketcan,
+    and the wrench arrives over Zenoh in this process."""
+    from gateway.client import GatewayClient
+
+    path = write_config(vcan_overrides())
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    gw = spawn("run", "--no-sim", "--config", str(path), "--listen", ep)
+    sim = spawn("sim", "--config", str(path), "--connect", ep)
+    c = GatewayClient([ep], "proprio/grips6", connect_timeout_s=180.0)
+    try:
+        deadline = time.monotonic() + 180.0
+        while time.monotonic() < deadline and not ((w := c.latest()) is not None and w.valid):
+            assert gw.p.poll() is None and sim.p.poll() is None, "a process died"
+            time.sleep(0.2)
+        w = c.latest()
+        assert w is not None and w.valid, "no valid wrench over Zenoh"
+        c.clear()
+        time.sleep(3.0)
+        ws, _ = c.snapshot()
+        assert len(ws) > 60  # 100 Hz configured; the emulated guest is slow
+        assert all(np.isfinite(s.force_n).all() for _, s in ws)
+        st = c.status(10.0)
+        assert st is not None and st["frames"]["unknown_id"] == 0 and st["frames"]["frames_decoded"] > 0
+    finally:
+        c.close()
+    for p in (sim, gw):
+        rc, _, out = p.stop(signal.SIGTERM, timeout_s=30.0)
+        assert rc == 0, out
