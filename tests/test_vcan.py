@@ -277,3 +277,19 @@ def test_daemon_and_simulator_in_separate_processes(cfg: Config, vcan: str, spaw
     for p in (sim, gw):
         rc, _, out = p.stop(signal.SIGTERM, timeout_s=30.0)
         assert rc == 0, out
+
+
+def test_short_soak_over_vcan(vcan: str, tmp_path: Path) -> None:
+    """tools/soak with a separate simulator on vcan0, at the guest's reduced rate."""
+    from conftest import vcan_overrides
+
+    sets = [f"{k}={__import__('json').dumps(v)}" for k, v in vcan_overrides().items() if not k.startswith("can.")]
+    sets += [f"can.{k.split('.', 1)[1]}={v}" for k, v in vcan_overrides().items() if k.startswith("can.") and k not in ("can.interface", "can.channel")]
+    args = [sys.executable, str(REPO / "tools" / "soak"), "--bus", "socketcan", "--channel", vcan, "--duration", "20", "--start-timeout", "240", "--json", str(tmp_path / "soak.json")]
+    for s in sets:
+        args += ["--set", s]
+    r = subprocess.run(args, cwd=REPO, capture_output=True, text=True, timeout=600)
+    assert r.returncode == 0, r.stdout[-4000:] + r.stderr[-2000:]
+    res = __import__("json").loads((tmp_path / "soak.json").read_text())
+    assert res["ok"] and res["exceptions"] == 0
+    assert res["frames"]["frames_decoded"] > 500 and res["frames"]["unknown_id"] == 0

@@ -1,0 +1,23 @@
+"""A short soak on the host: nothing lost silently, no exception, memory flat, clean exit."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+from conftest import REPO
+
+
+def test_short_soak_on_the_virtual_bus(tmp_path: Path) -> None:
+    out = tmp_path / "soak.json"
+    r = subprocess.run([sys.executable, str(REPO / "tools" / "soak"), "--duration", "8", "--json", str(out)], cwd=REPO, capture_output=True, text=True, timeout=180)
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
+    res = json.loads(out.read_text())
+    assert res["ok"] and res["exceptions"] == 0 and res["exit_codes"] == {"gateway": 0}
+    f = res["frames"]
+    assert f["sent"] > 6 * 1000 * 4 and abs(f["unaccounted"]) <= 24
+    assert f["frames_lost"] == 0 and f["dropped"] == 0
+    assert res["published"]["cycles"] > 4000
+    assert res["rss_mb"]["max"] < 400
