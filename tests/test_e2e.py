@@ -87,7 +87,15 @@ def test_run_publishes_at_rate_tracks_truth_and_stops_on_sigterm(spawn: Callable
     gaps = np.diff(seqs)
     assert np.all(gaps >= 1), "seq must increase strictly"
     assert (gaps - 1).sum() <= 0.001 * len(seqs), f"seq gaps: {np.unique(gaps, return_counts=True)}"
-    assert all(s.valid for _, s in wrenches[100:]), "valid once warmed up"
+    # once warmed up every sample is valid, except where the machine stalled long enough
+    # (this shared VM shows stalls of tens of ms) that a joint's data went stale: then the
+    # sample must say so (stale, then the estimator's restart with warm-up, ~105 ms per stall),
+    # and such samples must be rare
+    invalid = [s for _, s in wrenches[100:] if not s.valid]
+    from estimator.quality import Flags, describe
+
+    assert all(s.flags & (Flags.STALE_JOINT | Flags.WARMING_UP) for s in invalid), [describe(s.flags) for s in invalid[:5]]
+    assert len(invalid) <= 0.05 * len(wrenches), f"{len(invalid)} invalid samples: {[describe(s.flags) for s in invalid[:5]]}"
     assert client.malformed == 0
 
     f_est, f_true = match_truth(wrenches, truths)
