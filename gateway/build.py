@@ -129,6 +129,7 @@ def build_estimator(cfg: Config, robot: RobotModel, kind: str | None = None, fri
 
 def build_stage(cfg: Config, robot: RobotModel | None = None, kind: str | None = None, friction: CoulombViscous | None = None) -> EstimationStage:
     robot = robot or build_robot(cfg)
+    friction = friction or build_friction(cfg)
     est_cfg = cfg.estimator
     estimator = build_estimator(cfg, robot, kind, friction)
     wm = est_cfg.wrench

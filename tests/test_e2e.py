@@ -55,6 +55,16 @@ def connect(endpoint: str) -> Iterator[Callable[..., GatewayClient]]:
         c.close()
 
 
+def push_and_free(client: GatewayClient, min_push: int, min_free: int, min_samples: int) -> bool:
+    """Has the client collected enough samples in contact (>100 N true) and in free space?"""
+    wrenches, truths = client.snapshot()
+    if len(wrenches) < min_samples or not truths:
+        return False
+    _, f_true = match_truth(wrenches, truths)
+    mag = np.linalg.norm(f_true, axis=1)
+    return bool((mag > 100.0).sum() >= min_push and (mag == 0.0).sum() >= min_free)
+
+
 def match_truth(wrenches: list[tuple[int, Any]], truths: list[tuple[int, Any]]) -> tuple[np.ndarray, np.ndarray]:
     """For each estimated wrench, the true wrench of the newest simulator step at or before its sample time."""
     t_true = np.array([s.sample_time_ns for _, s in truths])
@@ -73,7 +83,7 @@ def test_run_publishes_at_rate_tracks_truth_and_stops_on_sigterm(spawn: Callable
     # the scripted trajectory: hover until 1.5 s, press down by 3 s, push until 5 s, slide until 7.5 s
     client.clear()
     t0 = time.monotonic()
-    time.sleep(6.0)
+    wait_for(lambda: push_and_free(client, 600, 300, 5000), 30.0, "samples in contact and in free space", proc)
     wrenches, truths = client.snapshot()
     elapsed = time.monotonic() - t0
 
@@ -124,8 +134,9 @@ def test_status_config_liveliness_and_joint_topics(spawn: Callable[..., Proc], e
     client = connect(joints=True)
     wait_for(lambda: client.latest() is not None, START_TIMEOUT_S, "a wrench", proc)
     assert wait_for(client.alive, 5.0, "the liveliness token")
-    time.sleep(1.5)
-    st = wait_for(client.status, 5.0, "the status queryable")
+    # the first periodic status (the queryable answers the monitor's snapshot)
+    wait_for(lambda: len(client.status_updates) >= 1 and list(client.tau_ext), 10.0, "a periodic status", proc)
+    st = wait_for(lambda: (x := client.status()) is not None and x["cycle_rate_hz"] > 0 and x, 5.0, "the status queryable")
     assert st["version"] == 1 and st["robot"] and st["rate_hz_configured"] == 1000.0
     assert st["cycles"] > 0 and st["frames"]["frames_decoded"] > 0
     assert 500.0 < st["cycle_rate_hz"] < 1100.0
@@ -155,7 +166,7 @@ def test_split_wiring_estimator_process(spawn: Callable[..., Proc], smooth_confi
     est = spawn("estimate", "--config", str(smooth_config), "--connect", endpoint)
     wait_for(lambda: (w := client.latest()) is not None and w.valid, START_TIMEOUT_S, "a valid wrench from the estimator process", est)
     client.clear()
-    time.sleep(5.0)
+    wait_for(lambda: push_and_free(client, 400, 0, 3100), 30.0, "samples in contact", est)
     wrenches, truths = client.snapshot()
     seqs = np.array([s.seq for _, s in wrenches])
     assert len(wrenches) > 3000 and np.all(np.diff(seqs) >= 1)
@@ -197,7 +208,7 @@ def test_sim_alone_plays_and_publishes_truth(spawn: Callable[..., Proc], endpoin
     try:
         wait_for(lambda: len(c.truths) > 0, START_TIMEOUT_S, "the true wrench", sim)
         c.clear()
-        time.sleep(2.0)
+        wait_for(lambda: len(c.truths) > 1000, 20.0, "1000 true wrenches", sim)
         _, truths = c.snapshot()
         assert len(truths) > 1000, len(truths)
         assert all(np.isfinite(s.force_n).all() for _, s in truths)
@@ -232,7 +243,7 @@ def test_every_estimator_runs_in_the_daemon(spawn: Callable[..., Proc], endpoint
     gw = spawn("run", "--listen", endpoint, "--set", f"estimator.kind={kind}")
     client = connect()
     wait_for(lambda: (w := client.latest()) is not None and w.valid, START_TIMEOUT_S, f"a valid wrench from {kind}", gw)
-    time.sleep(0.5)
+    wait_for(lambda: len(client.wrenches) >= 300, 10.0, "300 wrenches", gw)
     wrenches, _ = client.snapshot()
     assert all(np.isfinite(s.force_n).all() for _, s in wrenches)
     st = wait_for(client.status, 5.0, "status")
