@@ -103,6 +103,11 @@ class GatewayClient:
         with self._lock:
             return self.wrenches[-1][1] if self.wrenches else None
 
+    def wrench_count(self) -> int:
+        """How many wrenches are held (cheap: no copy)."""
+        with self._lock:
+            return len(self.wrenches)
+
     def wait_for_wrench(self, timeout_s: float = 2.0) -> WrenchSample | None:
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
