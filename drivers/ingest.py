@@ -10,7 +10,7 @@ duplicate and is dropped.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any, Sequence
+from typing import Any, Callable, Sequence
 
 import can
 
@@ -63,6 +63,7 @@ class FrameIngest:
     store: JointSampleStore
     counters: IngestCounters = field(default_factory=IngestCounters)
     max_frames_per_drain: int = 10_000
+    tap: Callable[[can.Message], None] | None = None  # sees every frame drained (the recorder)
 
     def __post_init__(self) -> None:
         self._by_id: dict[int, JointFrameSpec] = {s.codec.frame_id: s for s in self.specs}
@@ -87,6 +88,7 @@ class FrameIngest:
         n = 0
         recv = bus.recv
         handle = self.handle
+        tap = self.tap
         while n < self.max_frames_per_drain:
             try:
                 msg = recv(0.0)
@@ -95,6 +97,8 @@ class FrameIngest:
                 return -1
             if msg is None:
                 break
+            if tap is not None:
+                tap(msg)
             handle(msg)
             n += 1
         return n

@@ -43,6 +43,7 @@ def parser() -> argparse.ArgumentParser:
     _common(p)
     p.add_argument("--no-sim", action="store_true", help="do not embed the simulator (read a real or separately simulated bus)")
     p.add_argument("--estimator-process", action="store_true", help="publish joint state only; the estimator runs in `proprio estimate`")
+    p.add_argument("--record", metavar="DIR", default=None, help="record the session (CAN frames, joint state, torques, wrench, status) as MCAP into DIR")
     p = sub.add_parser("sim", help="run the simulated arm alone on the configured bus")
     _common(p)
     p = sub.add_parser("estimate", help="run the estimator stage alone, fed from Zenoh joint state")
@@ -65,6 +66,20 @@ def parser() -> argparse.ArgumentParser:
     b.add_argument("--plots", type=Path, default=None, metavar="DIR", help="write PNG plots of estimated vs true force per scenario")
     b.add_argument("--estimators", default=None, help="comma-separated subset (default: all)")
     b.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override one config value (VALUE is YAML; repeatable)")
+    p = sub.add_parser("replay", help="feed a recording (MCAP or python-can log) through the drivers and estimator again")
+    p.add_argument("files", nargs="+", type=Path, metavar="FILE", help="MCAP file(s) or a directory of rotated files from `proprio run --record`, or one python-can log (.log/.blf/.asc/...)")
+    p.add_argument("--config", "-c", type=Path, default=None, help="re-estimate with this config (default: the one stored in the recording; for a python-can log: the embedded default)")
+    p.add_argument("--estimator", default=None, help="re-estimate with this estimator (momentum, direct, luenberger, sliding)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override one config value (VALUE is YAML; repeatable)")
+    pace = p.add_mutually_exclusive_group()
+    pace.add_argument("--speed", type=float, default=1.0, help="pace as a multiple of real time (default 1)")
+    pace.add_argument("--fast", action="store_true", help="as fast as possible")
+    p.add_argument("--out", type=Path, default=None, metavar="FILE.mcap", help="write the replayed session (frames, joint state, torques, wrench) to a new MCAP")
+    p.add_argument("--no-publish", action="store_true", help="do not publish on Zenoh")
+    p.add_argument("--listen", action="append", default=None, metavar="ENDPOINT", help="Zenoh listen endpoint (default: the config's)")
+    p.add_argument("--connect", action="append", default=None, metavar="ENDPOINT", help="Zenoh connect endpoint")
+    p.add_argument("--verify", action="store_true", help="exit 1 unless the wrench equals the recorded one bit for bit (same config only)")
+    p.add_argument("--log-level", default="WARNING", choices=["DEBUG", "INFO", "WARNING", "ERROR"])
     p = sub.add_parser("check-config", help="validate a config file and exit")
     p.add_argument("file", type=Path)
     return ap
@@ -115,16 +130,26 @@ def cmd_run(args: argparse.Namespace) -> int:
 
     cfg = _load(args)
     listen, connect = _endpoints(args, cfg)
-    gw = Gateway(cfg, listen=listen, connect=connect, embed_sim=False if args.no_sim else None, estimator_in_process=False if args.estimator_process else None)
+    gw = Gateway(cfg, listen=listen, connect=connect, embed_sim=False if args.no_sim else None, estimator_in_process=False if args.estimator_process else None, record_dir=args.record)
     _install_stop(gw.request_stop)
-    gw.start()
+    try:
+        gw.start()
+    except OSError as e:  # e.g. the recording directory cannot be written
+        gw.close()
+        print(f"proprio: cannot start: {e}", file=sys.stderr)
+        return 1
     sim = "embedded simulator" if gw.embed_sim else "no simulator"
     est = "in-process estimator" if gw.in_process else "estimator in `proprio estimate`"
     print(f"proprio: {cfg.robot.name} at {cfg.gateway.rate_hz:g} Hz on {cfg.can.interface}:{cfg.can.channel} ({sim}, {est}); Zenoh listen {listen} connect {connect}; Ctrl-C to stop", flush=True)
+    if gw.recorder is not None:
+        print(f"proprio: recording to {gw.recorder.current_file}", flush=True)
     try:
         gw.run()
     finally:
         gw.close()
+    if gw.recorder is not None:
+        r = gw.recorder.stats()
+        print(f"proprio: recorded {r['written']} messages in {r['files']} file(s), {r['dropped']} dropped{', error: ' + r['error'] if r['error'] else ''}: {gw.recorder.current_file}", flush=True)
     print("proprio: stopped", flush=True)
     return 0
 
@@ -205,6 +230,31 @@ def cmd_bench(args: argparse.Namespace) -> int:
     return accuracy.main(args.config or default_config_path(), args.seed, args.quick, args.json, args.plots, est, _overrides(args))
 
 
+def cmd_replay(args: argparse.Namespace) -> int:
+    import threading
+
+    from recording.replay import ReplayOptions, expand_sources, is_can_log, recorded_config, replay_command
+
+    files = expand_sources(args.files)
+    overrides = _overrides(args)
+    if args.estimator:
+        overrides["estimator.kind"] = args.estimator
+    if args.config is not None:
+        cfg = load_config(args.config, overrides)
+    elif is_can_log(files[0]):
+        cfg = load_config(default_config_path(), overrides)
+    else:
+        cfg = recorded_config(files, overrides)
+    if args.speed <= 0.0:
+        raise ConfigError("--speed", f"expected a positive multiple of real time, got {args.speed} (use --fast for as fast as possible)")
+    listen = args.listen if args.listen is not None else list(cfg.gateway.zenoh.listen)
+    opts = ReplayOptions(speed=0.0 if args.fast else args.speed, out=args.out, publish=not args.no_publish, listen=listen, connect=list(args.connect or cfg.gateway.zenoh.connect), verify=args.verify)
+    stop = threading.Event()
+    _install_stop(stop.set)
+    same = args.config is None and not overrides
+    return replay_command(files, cfg, opts, same, stop.is_set, lambda line: print(f"proprio replay: {line}", flush=True))
+
+
 def cmd_check_config(args: argparse.Namespace) -> int:
     cfg = load_config(args.file)
     from gateway.build import build_ingest, build_robot
@@ -215,7 +265,7 @@ def cmd_check_config(args: argparse.Namespace) -> int:
     return 0
 
 
-COMMANDS = {"tare": cmd_tare, "bench": cmd_bench, "run": cmd_run, "sim": cmd_sim, "estimate": cmd_estimate, "watch": cmd_watch, "check-config": cmd_check_config}
+COMMANDS = {"replay": cmd_replay, "tare": cmd_tare, "bench": cmd_bench, "run": cmd_run, "sim": cmd_sim, "estimate": cmd_estimate, "watch": cmd_watch, "check-config": cmd_check_config}
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -17,28 +17,31 @@ import time
 from typing import Any, Callable
 
 import can
-import numpy as np
 
 from drivers.bus import interface_is_up, open_bus
-from estimator.quality import Flags, finalize
 from gateway import build
 from gateway.config import to_plain
 from gateway.config.schema import Config
 from gateway.loop import CycleStats, FixedRateLoop, WallClock
 from gateway.status import Rates, flags_text, status_line, to_json
 from gateway.tare import TareControl
-from gateway.wire import JointEncoder, WrenchEncoder
+from gateway.pipeline import Pipeline
 from gateway.zenoh_io import Keys, open_session, realtime_publisher
+from recording.session import SessionInfo
+from recording.writer import Recorder, recorder_from_config
 
 log = logging.getLogger(__name__)
 
 BUS_REOPEN_BACKOFF_S = (0.1, 0.2, 0.5, 1.0, 2.0)
+# the recorder's writer thread stops taking the GIL this long before a cycle is due
+RECORDER_MARGIN_NS = 300_000
 
 
 class Gateway:
     """:param listen, connect: override the config's Zenoh endpoints (tests use free ports).
     :param embed_sim: run the simulator in-process (default: ``simulator.enabled`` and a virtual bus).
-    :param status_sink: called with each one-line status (default: print to stdout)."""
+    :param status_sink: called with each one-line status (default: print to stdout).
+    :param record_dir: record an MCAP session into this directory (default: ``recording.directory``)."""
 
     def __init__(
         self,
@@ -48,6 +51,7 @@ class Gateway:
         embed_sim: bool | None = None,
         estimator_in_process: bool | None = None,
         status_sink: Callable[[str], None] | None = None,
+        record_dir: str | None = None,
     ) -> None:
         self.cfg = cfg
         z = cfg.gateway.zenoh
@@ -65,25 +69,20 @@ class Gateway:
         self.ingest = build.build_ingest(cfg)
         self.builder = build.build_joint_state_builder(cfg)
         self.stage = build.build_stage(cfg, self.robot) if self.in_process else None
-        self.stale_after_s = cfg.can.stale_after_ms * 1e-3
         self.period_ns = int(round(1e9 / cfg.gateway.rate_hz))
         self.stats = CycleStats()
         self.loop = FixedRateLoop(self.period_ns, WallClock(int(cfg.gateway.spin_us * 1000)), self._cycle, self.stats)
-        self.wrench_enc = WrenchEncoder()
-        self.joint_enc = JointEncoder(self.n, 3)
-        self.tau_enc = JointEncoder(self.n, 1)
-        self._bit = (1 << np.arange(self.n)).astype(np.int64)
+        self.tare = TareControl(self.stage, int(round(cfg.estimator.tare_ms * 1e-3 * cfg.gateway.rate_hz)))
+        self.pipeline = Pipeline(self.ingest, self.builder, self.stage, self.tare, cfg.can.stale_after_ms * 1e-3)
+        self.record_dir = cfg.recording.directory if record_dir is None else record_dir
+        self.recorder: Recorder | None = None
+        self._cycle_frames: list[can.Message] | None = None  # frames drained this cycle, when recording them
 
         # state shared with the monitor (plain values, written by the cycle)
-        self.last_flags = int(Flags.NO_DATA)
-        self.last_mask = (1 << self.n) - 1
-        self.last_wrench = np.zeros(6)
-        self.last_condition = float("inf")
         self.bus_fault = False
         self.bus_reopens = 0
         self.bus_down_events = 0
         self.published = 0
-        self._needs_reset = True
         self._started_at = time.monotonic()
 
         self.session: Any = None
@@ -94,7 +93,11 @@ class Gateway:
         self._stop = threading.Event()
         self._status_json = "{}"
         self._rates = Rates()
-        self.tare = TareControl(self.stage, int(round(cfg.estimator.tare_ms * 1e-3 * cfg.gateway.rate_hz)))
+
+    @property
+    def last_flags(self) -> int:
+        """Flags of the last published cycle."""
+        return self.pipeline.flags
 
     # ------------------------------------------------------------------ lifecycle
     def start(self) -> None:
@@ -125,8 +128,25 @@ class Gateway:
             truth_pub = realtime_publisher(s, k.sub(cfg.simulator.truth_key), express=False)
             self.sim = SimRunner(cfg, self._sim_bus, truth_pub)
             self.sim.start()
+        if self.record_dir:
+            self._start_recorder(self.record_dir)
         self._monitor = threading.Thread(target=self._monitor_loop, name="proprio-monitor", daemon=True)
         self._monitor.start()
+
+    def _start_recorder(self, directory: str) -> None:
+        """Record this session (raises OSError if the directory cannot be written: before the cycle starts)."""
+        rc = self.cfg.recording
+        info = SessionInfo.from_config(to_plain(self.cfg), "proprio run")
+        loop, margin_ns = self.loop, RECORDER_MARGIN_NS
+        rec = recorder_from_config(rc, directory, info, self.joint_names, may_work=lambda: loop.idle_window(margin_ns))
+        rec.start()
+        self.recorder = rec
+        if rc.raw_frames:
+            self._cycle_frames = []
+            self.ingest.tap = self._tap_frame
+
+    def _tap_frame(self, msg: can.Message) -> None:
+        self._cycle_frames.append(msg)
 
     def _open_bus(self) -> can.BusABC:
         c = self.cfg.can
@@ -150,6 +170,9 @@ class Gateway:
             self.sim.stop()
         if self._monitor is not None:
             self._monitor.join(2.0)
+        if self.recorder is not None:
+            self.ingest.tap = None
+            self.recorder.close()
         for b in (self.bus, self._sim_bus):
             if b is not None:
                 try:
@@ -167,67 +190,30 @@ class Gateway:
     # ------------------------------------------------------------------ the cycle
     def _cycle(self, t_ns: int, dt_s: float, late: bool) -> None:
         now_s = time.time()
-        ing = self.ingest
-        store = ing.store
-        flags = int(Flags.LATE) if late else 0
         bus = self.bus
-        if bus is None or self.bus_fault:
-            flags |= Flags.BUS_FAULT
-        elif ing.drain(bus) < 0:
-            self.bus_fault = True
-            flags |= Flags.BUS_FAULT
-        seen = store.frames > 0
-        if not seen.all():
-            mask = int(self._bit[~seen].sum())
-            self._publish(flags | Flags.NO_DATA, mask, now_s, now_s, np.zeros(6), float("inf"), dt_s, publish_joint=False)
-            return
-        self.builder.update(store.position_history, store.p_a_pa, store.p_b_pa, store.current_a)
-        ages = now_s - store.rx_time_s
-        stale = ages > self.stale_after_s
-        faulty = stale | (store.status_bits != 0)
-        mask = int(self._bit[faulty].sum()) if faulty.any() else 0
-        if stale.any():
-            flags |= Flags.STALE_JOINT
-        if (store.status_bits != 0).any():
-            flags |= Flags.SENSOR_FAULT
-        newest = float(store.rx_time_s.max())
-        oldest = float(store.rx_time_s.min())
-        b = self.builder
-        stage = self.stage
-        if stage is None:  # estimator runs in its own process: publish joint state only
-            self._publish(flags, mask, newest, oldest, None, 0.0, dt_s)
-            return
-        if flags & (Flags.STALE_JOINT | Flags.BUS_FAULT):
-            self._needs_reset = True  # do not integrate frozen data; restart (with warm-up) when fresh
-            self._publish(flags | Flags.WARMING_UP, mask, newest, oldest, np.zeros(6), stage.condition, dt_s)
-            return
-        if self._needs_reset:
-            stage.reset(b.q_rad, b.dq_rad_s)
-            self._needs_reset = False
-        tare = self.tare
-        if tare.request:
-            tare.apply()
-        flags |= stage.step(b.q_rad, b.dq_rad_s, b.tau_m_nm, dt_s)
-        if tare.applying:
-            tare.poll_done()
-        self._publish(flags, mask, newest, oldest, stage.wrench, stage.condition, dt_s)
-
-    def _publish(self, flags: int, mask: int, newest_s: float, oldest_s: float, wrench: Any, condition: float, dt_s: float, publish_joint: bool = True) -> None:
-        flags = finalize(flags)
+        bus_fault = bus is None or self.bus_fault
+        if not bus_fault and self.ingest.drain(bus) < 0:  # type: ignore[arg-type]
+            self.bus_fault = bus_fault = True
+        p = self.pipeline
+        p.step(now_s, dt_s, late, bus_fault)
         pub_ns = time.time_ns()
-        sample_ns = int(newest_s * 1e9)
-        b = self.builder
-        if publish_joint:
-            self.pub_joint.put(bytes(self.joint_enc.pack(flags, mask, sample_ns, pub_ns, dt_s, b.q_rad, b.dq_rad_s, b.tau_m_nm)))
+        joint, wrench, tau = p.pack(pub_ns)
+        rec = self.recorder
+        if joint is not None:
+            self.pub_joint.put(joint)
         if wrench is not None and self.pub_wrench is not None:
-            age_ms = (pub_ns * 1e-9 - oldest_s) * 1e3
-            self.pub_wrench.put(bytes(self.wrench_enc.pack(flags, mask, sample_ns, pub_ns, wrench, condition, age_ms)))
-            tau = self.stage.tau_ext_nm if self.stage is not None and flags & Flags.VALID else np.zeros(self.n)
-            self.pub_tau.put(bytes(self.tau_enc.pack(flags, mask, sample_ns, pub_ns, dt_s, tau)))
-            self.last_wrench[:] = wrench
-            self.last_condition = condition
-        self.last_flags = flags
-        self.last_mask = mask
+            self.pub_wrench.put(wrench)
+            self.pub_tau.put(tau)
+            if rec is not None:
+                rec.wrench(wrench)
+                rec.tau_ext(tau)
+        if rec is not None:
+            if joint is not None:
+                rec.joint_state(joint)
+            drained = self._cycle_frames
+            if drained is not None:
+                self._cycle_frames = []  # the recorder keeps the list it is given
+            rec.cycle(self.stats.cycles, now_s, dt_s, late, bus_fault, p.tare_applied, pub_ns, drained)
         self.published += 1
 
     # ------------------------------------------------------------------ monitor (off the RT path)
@@ -254,6 +240,8 @@ class Gateway:
                 st = self.status()
                 self._status_json = to_json(st)
                 self.pub_status.put(self._status_json)
+                if self.recorder is not None:
+                    self.recorder.status(self._status_json, st["time_ns"])
                 self.status_sink(status_line(st))
             except Exception:  # the monitor must never take the daemon down
                 log.exception("status update failed")
@@ -284,7 +272,8 @@ class Gateway:
         counters = c.as_dict()
         rates = self._rates.update({"cycles": self.stats.cycles, "frames_decoded": c.frames_decoded})
         p50, p99 = self.stats.lateness_percentiles()
-        mask = self.last_mask
+        p = self.pipeline
+        mask = p.mask
         st: dict[str, Any] = {
             "version": 1,
             "robot": self.cfg.robot.name,
@@ -301,18 +290,20 @@ class Gateway:
             "published": self.published,
             "bus": {"interface": self.cfg.can.interface, "channel": self.cfg.can.channel, "fault": self.bus_fault, "reopens": self.bus_reopens, "down_events": self.bus_down_events},
             "estimator": {"kind": self.cfg.estimator.kind, "in_process": self.in_process},
-            "flags": self.last_flags,
-            "flags_text": flags_text(self.last_flags),
+            "flags": p.flags,
+            "flags_text": flags_text(p.flags),
             "faulty_joints": [n for i, n in enumerate(self.joint_names) if mask >> i & 1],
         }
+        if self.recorder is not None:
+            st["recorder"] = self.recorder.stats()
         if self.stage is not None:
             st["estimator"].update({"numeric_faults": self.stage.numeric_faults, "tared": self.stage.tared, "tare_wrench": self.stage.tare_wrench.tolist(), "tare_requests": self.tare.count})
             st["wrench"] = {
-                "force_n": self.last_wrench[:3].tolist(),
-                "torque_nm": self.last_wrench[3:].tolist(),
-                "condition": self.last_condition,
-                "flags": self.last_flags,
-                "flags_text": flags_text(self.last_flags),
+                "force_n": p.last_wrench[:3].tolist(),
+                "torque_nm": p.last_wrench[3:].tolist(),
+                "condition": p.last_condition,
+                "flags": p.flags,
+                "flags_text": flags_text(p.flags),
             }
         if self.sim is not None:
             st["simulator"] = {"frames_sent": self.sim.frames_sent, "send_errors": self.sim.send_errors, "t_s": self.sim.arm.t_s, "error": repr(self.sim.error) if self.sim.error else None}

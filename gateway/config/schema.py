@@ -179,6 +179,22 @@ class GatewayConfig:
     zenoh: ZenohConfig = ZenohConfig()
 
 
+@dataclass(frozen=True)
+class RecordingConfig:
+    """MCAP recording by the daemon (``proprio run --record DIR`` sets ``directory``)
+    and by ``proprio record``.  Written by a thread off the cycle through a bounded
+    queue: when it is full, items are counted as dropped, the cycle never waits."""
+
+    directory: str | None = documented(None, "record into this directory, created if missing; relative to the working directory (none = do not record)")
+    raw_frames: bool = documented(True, "record every received CAN frame (needed for `proprio replay`)")
+    queue_items: int = num(200_000, ge=100, le=10_000_000, doc="bound of the writer queue (items; about 20 s of a 6-joint arm at 1 kHz)")
+    flush_s: float = num(0.5, gt=0.0, le=60.0, doc="close the open chunk at least this often: at most this much is lost on a hard kill")
+    chunk_kb: int = num(1024, ge=16, le=65536, doc="chunk size before compression")
+    compression: Literal["zstd", "lz4", "none"] = documented("zstd", "chunk compression")
+    rotate_mb: float = num(1024.0, gt=0.0, doc="start a new file when the current one reaches this size")
+    rotate_s: float = num(3600.0, gt=0.0, doc="start a new file after this long")
+
+
 # --------------------------------------------------------------------- simulator
 @dataclass(frozen=True)
 class PlantFrictionConfig:
@@ -267,6 +283,7 @@ class Config:
     can: CanConfig
     estimator: EstimatorConfig = EstimatorConfig()
     gateway: GatewayConfig = GatewayConfig()
+    recording: RecordingConfig = RecordingConfig()
     simulator: SimulatorConfig = SimulatorConfig()
     source: Path | None = field(default=None, compare=False, metadata={"internal": True})
 

@@ -1,0 +1,127 @@
+"""One cycle's computation, from the decoded frames to the packed messages.
+
+Shared by the daemon (which drains the bus, then calls :meth:`Pipeline.step`)
+and by ``proprio replay`` (which feeds recorded frames to the same ingest, then
+calls the same method with the recorded cycle inputs), so a replay runs exactly
+the code that ran live.  Nothing here logs, raises or allocates beyond the final
+``bytes`` of each message; faults become flags.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from drivers.ingest import FrameIngest
+from estimator.joint_state import JointStateBuilder
+from estimator.quality import Flags, finalize
+from estimator.stage import EstimationStage
+from gateway.tare import TareControl
+from gateway.wire import JointEncoder, WrenchEncoder
+
+
+class Pipeline:
+    """:param stage: the estimator stage, or None when it runs in ``proprio estimate``
+    (then only joint state is produced).
+    :param stale_after_s: a joint whose newest frame is older than this is stale."""
+
+    def __init__(self, ingest: FrameIngest, builder: JointStateBuilder, stage: EstimationStage | None, tare: TareControl, stale_after_s: float) -> None:
+        self.ingest = ingest
+        self.builder = builder
+        self.stage = stage
+        self.tare = tare
+        self.stale_after_s = float(stale_after_s)
+        self.n = ingest.store.n
+        self._bit = (1 << np.arange(self.n)).astype(np.int64)
+        self._zeros = np.zeros(6)
+        self.wrench_enc = WrenchEncoder()
+        self.joint_enc = JointEncoder(self.n, 3)
+        self.tau_enc = JointEncoder(self.n, 1)
+        self._tau_zero = np.zeros(self.n)
+        self.needs_reset = True
+        self.dt_s = 0.0
+        # the outputs of the last step (plain values, read by the monitor too)
+        self.flags = int(Flags.NO_DATA)
+        self.mask = (1 << self.n) - 1
+        self.newest_s = 0.0
+        self.oldest_s = 0.0
+        self.wrench: np.ndarray | None = None
+        self.condition = float("inf")
+        self.publish_joint = False
+        self.tare_applied = 0
+        self.last_wrench = np.zeros(6)
+        self.last_condition = float("inf")
+
+    def step(self, now_s: float, dt_s: float, late: bool, bus_fault: bool) -> None:
+        """Compute this cycle's outputs from the store (frames already handled by the ingest).
+
+        :param now_s: wall time of the cycle (s since the epoch), for the staleness test.
+        :param dt_s: time since the previous cycle (s), the estimator's integration step.
+        :param late: the previous cycle overran.  :param bus_fault: the bus is faulty or closed."""
+        self.dt_s = dt_s
+        store = self.ingest.store
+        flags = int(Flags.LATE) if late else 0
+        if bus_fault:
+            flags |= Flags.BUS_FAULT
+        self.tare_applied = 0
+        seen = store.frames > 0
+        if not seen.all():
+            self._out(flags | Flags.NO_DATA, int(self._bit[~seen].sum()), now_s, now_s, self._zeros, float("inf"), False)
+            return
+        b = self.builder
+        b.update(store.position_history, store.p_a_pa, store.p_b_pa, store.current_a)
+        stale = (now_s - store.rx_time_s) > self.stale_after_s
+        sensor_fault = store.status_bits != 0
+        faulty = stale | sensor_fault
+        mask = int(self._bit[faulty].sum()) if faulty.any() else 0
+        if stale.any():
+            flags |= Flags.STALE_JOINT
+        if sensor_fault.any():
+            flags |= Flags.SENSOR_FAULT
+        newest = float(store.rx_time_s.max())
+        oldest = float(store.rx_time_s.min())
+        stage = self.stage
+        if stage is None:  # the estimator runs in its own process: joint state only
+            self._out(flags, mask, newest, oldest, None, 0.0, True)
+            return
+        if flags & (Flags.STALE_JOINT | Flags.BUS_FAULT):
+            self.needs_reset = True  # do not integrate frozen data; restart (with warm-up) when fresh
+            self._out(flags | Flags.WARMING_UP, mask, newest, oldest, self._zeros, stage.condition, True)
+            return
+        if self.needs_reset:
+            stage.reset(b.q_rad, b.dq_rad_s)
+            self.needs_reset = False
+        tare = self.tare
+        if tare.request:
+            self.tare_applied = tare.request
+            tare.apply()
+        flags |= stage.step(b.q_rad, b.dq_rad_s, b.tau_m_nm, dt_s)
+        if tare.applying:
+            tare.poll_done()
+        self._out(flags, mask, newest, oldest, stage.wrench, stage.condition, True)
+
+    def _out(self, flags: int, mask: int, newest_s: float, oldest_s: float, wrench: np.ndarray | None, condition: float, publish_joint: bool) -> None:
+        self.flags = finalize(flags)
+        self.mask = mask
+        self.newest_s = newest_s
+        self.oldest_s = oldest_s
+        self.wrench = wrench
+        self.condition = condition
+        self.publish_joint = publish_joint
+
+    def pack(self, publish_ns: int) -> tuple[bytes | None, bytes | None, bytes | None]:
+        """(joint state, wrench, τ̂ext) messages of the last step in the wire format; None where not produced."""
+        flags, mask = self.flags, self.mask
+        sample_ns = int(self.newest_s * 1e9)
+        dt_s = self.dt_s
+        b = self.builder
+        joint = bytes(self.joint_enc.pack(flags, mask, sample_ns, publish_ns, dt_s, b.q_rad, b.dq_rad_s, b.tau_m_nm)) if self.publish_joint else None
+        wrench = self.wrench
+        if wrench is None:
+            return joint, None, None
+        age_ms = (publish_ns * 1e-9 - self.oldest_s) * 1e3
+        w = bytes(self.wrench_enc.pack(flags, mask, sample_ns, publish_ns, wrench, self.condition, age_ms))
+        tau_src = self.stage.tau_ext_nm if self.stage is not None and flags & Flags.VALID else self._tau_zero
+        tau = bytes(self.tau_enc.pack(flags, mask, sample_ns, publish_ns, dt_s, tau_src))
+        self.last_wrench[:] = wrench
+        self.last_condition = self.condition
+        return joint, w, tau

@@ -1,0 +1,1 @@
+"""Recording (MCAP), replay and plots: the gateway's flight recorder."""

@@ -1,0 +1,250 @@
+"""MCAP channels: topics, JSON schemas (which Foxglove decodes and plots directly), and
+the conversions from what the gateway has (wire-format bytes, python-can messages,
+status JSON) to the JSON messages.
+
+The recorder, ``proprio replay --out`` and the live Foxglove bridge all use these,
+so a recording and the live view have the same topics and fields.  Messages are
+JSON (``message_encoding: json``, ``schema encoding: jsonschema``); floats are
+written with Python's shortest round-trip repr, so a value read back is the same
+double, bit for bit.
+
+Topics:
+
+    /wrench        proprio.WrenchStamped  the estimated tip wrench (geometry_msgs/WrenchStamped shape + quality)
+    /truth/wrench  proprio.WrenchStamped  the simulator's true wrench (simulated runs only)
+    /joint_state   proprio.JointState     q (rad), q̇ (rad/s), measured actuator torque τm (N·m) as `effort`
+    /tau_ext       proprio.JointTorques   estimated external joint torques τ̂ext (N·m)
+    /can/frames    proprio.CanFrames      every received CAN frame, batched by the cycle that drained them
+    /cycle         proprio.Cycle          per-cycle inputs that replay needs to reproduce the cycle exactly
+    /status        proprio.Status         the daemon's status JSON (once per status period)
+"""
+
+from __future__ import annotations
+
+import json
+from typing import Any, Sequence
+
+import can
+
+from estimator.quality import describe
+from gateway.wire import FRAME_NAMES, decode_joint, decode_wrench
+
+WRENCH = "/wrench"
+TRUTH = "/truth/wrench"
+JOINT_STATE = "/joint_state"
+TAU_EXT = "/tau_ext"
+CAN_FRAMES = "/can/frames"
+CYCLE = "/cycle"
+STATUS = "/status"
+
+_TIME = {
+    "type": "object",
+    "title": "time",
+    "description": "nanosecond-resolution time since the Unix epoch",
+    "properties": {"sec": {"type": "integer", "minimum": 0}, "nsec": {"type": "integer", "minimum": 0, "maximum": 999999999}},
+    "required": ["sec", "nsec"],
+}
+_HEADER = {
+    "type": "object",
+    "description": "stamp: bus time of the newest joint frame the value was computed from",
+    "properties": {"stamp": _TIME, "frame_id": {"type": "string"}},
+    "required": ["stamp", "frame_id"],
+}
+_VEC3 = {"type": "object", "properties": {"x": {"type": "number"}, "y": {"type": "number"}, "z": {"type": "number"}}, "required": ["x", "y", "z"]}
+_QUALITY = {
+    "seq": {"type": "integer", "description": "publisher sequence number (+1 per message)"},
+    "valid": {"type": "boolean", "description": "false: do not use the value (see flags_text)"},
+    "flags": {"type": "integer", "description": "estimator.quality.Flags bits"},
+    "flags_text": {"type": "array", "items": {"type": "string"}},
+    "joint_fault_mask": {"type": "integer", "description": "bit i: joint i stale, never seen or faulty"},
+    "publish_time": _TIME,
+}
+_NUMBERS = {"type": "array", "items": {"type": "number"}}
+
+SCHEMAS: dict[str, tuple[str, dict[str, Any]]] = {
+    WRENCH: (
+        "proprio.WrenchStamped",
+        {
+            "type": "object",
+            "title": "proprio.WrenchStamped",
+            "description": "The wrench the environment applies to the tool, at the tip frame origin; force N, torque N·m",
+            "properties": {
+                "header": _HEADER,
+                "wrench": {"type": "object", "properties": {"force": _VEC3, "torque": _VEC3}, "required": ["force", "torque"]},
+                **_QUALITY,
+                "condition": {"type": "number", "description": "condition number of the wrench map"},
+                "data_age_ms": {"type": "number", "description": "publish time minus the oldest joint frame used (ms)"},
+            },
+            "required": ["header", "wrench", "seq", "valid", "flags"],
+        },
+    ),
+    JOINT_STATE: (
+        "proprio.JointState",
+        {
+            "type": "object",
+            "title": "proprio.JointState",
+            "description": "sensor_msgs/JointState shape: position rad, velocity rad/s, effort = measured actuator torque τm N·m",
+            "properties": {
+                "header": _HEADER,
+                "name": {"type": "array", "items": {"type": "string"}},
+                "position": _NUMBERS,
+                "velocity": _NUMBERS,
+                "effort": _NUMBERS,
+                "dt_s": {"type": "number", "description": "cycle period the values belong to (s)"},
+                **_QUALITY,
+            },
+            "required": ["header", "name", "position", "velocity", "effort"],
+        },
+    ),
+    TAU_EXT: (
+        "proprio.JointTorques",
+        {
+            "type": "object",
+            "title": "proprio.JointTorques",
+            "description": "estimated external joint torques τ̂ext (N·m), joint order of `name`",
+            "properties": {"header": _HEADER, "name": {"type": "array", "items": {"type": "string"}}, "effort": _NUMBERS, "dt_s": {"type": "number"}, **_QUALITY},
+            "required": ["header", "name", "effort"],
+        },
+    ),
+    CAN_FRAMES: (
+        "proprio.CanFrames",
+        {
+            "type": "object",
+            "title": "proprio.CanFrames",
+            "description": "the CAN frames one daemon cycle drained from the bus, in receive order (plot one id with `.frames[:]{id==257}.data[0]`)",
+            "properties": {
+                "cycle": {"type": "integer", "description": "index of the daemon cycle that drained them"},
+                "frames": {
+                    "type": "array",
+                    "items": {
+                        "type": "object",
+                        "properties": {
+                            "timestamp": _TIME,
+                            "t_s": {"type": "number", "description": "the bus timestamp exactly as python-can gave it (s)"},
+                            "id": {"type": "integer"},
+                            "extended": {"type": "boolean"},
+                            "error": {"type": "boolean"},
+                            "remote": {"type": "boolean"},
+                            "dlc": {"type": "integer"},
+                            "data": {"type": "array", "items": {"type": "integer", "minimum": 0, "maximum": 255}},
+                        },
+                        "required": ["t_s", "id", "data"],
+                    },
+                },
+            },
+            "required": ["cycle", "frames"],
+        },
+    ),
+    CYCLE: (
+        "proprio.Cycle",
+        {
+            "type": "object",
+            "title": "proprio.Cycle",
+            "description": "what one daemon cycle saw besides the frames: replay feeds the same to the same code",
+            "properties": {
+                "cycle": {"type": "integer"},
+                "now_s": {"type": "number", "description": "wall time at the cycle's start (s since the epoch)"},
+                "dt_s": {"type": "number", "description": "time since the previous cycle (s)"},
+                "late": {"type": "boolean", "description": "the previous cycle overran"},
+                "bus_fault": {"type": "boolean"},
+                "tare": {"type": "integer", "description": "tare action applied in this cycle: 0 none, 1 tare, 2 clear"},
+                "publish_ns": {"type": "integer", "description": "publish time stamped on this cycle's messages"},
+                "frames": {"type": "integer", "description": "frames drained in this cycle (in /can/frames; -1: frames not recorded)"},
+                "recorder_dropped": {"type": "integer", "description": "items the recorder had dropped so far"},
+            },
+            "required": ["cycle", "now_s", "dt_s", "late", "bus_fault", "tare", "publish_ns", "frames"],
+        },
+    ),
+    STATUS: ("proprio.Status", {"type": "object", "title": "proprio.Status", "description": "the daemon's status (see README, P/status)", "additionalProperties": True}),
+}
+SCHEMAS[TRUTH] = SCHEMAS[WRENCH]
+
+
+def schema_bytes(topic: str) -> tuple[str, bytes]:
+    """(schema name, JSON-schema document) of a topic."""
+    name, doc = SCHEMAS[topic]
+    return name, json.dumps(doc).encode()
+
+
+def stamp(ns: int) -> dict[str, int]:
+    sec, nsec = divmod(int(ns), 1_000_000_000)
+    return {"sec": sec, "nsec": nsec}
+
+
+def _quality(seq: int, flags: int, mask: int, publish_ns: int) -> dict[str, Any]:
+    return {"seq": seq, "valid": bool(flags & 1), "flags": flags, "flags_text": describe(flags), "joint_fault_mask": mask, "publish_time": stamp(publish_ns)}
+
+
+def wrench_message(payload: bytes) -> dict[str, Any]:
+    """A wire-format wrench (gateway.wire) as a WrenchStamped-shaped JSON message."""
+    w = decode_wrench(payload)
+    fx, fy, fz = w.force_n
+    tx, ty, tz = w.torque_nm
+    return {
+        "header": {"stamp": stamp(w.sample_time_ns), "frame_id": FRAME_NAMES.get(w.frame_id, str(w.frame_id))},
+        "wrench": {"force": {"x": fx, "y": fy, "z": fz}, "torque": {"x": tx, "y": ty, "z": tz}},
+        **_quality(w.seq, w.flags, w.joint_fault_mask, w.publish_time_ns),
+        "condition": w.condition,
+        "data_age_ms": w.data_age_ms,
+    }
+
+
+def joint_state_message(payload: bytes, names: Sequence[str]) -> dict[str, Any]:
+    js = decode_joint(payload, 3)
+    q, dq, tau_m = js.arrays
+    return {
+        "header": {"stamp": stamp(js.sample_time_ns), "frame_id": ""},
+        "name": list(names),
+        "position": q.tolist(),
+        "velocity": dq.tolist(),
+        "effort": tau_m.tolist(),
+        "dt_s": js.dt_s,
+        **_quality(js.seq, js.flags, js.joint_fault_mask, js.publish_time_ns),
+    }
+
+
+def tau_message(payload: bytes, names: Sequence[str]) -> dict[str, Any]:
+    js = decode_joint(payload, 1)
+    return {
+        "header": {"stamp": stamp(js.sample_time_ns), "frame_id": ""},
+        "name": list(names),
+        "effort": js.arrays[0].tolist(),
+        "dt_s": js.dt_s,
+        **_quality(js.seq, js.flags, js.joint_fault_mask, js.publish_time_ns),
+    }
+
+
+def frame_json(msg: can.Message) -> str:
+    """One frame as a JSON object (formatted directly: it is the most frequent record)."""
+    t = float(msg.timestamp)
+    sec, nsec = divmod(round(t * 1e9), 1_000_000_000)
+    data = ",".join(map(str, msg.data))
+    return (
+        f'{{"timestamp":{{"sec":{sec},"nsec":{nsec}}},"t_s":{t!r},"id":{int(msg.arbitration_id)},'
+        f'"extended":{"true" if msg.is_extended_id else "false"},"error":{"true" if msg.is_error_frame else "false"},'
+        f'"remote":{"true" if msg.is_remote_frame else "false"},"dlc":{int(msg.dlc)},"data":[{data}]}}'
+    )
+
+
+def frames_json(cycle: int, msgs: Sequence[can.Message]) -> bytes:
+    """A /can/frames message: the frames one cycle drained."""
+    return f'{{"cycle":{int(cycle)},"frames":[{",".join(map(frame_json, msgs))}]}}'.encode()
+
+
+def frame_from_json(m: dict[str, Any]) -> can.Message:
+    """The python-can message a frame of /can/frames was made from (same timestamp double)."""
+    return can.Message(
+        timestamp=float(m["t_s"]),
+        arbitration_id=int(m["id"]),
+        is_extended_id=bool(m.get("extended", False)),
+        is_error_frame=bool(m.get("error", False)),
+        is_remote_frame=bool(m.get("remote", False)),
+        dlc=int(m.get("dlc", len(m["data"]))),
+        data=bytes(m["data"]),
+        check=False,
+    )
+
+
+def encode(msg: dict[str, Any]) -> bytes:
+    """JSON bytes of a message (no NaN/inf: the gateway never publishes them; a bug fails loudly)."""
+    return json.dumps(msg, separators=(",", ":"), allow_nan=False).encode()
