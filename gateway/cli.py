@@ -4,6 +4,10 @@
     proprio sim            the simulated arm alone, on the configured bus
     proprio estimate       the estimator stage as its own process, fed from Zenoh
     proprio watch          live terminal view of the wrench and counters
+    proprio record         record a running gateway's Zenoh topics to MCAP
+    proprio replay         a recording back through the drivers and estimator
+    proprio plot           PNGs of wrench and joint torques from a recording
+    proprio foxglove       live Foxglove WebSocket bridge of the Zenoh topics
     proprio check-config   validate a config file
 
 Exit codes: 0 ok, 1 runtime failure, 2 configuration error (one line naming the key).
@@ -66,6 +70,19 @@ def parser() -> argparse.ArgumentParser:
     b.add_argument("--plots", type=Path, default=None, metavar="DIR", help="write PNG plots of estimated vs true force per scenario")
     b.add_argument("--estimators", default=None, help="comma-separated subset (default: all)")
     b.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override one config value (VALUE is YAML; repeatable)")
+    p = sub.add_parser("foxglove", help="live Foxglove WebSocket bridge of the gateway's Zenoh topics (same schemas as recordings)")
+    _common(p)
+    p.add_argument("--host", default="127.0.0.1", help="address the WebSocket server binds (default 127.0.0.1)")
+    p.add_argument("--port", type=int, default=8765, help="WebSocket port (default 8765; 0 = any free port)")
+    p.add_argument("--timeout", type=float, default=10.0, help="seconds to wait for the gateway")
+    p = sub.add_parser("plot", help="PNG plots of wrench and joint torques vs time from a recording")
+    p.add_argument("files", nargs="+", type=Path, metavar="FILE", help="MCAP file(s) or a directory of rotated files")
+    p.add_argument("--out", type=Path, default=Path("."), metavar="DIR", help="directory for the PNGs (default: .)")
+    p = sub.add_parser("record", help="record a running gateway's Zenoh topics to MCAP (a separate subscriber process)")
+    _common(p)
+    p.add_argument("--out", metavar="DIR", default=None, help="directory for the files (default: recording.directory, else ./recordings)")
+    p.add_argument("--duration", type=float, default=None, metavar="S", help="stop after S seconds (default: until Ctrl-C)")
+    p.add_argument("--timeout", type=float, default=10.0, help="seconds to wait for the gateway")
     p = sub.add_parser("replay", help="feed a recording (MCAP or python-can log) through the drivers and estimator again")
     p.add_argument("files", nargs="+", type=Path, metavar="FILE", help="MCAP file(s) or a directory of rotated files from `proprio run --record`, or one python-can log (.log/.blf/.asc/...)")
     p.add_argument("--config", "-c", type=Path, default=None, help="re-estimate with this config (default: the one stored in the recording; for a python-can log: the embedded default)")
@@ -230,6 +247,38 @@ def cmd_bench(args: argparse.Namespace) -> int:
     return accuracy.main(args.config or default_config_path(), args.seed, args.quick, args.json, args.plots, est, _overrides(args))
 
 
+def cmd_foxglove(args: argparse.Namespace) -> int:
+    import threading
+
+    from gateway.foxglove_bridge import run_bridge
+
+    cfg = _load(args)
+    stop = threading.Event()
+    _install_stop(stop.set)
+    say = lambda line: print(f"proprio foxglove: {line}", flush=True)  # noqa: E731
+    return run_bridge(_client_endpoints(args, cfg), cfg.gateway.zenoh.key_prefix, list(cfg.joint_names), args.host, args.port, stop, say, args.timeout)
+
+
+def cmd_plot(args: argparse.Namespace) -> int:
+    from recording.plot import main_plot
+
+    return main_plot(args.files, args.out, lambda line: print(f"proprio plot: {line}", flush=True))
+
+
+def cmd_record(args: argparse.Namespace) -> int:
+    import threading
+
+    from gateway.config import to_plain
+    from recording.record import record_command
+
+    cfg = _load(args)
+    stop = threading.Event()
+    _install_stop(stop.set)
+    directory = args.out or cfg.recording.directory or "recordings"
+    say = lambda line: print(f"proprio record: {line}", flush=True)  # noqa: E731
+    return record_command(_client_endpoints(args, cfg), cfg.gateway.zenoh.key_prefix, directory, cfg.recording, to_plain(cfg), args.duration, stop, say, args.timeout)
+
+
 def cmd_replay(args: argparse.Namespace) -> int:
     import threading
 
@@ -265,7 +314,7 @@ def cmd_check_config(args: argparse.Namespace) -> int:
     return 0
 
 
-COMMANDS = {"replay": cmd_replay, "tare": cmd_tare, "bench": cmd_bench, "run": cmd_run, "sim": cmd_sim, "estimate": cmd_estimate, "watch": cmd_watch, "check-config": cmd_check_config}
+COMMANDS = {"foxglove": cmd_foxglove, "plot": cmd_plot, "record": cmd_record, "replay": cmd_replay, "tare": cmd_tare, "bench": cmd_bench, "run": cmd_run, "sim": cmd_sim, "estimate": cmd_estimate, "watch": cmd_watch, "check-config": cmd_check_config}
 
 
 def main(argv: list[str] | None = None) -> int:

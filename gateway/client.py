@@ -122,6 +122,11 @@ class GatewayClient:
         with self._lock:
             return list(self.wrenches), list(self.truths)
 
+    def joints_snapshot(self) -> tuple[list[JointSample], list[JointSample]]:
+        """Copies of (τ̂ext history, joint-state history), oldest first."""
+        with self._lock:
+            return list(self.tau_ext), list(self.joint_states)
+
     def clear(self) -> None:
         with self._lock:
             self.wrenches.clear()

@@ -37,6 +37,17 @@ BUS_REOPEN_BACKOFF_S = (0.1, 0.2, 0.5, 1.0, 2.0)
 RECORDER_MARGIN_NS = 300_000
 
 
+class _Tee:
+    """A publisher that also hands each payload to ``also``."""
+
+    def __init__(self, pub: Any, also: Callable[[bytes], None]) -> None:
+        self.pub, self.also = pub, also
+
+    def put(self, payload: bytes) -> None:
+        self.pub.put(payload)
+        self.also(payload)
+
+
 class Gateway:
     """:param listen, connect: override the config's Zenoh endpoints (tests use free ports).
     :param embed_sim: run the simulator in-process (default: ``simulator.enabled`` and a virtual bus).
@@ -121,15 +132,17 @@ class Gateway:
             log.warning("CAN bus %s:%s could not be opened (%s); publishing invalid (bus fault) until it opens", cfg.can.interface, cfg.can.channel, e)
             self.bus = None
             self.bus_fault = True
+        if self.record_dir:
+            self._start_recorder(self.record_dir)
         if self.embed_sim:
             from simulator.runner import SimRunner
 
             self._sim_bus = open_bus(cfg.can.interface, cfg.can.channel, cfg.can.bitrate)
-            truth_pub = realtime_publisher(s, k.sub(cfg.simulator.truth_key), express=False)
+            truth_pub: Any = realtime_publisher(s, k.sub(cfg.simulator.truth_key), express=False)
+            if self.recorder is not None:
+                truth_pub = _Tee(truth_pub, self.recorder.truth)  # simulated sessions record their ground truth
             self.sim = SimRunner(cfg, self._sim_bus, truth_pub)
             self.sim.start()
-        if self.record_dir:
-            self._start_recorder(self.record_dir)
         self._monitor = threading.Thread(target=self._monitor_loop, name="proprio-monitor", daemon=True)
         self._monitor.start()
 

@@ -90,6 +90,7 @@ def recorded_config(files: Sequence[Path], overrides: dict[str, Any] | None = No
         raise ConfigError("--config", f"{files[0]} holds no proprio session config (not written by proprio?): pass --config")
     plain = json.loads(session["config_json"])
     workdir = workdir or Path(tempfile.mkdtemp(prefix="proprio-replay-"))
+    workdir.mkdir(parents=True, exist_ok=True)
     for section, key, att, digest_key in (("robot", "urdf", URDF_ATTACHMENT, "urdf_sha256"), ("can", "dbc", DBC_ATTACHMENT, "dbc_sha256")):
         path = Path(plain[section][key])
         want = session.get(digest_key)
@@ -319,8 +320,11 @@ def replay_command(files: Sequence[Path], cfg: Config, opts: ReplayOptions, same
     if not is_can_log(files[0]) and same_config:
         recorded = recorded_wrenches(files)
         same, first_diff = compare(res.wrenches, recorded)
+        cut = any("cut short" in w for w in warnings)
+        if cut and first_diff == min(len(res.wrenches), len(recorded)) and abs(len(res.wrenches) - len(recorded)) <= 1:
+            first_diff = None  # the last chunk ended between a cycle's wrench and its cycle record
         if first_diff is None:
-            say(f"identical to the recording: all {same} wrenches, bit for bit")
+            say(f"identical to the recording: {'all ' if not cut else ''}{same} wrenches{' (all the cut recording holds)' if cut else ''}, bit for bit")
         else:
             say(f"differs from the recording: first {same} of {len(recorded)} recorded wrenches identical, first difference at #{first_diff}")
             code = 1 if opts.verify else 0

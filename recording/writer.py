@@ -1,9 +1,10 @@
 """The MCAP recorder: a bounded queue filled by the cycle, emptied by a writer thread.
 
-The cycle side (:meth:`Recorder.frame`, :meth:`wrench`, ...) only appends a tuple
-holding objects the cycle made anyway (the python-can message, the bytes it
-published); when the queue is full the item is counted in ``dropped`` and the
-cycle goes on.  Converting to JSON, chunking, compression and file I/O happen in
+The cycle side (:meth:`Recorder.cycle`, :meth:`wrench`, ...) only appends a tuple
+holding objects the cycle made anyway (the python-can messages, the ``bytes`` it
+published: kept by reference, so they must be immutable, never an encoder's
+reused ``bytearray``); when the queue is full the item is counted in ``dropped``
+and the cycle goes on.  Converting to JSON, chunking, compression and file I/O happen in
 the writer thread.
 
 Files: ``<prefix>-<UTC start>-<index>.mcap`` in the recording directory, rotated by
@@ -223,7 +224,10 @@ class Recorder:
         return ch
 
     def _convert(self, item: tuple[Any, ...]) -> tuple[str, bytes, int, int, int]:
-        """(topic, JSON message, log time ns, publish time ns, sequence) of a queued item."""
+        """(topic, JSON message, log time ns, publish time ns, sequence) of a queued item.
+
+        Log and publish time are both the gateway's publish time (the recorder runs in the
+        publisher, or receives within microseconds); the data's own time is ``header.stamp``."""
         kind = item[0]
         if kind == K_FRAME:
             msgs = item[2]
@@ -236,14 +240,14 @@ class Recorder:
         if kind == K_STATUS:
             return schemas.STATUS, item[1].encode(), item[2], item[2], 0
         payload = item[1]
-        seq, sample_ns, pub_ns = _HEAD.unpack_from(payload, 0)
+        seq, _sample_ns, pub_ns = _HEAD.unpack_from(payload, 0)
         if kind in (K_WRENCH, K_TRUTH):
             m = schemas.wrench_message(payload)
         elif kind == K_JOINT:
             m = schemas.joint_state_message(payload, self.names)
         else:
             m = schemas.tau_message(payload, self.names)
-        return _KIND_TOPIC[kind], schemas.encode(m), pub_ns, sample_ns, seq & 0xFFFFFFFF
+        return _KIND_TOPIC[kind], schemas.encode(m), pub_ns, pub_ns, seq & 0xFFFFFFFF
 
     def _write(self, item: tuple[Any, ...]) -> None:
         try:

@@ -11,8 +11,9 @@ from typing import Any, Callable, Iterator
 import numpy as np
 import pytest
 
-from conftest import Proc, free_port, smooth_plant_overrides
+from conftest import REPO, Proc, free_port, smooth_plant_overrides
 from gateway.client import GatewayClient
+from gateway.config import load_config
 
 KEY_PREFIX = "proprio/grips6"
 START_TIMEOUT_S = 30.0  # importing pinocchio and zenoh on a cold, shared 2-core machine
@@ -195,8 +196,10 @@ def test_watch_once_prints_a_snapshot(spawn: Callable[..., Proc], endpoint: str)
     finally:
         w.kill()
     assert rc == 0, out
-    for text in ("fx", "fz", "VALID", "seq", "overruns", "frames: decoded"):
+    for text in ("fx", "fz", "VALID", "seq", "overruns", "frames: decoded", "τ̂ext N·m", "τm N·m"):
         assert text in out, out
+    for name in load_config(REPO / "configs" / "grips6.yaml").joint_names:  # per-joint torques, named
+        assert name in out, out
     gw.stop(signal.SIGTERM, timeout_s=10.0)
 
 

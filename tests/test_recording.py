@@ -1,0 +1,383 @@
+"""Recording, replay and their failure modes: `proprio run --record`, the mcap reader,
+SIGKILL, rotation, a full queue, python-can logs, `proprio record`."""
+
+from __future__ import annotations
+
+import hashlib
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any, Iterator
+
+import can
+import numpy as np
+import pytest
+import yaml
+from mcap.reader import make_reader
+
+from conftest import REPO, Proc, free_port, set_dotted, smooth_plant_overrides
+from gateway.client import GatewayClient
+from gateway.config import load_config, to_plain
+from gateway.wire import WrenchEncoder, decode_wrench
+from recording import schemas
+from recording.reader import RecordingFile, read_topic, recording_files
+from recording.replay import ReplayEngine, canlog_cycles, mcap_cycles, recorded_config
+from recording.session import SessionInfo
+from recording.writer import Recorder
+
+KEY_PREFIX = "proprio/grips6"
+START_TIMEOUT_S = 30.0
+
+
+def wait_until(pred: Any, timeout_s: float, what: str, proc: Proc | None = None) -> Any:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        v = pred()
+        if v:
+            return v
+        if proc is not None and proc.p.poll() is not None:
+            raise AssertionError(f"process exited early ({proc.p.returncode}) while waiting for {what}: {proc.p.stdout.read() if proc.p.stdout else ''}")
+        time.sleep(0.1)
+    raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
+
+
+def smooth_config(dirpath: Path, extra: dict[str, Any] | None = None) -> Path:
+    data = yaml.safe_load((REPO / "configs" / "grips6.yaml").read_text())
+    for k, v in {**smooth_plant_overrides(), **(extra or {})}.items():
+        set_dotted(data, k, v)
+    for key in ("urdf",):
+        data["robot"][key] = str(REPO / "configs" / data["robot"][key])
+    data["can"]["dbc"] = str(REPO / "configs" / data["can"]["dbc"])
+    p = dirpath / "cfg.yaml"
+    p.write_text(yaml.safe_dump(data))
+    return p
+
+
+def record_run(dirpath: Path, seconds_valid: float, extra: dict[str, Any] | None = None, stop_signal: int = signal.SIGTERM) -> tuple[Path, Path, tuple[int | None, float, str]]:
+    """`proprio run --record` until ``seconds_valid`` of valid wrenches reached a client, then signal it."""
+    cfg = smooth_config(dirpath, extra)
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    rec_dir = dirpath / "rec"
+    proc = Proc(["run", "--config", str(cfg), "--listen", endpoint, "--record", str(rec_dir)])
+    try:
+        with GatewayClient([endpoint], KEY_PREFIX, connect_timeout_s=START_TIMEOUT_S) as client:
+            wait_until(lambda: (w := client.latest()) is not None and w.valid, START_TIMEOUT_S, "a valid wrench", proc)
+            client.clear()
+            wait_until(lambda: client.wrench_count() >= seconds_valid * 1000 * 0.8, 60.0, f"{seconds_valid} s of wrenches", proc)
+        if stop_signal == signal.SIGKILL:
+            kill_time_s = time.time()
+            proc.p.kill()
+            out, _ = proc.p.communicate(timeout=10)
+            result: tuple[int | None, float, str] = (proc.p.returncode, kill_time_s, out)  # the wall time of the kill
+        else:
+            result = proc.stop(stop_signal, timeout_s=10.0)
+    finally:
+        proc.kill()
+    return cfg, rec_dir, result
+
+
+@pytest.fixture(scope="module")
+def recorded(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[Path, Path, tuple[int | None, float, str]]]:
+    """One recorded session covering free space and the push (the scripted trajectory pushes from 1.5 s to 5 s)."""
+    yield record_run(tmp_path_factory.mktemp("recorded"), 6.5)
+
+
+def replay_cli(*args: str) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([sys.executable, "-m", "gateway.cli", "replay", *args], cwd=REPO, capture_output=True, text=True, timeout=300)
+
+
+def match_truth(wrenches: list[dict[str, Any]], truths: list[dict[str, Any]]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(estimated force, true force at the same sample time, valid) per estimated wrench."""
+    def t(m: dict[str, Any]) -> int:
+        return m["header"]["stamp"]["sec"] * 1_000_000_000 + m["header"]["stamp"]["nsec"]
+
+    def f(m: dict[str, Any]) -> list[float]:
+        return [m["wrench"]["force"][a] for a in "xyz"]
+
+    tt = np.array([t(m) for m in truths])
+    idx = np.searchsorted(tt, np.array([t(m) for m in wrenches]), side="right") - 1
+    ok = idx >= 0
+    est = np.array([f(m) for m in wrenches])[ok]
+    true = np.array([f(truths[i]) for i in idx[ok]])
+    valid = np.array([m["valid"] for m in wrenches])[ok]
+    return est, true, valid
+
+
+def push_error(est: np.ndarray, true: np.ndarray, valid: np.ndarray) -> float:
+    push = (np.linalg.norm(true, axis=1) > 100.0) & valid
+    assert push.sum() > 500, "the recording must include the push against the table"
+    return float(np.median(np.linalg.norm(est[push] - true[push], axis=1) / np.linalg.norm(true[push], axis=1)))
+
+
+# ------------------------------------------------------------------ the recording itself
+@pytest.mark.slow
+def test_run_record_stops_cleanly_and_the_mcap_reader_decodes_every_channel(recorded: tuple[Path, Path, Any]) -> None:
+    cfg_path, rec_dir, (rc, stop_s, out) = recorded
+    assert rc == 0, out
+    assert stop_s < 2.0, f"took {stop_s:.2f} s to stop with the recorder"
+    assert "recorded" in out and " 0 dropped" in out, out
+    files = recording_files([rec_dir])
+    assert len(files) == 1
+    with open(files[0], "rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        assert summary is not None, "a cleanly stopped recording has its summary and index"
+        topics = {ch.topic: ch for ch in summary.channels.values()}
+        for topic in (schemas.WRENCH, schemas.JOINT_STATE, schemas.TAU_EXT, schemas.CAN_FRAMES, schemas.CYCLE, schemas.STATUS, schemas.TRUTH):
+            assert topic in topics, f"{topic} missing: {sorted(topics)}"
+            ch = topics[topic]
+            assert ch.message_encoding == "json"
+            sch = summary.schemas[ch.schema_id]
+            assert sch.encoding == "jsonschema" and sch.data, f"{topic} has no schema"
+        counts = summary.statistics.channel_message_counts
+        assert counts[topics[schemas.WRENCH].id] > 5000
+        # the wrench decodes to the WrenchStamped fields
+        wrench_schema = __import__("json").loads(summary.schemas[topics[schemas.WRENCH].schema_id].data)
+        assert set(wrench_schema["properties"]["wrench"]["properties"]) == {"force", "torque"}
+        n = 0
+        for _, channel, message in reader.iter_messages(topics=[schemas.WRENCH]):
+            m = __import__("json").loads(message.data)
+            assert set(m["header"]) == {"stamp", "frame_id"} and set(m["header"]["stamp"]) == {"sec", "nsec"}
+            assert set(m["wrench"]["force"]) == {"x", "y", "z"} and set(m["wrench"]["torque"]) == {"x", "y", "z"}
+            assert message.log_time == m["publish_time"]["sec"] * 10**9 + m["publish_time"]["nsec"]
+            n += 1
+        assert n == counts[topics[schemas.WRENCH].id]
+        # session metadata: effective config, digests, version, start time; the inputs attached
+        meta = {m.name: m.metadata for m in reader.iter_metadata()}["proprio.session"]
+        assert meta["recorder"] == "proprio run" and meta["version"] and meta["start_time"].endswith("Z")
+        assert meta["urdf_sha256"] == hashlib.sha256((REPO / "configs" / "grips6.urdf").read_bytes()).hexdigest()
+        assert meta["dbc_sha256"] == hashlib.sha256((REPO / "configs" / "grips6.dbc").read_bytes()).hexdigest()
+        plain = __import__("json").loads(meta["config_json"])
+        assert plain == __import__("json").loads(__import__("json").dumps(to_plain(load_config(cfg_path))))
+        names = {a.name for a in reader.iter_attachments()}
+        assert names == {"robot.urdf", "signals.dbc"}
+
+
+@pytest.mark.slow
+def test_replay_is_bit_for_bit_and_re_estimation_is_deterministic_and_accurate(recorded: tuple[Path, Path, Any], tmp_path: Path) -> None:
+    _, rec_dir, _ = recorded
+    # the recording's own config: the replayed wrench is the published one, bit for bit
+    r = replay_cli(str(rec_dir), "--fast", "--no-publish", "--verify")
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert "identical to the recording" in r.stdout, r.stdout
+    # another estimator, twice, into new MCAPs: the same wrench run after run
+    outs = []
+    for name in ("a", "b"):
+        out = tmp_path / f"{name}.mcap"
+        r = replay_cli(str(rec_dir), "--fast", "--no-publish", "--estimator", "sliding", "--out", str(out))
+        assert r.returncode == 0, r.stdout + r.stderr
+        outs.append([m.data for m in read_topic(out, schemas.WRENCH)])
+    assert len(outs[0]) > 5000 and outs[0] == outs[1]
+    recorded_live = [m.data for m in read_topic(rec_dir, schemas.WRENCH)]
+    assert outs[0] != recorded_live, "another estimator must give another wrench"
+    # and it is checked against the simulator's ground truth, not against itself
+    truths = [m.data for m in read_topic(rec_dir, schemas.TRUTH)]
+    err = push_error(*match_truth(outs[0], truths))
+    assert err < 0.10, f"median relative force error of the re-estimated push {err:.3f}"
+    err_live = push_error(*match_truth(recorded_live, truths))
+    assert err_live < 0.10, f"median relative force error of the live push {err_live:.3f}"
+
+
+@pytest.mark.slow
+def test_replay_publishes_on_zenoh_as_the_daemon(recorded: tuple[Path, Path, Any]) -> None:
+    _, rec_dir, _ = recorded
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    proc = Proc(["replay", str(rec_dir), "--speed", "1", "--listen", endpoint])
+    try:
+        with GatewayClient([endpoint], KEY_PREFIX, tau=True, connect_timeout_s=START_TIMEOUT_S) as client:
+            wait_until(lambda: client.wrench_count() > 1500 and len(client.tau_ext) > 100, 30.0, "replayed wrenches on Zenoh", proc)
+            wrenches, _ = client.snapshot()
+            seqs = np.array([s.seq for _, s in wrenches])
+            assert np.all(np.diff(seqs) >= 1)
+            # 1x real time: about 1000 wrenches per second of the recording
+            span_s = (wrenches[-1][0] - wrenches[0][0]) * 1e-9
+            assert 600 < (len(wrenches) - 1) / span_s < 1400
+            assert client.alive(2.0)
+    finally:
+        proc.stop(signal.SIGINT, 10.0)
+
+
+# ------------------------------------------------------------------ hard kill
+@pytest.mark.slow
+def test_a_recording_cut_short_by_sigkill_is_readable_and_replays(tmp_path: Path) -> None:
+    cfg, rec_dir, (rc, kill_time_s, _) = record_run(tmp_path, 2.0, {"recording.flush_s": 0.2}, stop_signal=signal.SIGKILL)
+    assert rc == -signal.SIGKILL
+    (path,) = recording_files([rec_dir])
+    f = RecordingFile(path)
+    wrenches = [m.data for m in f.messages([schemas.WRENCH])]
+    assert not f.complete, "a killed writer leaves no footer"
+    assert f.session["config_json"], "the metadata written at the start survives"
+    # everything up to the last chunk closed before the kill (flush every 0.2 s; allow the
+    # writer to lag a little behind on a loaded 2-core machine)
+    assert len(wrenches) > 300
+    last = wrenches[-1]["publish_time"]
+    lost_s = kill_time_s - (last["sec"] + last["nsec"] * 1e-9)
+    assert lost_s < 1.5, f"the last {lost_s:.2f} s before the kill were lost"
+    assert all(set(m["wrench"]["force"]) == {"x", "y", "z"} for m in wrenches)
+    seqs = [m["seq"] for m in wrenches]
+    assert seqs == list(range(seqs[0], seqs[0] + len(seqs))), "no gaps in what was flushed"
+    # and it replays, identical to the part that was recorded
+    r = replay_cli(str(path), "--fast", "--no-publish", "--verify")
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert "cut short" in r.stdout and "identical" in r.stdout, r.stdout
+
+
+# ------------------------------------------------------------------ the recorder in isolation
+def _session() -> SessionInfo:
+    return SessionInfo.from_config(to_plain(load_config(REPO / "configs" / "grips6.yaml")), "test")
+
+
+def _wrench(enc: WrenchEncoder, i: int) -> bytes:
+    t = 1_700_000_000_000_000_000 + i * 1_000_000
+    return bytes(enc.pack(1, 0, t, t + 1000, np.array([i, -i, 0.5 * i, 0.0, 1.0, 2.0]), 3.0, 0.25))
+
+
+def test_a_full_queue_drops_and_counts_instead_of_blocking(tmp_path: Path) -> None:
+    gate_open = [False]
+    rec = Recorder(tmp_path, _session(), [f"j{i}" for i in range(6)], queue_items=100, may_work=lambda: gate_open[0])
+    rec.start()
+    enc = WrenchEncoder()
+    t0 = time.perf_counter()
+    for i in range(1000):
+        rec.wrench(_wrench(enc, i))
+    offer_s = time.perf_counter() - t0
+    assert rec.enqueued == 100 and rec.dropped == 900
+    assert offer_s < 1.0, "offering never waits"
+    gate_open[0] = True
+    rec.close()
+    assert rec.written == 100
+    msgs = [m.data for m in RecordingFile(rec.current_file).messages([schemas.WRENCH])]  # type: ignore[arg-type]
+    assert [m["seq"] for m in msgs] == list(range(100))
+    assert msgs[7]["wrench"]["force"] == {"x": 7.0, "y": -7.0, "z": 3.5}
+
+
+def test_rotation_by_size_keeps_every_message_in_order(tmp_path: Path) -> None:
+    rec = Recorder(tmp_path, _session(), [f"j{i}" for i in range(6)], flush_s=0.02, chunk_bytes=16 * 1024, compression="none", rotate_bytes=64 * 1024)
+    rec.start()
+    enc = WrenchEncoder()
+    for i in range(3000):
+        rec.wrench(_wrench(enc, i))
+        if i % 200 == 0:
+            time.sleep(0.03)  # let the writer flush and rotate between bursts
+    rec.close()
+    files = recording_files([tmp_path])
+    assert len(files) >= 3, files
+    seqs: list[int] = []
+    for p in files:
+        f = RecordingFile(p)
+        seqs += [m.data["seq"] for m in f.messages([schemas.WRENCH])]
+        assert f.complete and f.session["file_index"] == str(files.index(p))
+    assert seqs == list(range(3000))
+
+
+def test_rotation_by_time(tmp_path: Path) -> None:
+    rec = Recorder(tmp_path, _session(), ["j0"], flush_s=0.02, rotate_s=0.1)
+    rec.start()
+    enc = WrenchEncoder()
+    deadline = time.monotonic() + 0.5
+    i = 0
+    while time.monotonic() < deadline:
+        rec.wrench(_wrench(enc, i))
+        i += 1
+        time.sleep(0.002)
+    rec.close()
+    assert len(recording_files([tmp_path])) >= 3
+    assert sum(1 for p in recording_files([tmp_path]) for _ in RecordingFile(p).messages([schemas.WRENCH])) == i
+
+
+def test_an_unwritable_directory_is_an_error_at_start(tmp_path: Path) -> None:
+    blocker = tmp_path / "file"
+    blocker.write_text("not a directory")
+    with pytest.raises(OSError):
+        Recorder(blocker / "sub", _session(), ["j0"]).start()
+
+
+def test_a_malformed_payload_is_counted_not_fatal(tmp_path: Path) -> None:
+    rec = Recorder(tmp_path, _session(), ["j0"])
+    rec.start()
+    rec.wrench(b"\x01short")
+    rec.wrench(_wrench(WrenchEncoder(), 0))
+    rec.close()
+    assert rec.encode_errors == 1 and rec.written == 1 and rec.error is None
+
+
+# ------------------------------------------------------------------ python-can logs
+@pytest.mark.slow
+@pytest.mark.parametrize("suffix", [".log", ".asc", ".blf"])
+def test_python_can_logs_replay_deterministically_and_match_truth(recorded: tuple[Path, Path, Any], tmp_path: Path, suffix: str) -> None:
+    cfg_path, rec_dir, _ = recorded
+    files = recording_files([rec_dir])
+    frames = [m for c in mcap_cycles(files, []) for m in c.frames]
+    assert len(frames) > 20000
+    log = tmp_path / f"bus{suffix}"
+    with can.Logger(str(log)) as writer:  # python-can's own writers, as can.logger uses them
+        for m in frames:
+            writer.on_message_received(m)
+    cfg = load_config(cfg_path)
+    runs = [ReplayEngine(cfg).run(canlog_cycles(log, cfg.gateway.rate_hz)) for _ in range(2)]
+    assert runs[0].wrenches == runs[1].wrenches, "the same log gives the same wrench, bit for bit"
+    assert runs[0].frames == len(frames)
+    est = [schemas.wrench_message(w) for w in runs[0].wrenches]
+    truths = [m.data for m in read_topic(rec_dir, schemas.TRUTH)]
+    if suffix == ".asc":  # ASC keeps time relative to the start of the log: put it back on the recording's clock
+        offset_ns = round(float(frames[0].timestamp) * 1e9) - (est[0]["header"]["stamp"]["sec"] * 10**9 + est[0]["header"]["stamp"]["nsec"])
+        for m in est:
+            t = m["header"]["stamp"]["sec"] * 10**9 + m["header"]["stamp"]["nsec"] + offset_ns
+            m["header"]["stamp"] = schemas.stamp(t)
+    err = push_error(*match_truth(est, truths))
+    assert err < 0.12, f"median relative force error from the {suffix} log {err:.3f}"
+    # about as valid as the live run was: the stalls of the machine that recorded it are in the
+    # log too, but a grid at the nominal rate groups the frames of a burst differently from
+    # the live cycle (seen: 0.897 from .asc/.blf, 0.964 live, on a loaded machine)
+    valid = np.mean([decode_wrench(w).valid for w in runs[0].wrenches])
+    live_valid = np.mean([m.data["valid"] for m in read_topic(rec_dir, schemas.WRENCH)])
+    assert valid > live_valid - 0.10, f"valid {valid:.3f} from the log, {live_valid:.3f} live"
+
+
+def test_recorded_config_uses_the_attachments_when_the_files_are_gone(recorded: tuple[Path, Path, Any], tmp_path: Path) -> None:
+    _, rec_dir, _ = recorded
+    files = recording_files([rec_dir])
+    import json
+
+    head = RecordingFile(files[0]).scan()
+    plain = json.loads(head.session["config_json"])
+    cfg = recorded_config(files, workdir=tmp_path)
+    assert str(cfg.robot.urdf) == plain["robot"]["urdf"]  # present and unchanged: used in place
+    # a recording moved to a machine without the URDF/DBC: the attached copies are used
+    plain["robot"]["urdf"] = str(tmp_path / "gone.urdf")
+    plain["can"]["dbc"] = str(tmp_path / "gone.dbc")
+    moved = tmp_path / "moved.mcap"
+    rec = Recorder(tmp_path, SessionInfo(plain, "test", attachments=head.attachments, digests={k: v for k, v in head.session.items() if k.endswith("sha256")}), ["j0"], file_path=moved)
+    rec.start()
+    rec.close()
+    cfg2 = recorded_config([moved], workdir=tmp_path / "w")
+    assert cfg2.robot.urdf.read_bytes() == (REPO / "configs" / "grips6.urdf").read_bytes()
+    assert cfg2.can.dbc.read_bytes() == (REPO / "configs" / "grips6.dbc").read_bytes()
+
+
+# ------------------------------------------------------------------ proprio record
+@pytest.mark.slow
+def test_proprio_record_subscribes_and_writes_the_same_schemas(tmp_path: Path) -> None:
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    gw = Proc(["run", "--listen", endpoint])
+    try:
+        with GatewayClient([endpoint], KEY_PREFIX, connect_timeout_s=START_TIMEOUT_S) as client:
+            wait_until(lambda: client.latest() is not None, START_TIMEOUT_S, "the gateway", gw)
+        r = subprocess.run([sys.executable, "-m", "gateway.cli", "record", "--connect", endpoint, "--out", str(tmp_path), "--duration", "2.5"], cwd=REPO, capture_output=True, text=True, timeout=60)
+        assert r.returncode == 0, r.stdout + r.stderr
+    finally:
+        gw.stop(signal.SIGTERM, 10.0)
+    (path,) = recording_files([tmp_path])
+    f = RecordingFile(path)
+    counts: dict[str, int] = {}
+    for m in f.messages():
+        counts[m.topic] = counts.get(m.topic, 0) + 1
+    assert counts.get(schemas.WRENCH, 0) > 1000 and counts.get(schemas.JOINT_STATE, 0) > 1000 and counts.get(schemas.TAU_EXT, 0) > 1000
+    assert counts.get(schemas.STATUS, 0) >= 1
+    assert f.complete and f.session["recorder"] == "proprio record"
+    import json
+
+    assert json.loads(f.session["config_json"])["robot"]["name"] == "grips6"
+    assert all(f.schemas[ch.schema_id].encoding == "jsonschema" for ch in f.channels.values())
