@@ -28,13 +28,11 @@ from gateway.tare import TareControl
 from gateway.pipeline import Pipeline
 from gateway.zenoh_io import Keys, open_session, realtime_publisher
 from recording.session import SessionInfo
-from recording.writer import Recorder, recorder_from_config
+from recording.pipe import PipeRecorder
 
 log = logging.getLogger(__name__)
 
 BUS_REOPEN_BACKOFF_S = (0.1, 0.2, 0.5, 1.0, 2.0)
-# the recorder's writer thread stops taking the GIL this long before a cycle is due
-RECORDER_MARGIN_NS = 300_000
 
 
 class _Tee:
@@ -86,7 +84,7 @@ class Gateway:
         self.tare = TareControl(self.stage, int(round(cfg.estimator.tare_ms * 1e-3 * cfg.gateway.rate_hz)))
         self.pipeline = Pipeline(self.ingest, self.builder, self.stage, self.tare, cfg.can.stale_after_ms * 1e-3)
         self.record_dir = cfg.recording.directory if record_dir is None else record_dir
-        self.recorder: Recorder | None = None
+        self.recorder: PipeRecorder | None = None
         self._cycle_frames: list[can.Message] | None = None  # frames drained this cycle, when recording them
 
         # state shared with the monitor (plain values, written by the cycle)
@@ -150,8 +148,7 @@ class Gateway:
         """Record this session (raises OSError if the directory cannot be written: before the cycle starts)."""
         rc = self.cfg.recording
         info = SessionInfo.from_config(to_plain(self.cfg), "proprio run")
-        loop, margin_ns = self.loop, RECORDER_MARGIN_NS
-        rec = recorder_from_config(rc, directory, info, self.joint_names, may_work=lambda: loop.idle_window(margin_ns))
+        rec = PipeRecorder(directory, info, self.joint_names, rc)
         rec.start()
         self.recorder = rec
         if rc.raw_frames:
@@ -227,6 +224,7 @@ class Gateway:
             if drained is not None:
                 self._cycle_frames = []  # the recorder keeps the list it is given
             rec.cycle(self.stats.cycles, now_s, dt_s, late, bus_fault, p.tare_applied, pub_ns, drained)
+            rec.flush()
         self.published += 1
 
     # ------------------------------------------------------------------ monitor (off the RT path)

@@ -104,8 +104,6 @@ class FixedRateLoop:
         self.step = step
         self.stats = stats or CycleStats()
         self.stop_event = threading.Event()
-        self.in_step = False  # for helper threads that keep off the cycle (the recorder)
-        self.next_deadline_ns = 0
 
     def run(self, max_cycles: int | None = None) -> None:
         clock, period, stats = self.clock, self.period_ns, self.stats
@@ -113,13 +111,10 @@ class FixedRateLoop:
         t_prev = deadline - period
         late_flag = False
         while not self.stop_event.is_set() and (max_cycles is None or stats.cycles < max_cycles):
-            self.next_deadline_ns = deadline
             clock.sleep_until(deadline)
             t = clock.now_ns()
-            self.in_step = True
             stats.record_lateness(t - deadline)
             self.step(t, (t - t_prev) * 1e-9, late_flag)
-            self.in_step = False
             t_prev = t
             stats.cycles += 1
             deadline += period
@@ -133,10 +128,3 @@ class FixedRateLoop:
 
     def stop(self) -> None:
         self.stop_event.set()
-
-    def idle_window(self, margin_ns: int) -> bool:
-        """True while the cycle is waiting and its next deadline is more than ``margin_ns``
-        away: a helper thread may hold the GIL now without delaying the cycle (wall clock only)."""
-        if self.stop_event.is_set():
-            return True
-        return not self.in_step and time.monotonic_ns() < self.next_deadline_ns - margin_ns

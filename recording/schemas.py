@@ -22,6 +22,8 @@ Topics:
 from __future__ import annotations
 
 import json
+import math
+import struct
 from typing import Any, Sequence
 
 import can
@@ -243,6 +245,76 @@ def frame_from_json(m: dict[str, Any]) -> can.Message:
         data=bytes(m["data"]),
         check=False,
     )
+
+
+# ------------------------------------------------------------------ fast paths (the recorder)
+# The same JSON as encode(*_message(...)), formatted directly: the writer does this
+# thousands of times a second.  Floats use repr, the shortest round-trip form that
+# json uses too; a non-finite value raises ValueError (the gateway never publishes one).
+_WIRE_WRENCH = struct.Struct("<BBHIQqq6dff")
+_HEADER = struct.Struct("<BBHIQqq")
+_DT = struct.Struct("<d")
+
+
+_FLAGS_JSON: dict[int, str] = {}
+
+
+def _flags_json(flags: int) -> str:
+    t = _FLAGS_JSON.get(flags)
+    if t is None:
+        t = json.dumps(describe(flags))
+        if len(_FLAGS_JSON) < 1 << 16:  # flags are a u16
+            _FLAGS_JSON[flags] = t
+    return t
+
+
+def _check_finite(vals: Sequence[float]) -> None:
+    # the sum of finite doubles is finite unless it overflows (then this errs on the safe side)
+    if not math.isfinite(math.fsum(vals)):
+        raise ValueError("non-finite value in a payload")
+
+
+def _quality_json(seq: int, flags: int, mask: int, pub_ns: int) -> str:
+    ps, pn = divmod(pub_ns, 1_000_000_000)
+    return f'"seq":{seq},"valid":{"true" if flags & 1 else "false"},"flags":{flags},"flags_text":{_flags_json(flags)},"joint_fault_mask":{mask},"publish_time":{{"sec":{ps},"nsec":{pn}}}'
+
+
+def wrench_json(payload: bytes) -> bytes:
+    """``encode(wrench_message(payload))``, formatted directly."""
+    if len(payload) != _WIRE_WRENCH.size:
+        raise ValueError(f"wrench payload must be {_WIRE_WRENCH.size} bytes")
+    ver, fid, flags, mask, seq, sample_ns, pub_ns, fx, fy, fz, tx, ty, tz, cond, age = _WIRE_WRENCH.unpack(payload)
+    if ver != 1:
+        raise ValueError(f"unsupported wrench layout version {ver}")
+    _check_finite((fx, fy, fz, tx, ty, tz, cond, age))
+    ss, sn = divmod(sample_ns, 1_000_000_000)
+    frame = _FRAME_JSON.get(fid) or json.dumps(str(fid))
+    return (
+        f'{{"header":{{"stamp":{{"sec":{ss},"nsec":{sn}}},"frame_id":{frame}}},'
+        f'"wrench":{{"force":{{"x":{fx!r},"y":{fy!r},"z":{fz!r}}},"torque":{{"x":{tx!r},"y":{ty!r},"z":{tz!r}}}}},'
+        f'{_quality_json(seq, flags, mask, pub_ns)},"condition":{cond!r},"data_age_ms":{age!r}}}'
+    ).encode()
+
+
+_FRAME_JSON = {k: json.dumps(v) for k, v in FRAME_NAMES.items()}
+
+
+def joint_json(payload: bytes, names_json: str, n_arrays: int) -> bytes:
+    """``encode(joint_state_message(...))`` (3 arrays) or ``encode(tau_message(...))`` (1 array),
+    formatted directly.  ``names_json``: ``json.dumps(list_of_joint_names)``."""
+    version, n, flags, mask, seq, sample_ns, pub_ns = _HEADER.unpack_from(payload, 0)
+    if version != 1 or len(payload) != _HEADER.size + _DT.size + 8 * n * n_arrays:
+        raise ValueError("malformed joint payload")
+    vals = struct.unpack_from(f"<{1 + n * n_arrays}d", payload, _HEADER.size)
+    _check_finite(vals)
+    r = list(map(repr, vals))
+    ss, sn = divmod(sample_ns, 1_000_000_000)
+    head = f'{{"header":{{"stamp":{{"sec":{ss},"nsec":{sn}}},"frame_id":""}},"name":{names_json},'
+    if n_arrays == 3:
+        body = f'"position":[{",".join(r[1:n + 1])}],"velocity":[{",".join(r[n + 1:2 * n + 1])}],"effort":[{",".join(r[2 * n + 1:])}],'
+    else:
+        body = f'"effort":[{",".join(r[1:])}],'
+    return (head + body + f'"dt_s":{r[0]},' + _quality_json(seq, flags, mask, pub_ns) + "}").encode()
 
 
 def encode(msg: dict[str, Any]) -> bytes:

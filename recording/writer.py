@@ -17,6 +17,7 @@ killed hard leaves a file readable up to its last closed chunk (see
 from __future__ import annotations
 
 import collections
+import json
 import logging
 import struct
 import threading
@@ -73,6 +74,8 @@ class Recorder:
         self.directory = Path(directory)
         self.session = session
         self.names = list(joint_names)
+        self._names_json = json.dumps(self.names)
+        self._last_flush = 0.0
         self.queue_items = int(queue_items)
         self.flush_s = float(flush_s)
         self.chunk_bytes = int(chunk_bytes)
@@ -102,7 +105,8 @@ class Recorder:
         self._file_started = 0.0
 
     # ------------------------------------------------------------ producer side (cheap, never blocks)
-    def _offer(self, item: tuple[Any, ...]) -> None:
+    def offer(self, item: tuple[Any, ...]) -> None:
+        """Queue one item ``(K_..., ...)`` as the typed methods below build them."""
         if self.block_when_full:
             while self._accepting and len(self._q) >= self.queue_items:
                 time.sleep(0.001)
@@ -113,31 +117,30 @@ class Recorder:
         self.enqueued += 1
 
     def wrench(self, payload: bytes) -> None:
-        self._offer((K_WRENCH, payload))
+        self.offer((K_WRENCH, payload))
 
     def truth(self, payload: bytes) -> None:
-        self._offer((K_TRUTH, payload))
+        self.offer((K_TRUTH, payload))
 
     def joint_state(self, payload: bytes) -> None:
-        self._offer((K_JOINT, payload))
+        self.offer((K_JOINT, payload))
 
     def tau_ext(self, payload: bytes) -> None:
-        self._offer((K_TAU, payload))
+        self.offer((K_TAU, payload))
 
     def cycle(self, cycle: int, now_s: float, dt_s: float, late: bool, bus_fault: bool, tare: int, publish_ns: int, frames: list[can.Message] | None) -> None:
         """The cycle's inputs and, unless None, the frames it drained (their list is kept: pass a new one each cycle)."""
         if frames:
-            self._offer((K_FRAME, cycle, frames))
-        self._offer((K_CYCLE, cycle, now_s, dt_s, late, bus_fault, tare, publish_ns, len(frames) if frames is not None else -1, self.dropped))
+            self.offer((K_FRAME, cycle, frames))
+        self.offer((K_CYCLE, cycle, now_s, dt_s, late, bus_fault, tare, publish_ns, len(frames) if frames is not None else -1, self.dropped))
 
     def status(self, status_json: str, time_ns: int) -> None:
-        self._offer((K_STATUS, status_json, time_ns))
+        self.offer((K_STATUS, status_json, time_ns))
 
     # ------------------------------------------------------------ lifecycle
     def start(self) -> None:
         """Open the first file (errors here are the caller's: bad directory, disk) and start writing."""
-        (self.file_path.parent if self.file_path is not None else self.directory).mkdir(parents=True, exist_ok=True)
-        self._open_file()
+        self.open()
         self._accepting = True
         self._thread = threading.Thread(target=self._run, name="proprio-recorder", daemon=True)
         self._thread.start()
@@ -242,27 +245,69 @@ class Recorder:
         payload = item[1]
         seq, _sample_ns, pub_ns = _HEAD.unpack_from(payload, 0)
         if kind in (K_WRENCH, K_TRUTH):
-            m = schemas.wrench_message(payload)
+            data = schemas.wrench_json(payload)
         elif kind == K_JOINT:
-            m = schemas.joint_state_message(payload, self.names)
+            data = schemas.joint_json(payload, self._names_json, 3)
         else:
-            m = schemas.tau_message(payload, self.names)
-        return _KIND_TOPIC[kind], schemas.encode(m), pub_ns, pub_ns, seq & 0xFFFFFFFF
+            data = schemas.joint_json(payload, self._names_json, 1)
+        return _KIND_TOPIC[kind], data, pub_ns, pub_ns, seq & 0xFFFFFFFF
 
-    def _write(self, item: tuple[Any, ...]) -> None:
+    # ------------------------------------------------------------ writing (the writer thread, or inline)
+    def write(self, item: tuple[Any, ...]) -> None:
+        """Convert and write one item now (a malformed one is counted in ``encode_errors``)."""
         try:
             topic, data, log_ns, pub_ns, seq = self._convert(item)
         except Exception:  # a malformed item must not stop the recording; count it
             self.encode_errors += 1
             return
+        self.write_json(topic, data, log_ns, pub_ns, seq)
+
+    def write_json(self, topic: str, data: bytes, log_ns: int, pub_ns: int, seq: int = 0) -> None:
+        """Write one already-encoded JSON message on ``topic`` now."""
         assert self._writer is not None
         self._writer.add_message(channel_id=self._channel(topic), log_time=log_ns, data=data, publish_time=pub_ns, sequence=seq)
         self.written += 1
 
+    def maintain(self, now: float | None = None) -> None:
+        """Close the open chunk every ``flush_s`` and rotate the file when due (call often)."""
+        now = time.monotonic() if now is None else now
+        if now - self._last_flush < self.flush_s:
+            return
+        self._last_flush = now
+        assert self._writer is not None
+        self._writer.flush()
+        f = self._file
+        if f is not None and (f.tell() >= self.rotate_bytes or now - self._file_started >= self.rotate_s):
+            self._finish_file()
+            self._open_file()
+
+    def open(self) -> None:
+        """Open the first file, for writing inline with :meth:`write` (no thread)."""
+        (self.file_path.parent if self.file_path is not None else self.directory).mkdir(parents=True, exist_ok=True)
+        self._open_file()
+        self._last_flush = time.monotonic()
+
+    def finish(self) -> None:
+        """Finalize the open file with its summary and index (inline use)."""
+        self._finish_file()
+
+    def fail(self, e: BaseException) -> None:
+        """Stop recording after an I/O error; keep what is on disk."""
+        self.error = f"{type(e).__name__}: {e}"
+        log.error("recording stopped: %s", self.error)
+        self._accepting = False
+        self.dropped += len(self._q)
+        self._q.clear()
+        try:
+            if self._file is not None:
+                self._file.close()
+        except OSError:
+            pass
+        self._writer, self._file = None, None
+
     def _run(self) -> None:
         q = self._q
         may_work = self.may_work
-        last_flush = time.monotonic()
         try:
             while True:
                 stopping = self._stop.is_set()
@@ -271,7 +316,7 @@ class Recorder:
                     if may_work is not None and not may_work() and not self._stop.is_set():
                         time.sleep(WAIT_FOR_WINDOW_S)
                         continue
-                    self._write(q.popleft())
+                    self.write(q.popleft())
                     n += 1
                 now = time.monotonic()
                 if stopping and now > self._abandon_at:
@@ -279,29 +324,12 @@ class Recorder:
                     q.clear()
                 if stopping and not q:
                     break
-                if now - last_flush >= self.flush_s:
-                    assert self._writer is not None
-                    self._writer.flush()
-                    last_flush = now
-                    f = self._file
-                    if f is not None and (f.tell() >= self.rotate_bytes or now - self._file_started >= self.rotate_s):
-                        self._finish_file()
-                        self._open_file()
+                self.maintain(now)
                 if n == 0:
                     time.sleep(0.01)
             self._finish_file()
         except Exception as e:  # disk full, directory removed...: stop recording, keep the daemon
-            self.error = f"{type(e).__name__}: {e}"
-            log.error("recording stopped: %s", self.error)
-            self._accepting = False
-            self.dropped += len(q)
-            q.clear()
-            try:
-                if self._file is not None:
-                    self._file.close()
-            except OSError:
-                pass
-            self._writer, self._file = None, None
+            self.fail(e)
 
 
 def recorder_from_config(rec_cfg: Any, directory: str | Path, session: SessionInfo, joint_names: Sequence[str], prefix: str = "proprio", may_work: Callable[[], bool] | None = None) -> Recorder:

@@ -4,6 +4,7 @@ SIGKILL, rotation, a full queue, python-can logs, `proprio record`."""
 from __future__ import annotations
 
 import hashlib
+import os
 import signal
 import subprocess
 import sys
@@ -55,7 +56,7 @@ def smooth_config(dirpath: Path, extra: dict[str, Any] | None = None) -> Path:
     return p
 
 
-def record_run(dirpath: Path, seconds_valid: float, extra: dict[str, Any] | None = None, stop_signal: int = signal.SIGTERM) -> tuple[Path, Path, tuple[int | None, float, str]]:
+def record_run(dirpath: Path, seconds_valid: float, extra: dict[str, Any] | None = None) -> tuple[Path, Path, tuple[int | None, float, str]]:
     """`proprio run --record` until ``seconds_valid`` of valid wrenches reached a client, then signal it."""
     cfg = smooth_config(dirpath, extra)
     endpoint = f"tcp/127.0.0.1:{free_port()}"
@@ -66,13 +67,7 @@ def record_run(dirpath: Path, seconds_valid: float, extra: dict[str, Any] | None
             wait_until(lambda: (w := client.latest()) is not None and w.valid, START_TIMEOUT_S, "a valid wrench", proc)
             client.clear()
             wait_until(lambda: client.wrench_count() >= seconds_valid * 1000 * 0.8, 60.0, f"{seconds_valid} s of wrenches", proc)
-        if stop_signal == signal.SIGKILL:
-            kill_time_s = time.time()
-            proc.p.kill()
-            out, _ = proc.p.communicate(timeout=10)
-            result: tuple[int | None, float, str] = (proc.p.returncode, kill_time_s, out)  # the wall time of the kill
-        else:
-            result = proc.stop(stop_signal, timeout_s=10.0)
+        result = proc.stop(signal.SIGTERM, timeout_s=10.0)
     finally:
         proc.kill()
     return cfg, rec_dir, result
@@ -199,25 +194,79 @@ def test_replay_publishes_on_zenoh_as_the_daemon(recorded: tuple[Path, Path, Any
         proc.stop(signal.SIGINT, 10.0)
 
 
-# ------------------------------------------------------------------ hard kill
+# ------------------------------------------------------------------ hard kills
+def pid_alive(pid: int) -> bool:
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().split(")")[-1].split()[0] != "Z"
+    except FileNotFoundError:
+        return False
+
+
+def start_recording_daemon(tmp_path: Path, seconds: float) -> tuple[Proc, GatewayClient, Path, int]:
+    cfg = smooth_config(tmp_path, {"recording.flush_s": 0.2})
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    rec_dir = tmp_path / "rec"
+    proc = Proc(["run", "--config", str(cfg), "--listen", endpoint, "--record", str(rec_dir)])
+    client = GatewayClient([endpoint], KEY_PREFIX, connect_timeout_s=START_TIMEOUT_S)
+    wait_until(lambda: (w := client.latest()) is not None and w.valid, START_TIMEOUT_S, "a valid wrench", proc)
+    client.clear()
+    wait_until(lambda: client.wrench_count() >= seconds * 800, 60.0, f"{seconds} s of wrenches", proc)
+    st = wait_until(lambda: (x := client.status()) is not None and x.get("recorder", {}).get("writer_pid") and x, 10.0, "the recorder in the status")
+    return proc, client, rec_dir, int(st["recorder"]["writer_pid"])
+
+
 @pytest.mark.slow
-def test_a_recording_cut_short_by_sigkill_is_readable_and_replays(tmp_path: Path) -> None:
-    cfg, rec_dir, (rc, kill_time_s, _) = record_run(tmp_path, 2.0, {"recording.flush_s": 0.2}, stop_signal=signal.SIGKILL)
-    assert rc == -signal.SIGKILL
+def test_a_daemon_killed_hard_still_leaves_a_finalized_recording(tmp_path: Path) -> None:
+    proc, client, rec_dir, writer_pid = start_recording_daemon(tmp_path, 2.0)
+    try:
+        proc.p.kill()
+        proc.p.communicate(timeout=10)
+    finally:
+        client.close()
+        proc.kill()
+    # the writer process sees the pipe close, writes what it holds and the summary, exits
+    wait_until(lambda: not pid_alive(writer_pid), 20.0, "the writer process to finish")
     (path,) = recording_files([rec_dir])
     f = RecordingFile(path)
-    wrenches = [m.data for m in f.messages([schemas.WRENCH])]
+    assert sum(1 for _ in f.messages([schemas.WRENCH])) > 1000
+    assert f.complete and not f.truncated
+    r = replay_cli(str(path), "--fast", "--no-publish", "--verify")
+    assert r.returncode == 0 and "identical" in r.stdout, r.stdout + r.stderr
+
+
+@pytest.mark.slow
+def test_a_writer_killed_hard_leaves_a_readable_file_and_the_daemon_runs_on(tmp_path: Path) -> None:
+    proc, client, rec_dir, writer_pid = start_recording_daemon(tmp_path, 2.0)
+    try:
+        kill_time_s = time.time()
+        os.kill(writer_pid, signal.SIGKILL)  # the child this test's daemon started
+        # the daemon notices, reports it, and keeps publishing valid wrenches
+        st = wait_until(lambda: (x := client.status()) is not None and x["recorder"]["error"] and x, 10.0, "the recorder error in the status", proc)
+        assert "writer process" in st["recorder"]["error"]
+        client.clear()
+        wait_until(lambda: client.wrench_count() > 500, 10.0, "wrenches after the writer died", proc)
+        wrenches, _ = client.snapshot()
+        assert np.mean([w.valid for _, w in wrenches]) > 0.8
+        rc, _, out = proc.stop(signal.SIGTERM, 10.0)
+        assert rc == 0, out
+    finally:
+        client.close()
+        proc.kill()
+    (path,) = recording_files([rec_dir])
+    f = RecordingFile(path)
+    wrenches_rec = [m.data for m in f.messages([schemas.WRENCH])]
     assert not f.complete, "a killed writer leaves no footer"
     assert f.session["config_json"], "the metadata written at the start survives"
     # everything up to the last chunk closed before the kill (flush every 0.2 s; allow the
     # writer to lag a little behind on a loaded 2-core machine)
-    assert len(wrenches) > 300
-    last = wrenches[-1]["publish_time"]
+    assert len(wrenches_rec) > 300
+    assert all(set(m["wrench"]["force"]) == {"x", "y", "z"} for m in wrenches_rec)
+    seqs = [m["seq"] for m in wrenches_rec]
+    assert seqs == list(range(seqs[0], seqs[0] + len(seqs))), "no gaps in what was flushed"
+    last = wrenches_rec[-1]["publish_time"]
     lost_s = kill_time_s - (last["sec"] + last["nsec"] * 1e-9)
     assert lost_s < 1.5, f"the last {lost_s:.2f} s before the kill were lost"
-    assert all(set(m["wrench"]["force"]) == {"x", "y", "z"} for m in wrenches)
-    seqs = [m["seq"] for m in wrenches]
-    assert seqs == list(range(seqs[0], seqs[0] + len(seqs))), "no gaps in what was flushed"
     # and it replays, identical to the part that was recorded
     r = replay_cli(str(path), "--fast", "--no-publish", "--verify")
     assert r.returncode == 0, r.stdout + r.stderr
