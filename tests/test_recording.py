@@ -25,6 +25,8 @@ from gateway.wire import WrenchEncoder, decode_wrench
 from recording import schemas
 from recording.reader import RecordingFile, read_topic, recording_files
 from recording.replay import ReplayEngine, canlog_cycles, mcap_cycles, recorded_config
+from gateway.config.schema import RecordingConfig
+from recording.pipe import PipeRecorder
 from recording.session import SessionInfo
 from recording.writer import Recorder
 
@@ -56,7 +58,7 @@ def smooth_config(dirpath: Path, extra: dict[str, Any] | None = None) -> Path:
     return p
 
 
-def record_run(dirpath: Path, seconds_valid: float, extra: dict[str, Any] | None = None) -> tuple[Path, Path, tuple[int | None, float, str]]:
+def record_run(dirpath: Path, seconds_valid: float, extra: dict[str, Any] | None = None, tare: bool = False) -> tuple[Path, Path, tuple[int | None, float, str]]:
     """`proprio run --record` until ``seconds_valid`` of valid wrenches reached a client, then signal it."""
     cfg = smooth_config(dirpath, extra)
     endpoint = f"tcp/127.0.0.1:{free_port()}"
@@ -66,6 +68,9 @@ def record_run(dirpath: Path, seconds_valid: float, extra: dict[str, Any] | None
         with GatewayClient([endpoint], KEY_PREFIX, connect_timeout_s=START_TIMEOUT_S) as client:
             wait_until(lambda: (w := client.latest()) is not None and w.valid, START_TIMEOUT_S, "a valid wrench", proc)
             client.clear()
+            if tare:  # in free space (the scripted push starts at 1.5 s): replay must reproduce it
+                reply = client.tare(timeout_s=10.0)
+                assert reply is not None and reply["ok"], reply
             wait_until(lambda: client.wrench_count() >= seconds_valid * 1000 * 0.8, 60.0, f"{seconds_valid} s of wrenches", proc)
         result = proc.stop(signal.SIGTERM, timeout_s=10.0)
     finally:
@@ -76,7 +81,7 @@ def record_run(dirpath: Path, seconds_valid: float, extra: dict[str, Any] | None
 @pytest.fixture(scope="module")
 def recorded(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[Path, Path, tuple[int | None, float, str]]]:
     """One recorded session covering free space and the push (the scripted trajectory pushes from 1.5 s to 5 s)."""
-    yield record_run(tmp_path_factory.mktemp("recorded"), 6.5)
+    yield record_run(tmp_path_factory.mktemp("recorded"), 6.5, tare=True)
 
 
 def replay_cli(*args: str) -> subprocess.CompletedProcess[str]:
@@ -157,6 +162,9 @@ def test_replay_is_bit_for_bit_and_re_estimation_is_deterministic_and_accurate(r
     r = replay_cli(str(rec_dir), "--fast", "--no-publish", "--verify")
     assert r.returncode == 0, r.stdout + r.stderr
     assert "identical to the recording" in r.stdout, r.stdout
+    cycles = [m.data for m in read_topic(rec_dir, schemas.CYCLE)]
+    assert sum(c["tare"] == 1 for c in cycles) == 1, "the recorded session includes a tare"
+    assert any(m.data["flags"] & (1 << 8) for m in read_topic(rec_dir, schemas.WRENCH)), "and tared wrenches"
     # another estimator, twice, into new MCAPs: the same wrench run after run
     outs = []
     for name in ("a", "b"):
@@ -341,6 +349,38 @@ def test_an_unwritable_directory_is_an_error_at_start(tmp_path: Path) -> None:
     blocker.write_text("not a directory")
     with pytest.raises(OSError):
         Recorder(blocker / "sub", _session(), ["j0"]).start()
+    with pytest.raises(OSError, match="recording"):
+        PipeRecorder(blocker / "sub", _session(), ["j0"], RecordingConfig()).start()
+    r = subprocess.run([sys.executable, "-m", "gateway.cli", "run", "--record", str(blocker / "sub"), "--listen", f"tcp/127.0.0.1:{free_port()}"], cwd=REPO, capture_output=True, text=True, timeout=60)
+    assert r.returncode == 1 and "cannot start" in r.stderr and str(blocker) in r.stderr, r.stdout + r.stderr
+
+
+def test_the_daemon_side_never_waits_on_a_stalled_writer_process(tmp_path: Path) -> None:
+    """The writer process stopped (SIGSTOP): the pipe and the buffer fill, then records are
+    dropped and counted; offering stays cheap; after SIGCONT the file holds what was kept."""
+    rec = PipeRecorder(tmp_path, _session(), [f"j{i}" for i in range(6)], RecordingConfig(), buffer_bytes=64 * 1024, hand_over_s=0.0)
+    rec.start()
+    pid = rec.pid
+    assert pid is not None
+    enc = WrenchEncoder()
+    os.kill(pid, signal.SIGSTOP)  # the child this test started
+    try:
+        worst = 0.0
+        for i in range(30000):  # 30000 × 93 bytes: far more than the pipe (1 MiB) and the buffer
+            t0 = time.perf_counter()
+            rec.wrench(_wrench(enc, i))
+            rec.flush()
+            worst = max(worst, time.perf_counter() - t0)
+        assert rec.dropped > 0, "a full pipe and buffer must drop"
+        assert rec.enqueued + rec.dropped == 30000
+        assert worst < 0.05, f"an offer took {worst * 1e3:.1f} ms"
+    finally:
+        os.kill(pid, signal.SIGCONT)
+    rec.close()
+    st = rec.stats()
+    assert st["error"] is None and st["dropped"] == rec.dropped
+    seqs = [m.data["seq"] for m in RecordingFile(rec.current_file).messages([schemas.WRENCH])]  # type: ignore[arg-type]
+    assert len(seqs) == rec.enqueued and seqs == sorted(seqs) and seqs[0] == 0
 
 
 def test_a_malformed_payload_is_counted_not_fatal(tmp_path: Path) -> None:
