@@ -42,9 +42,14 @@ def status_line(st: dict[str, Any]) -> str:
     )
     w = st.get("wrench")
     if w is None:  # split wiring: the wrench comes from `proprio estimate`
-        return head + f"joint state {_validity(st.get('flags_text', []))} (wrench from `proprio estimate`)"
-    f = w["force_n"]
-    return head + f"F [{f[0]:7.1f} {f[1]:7.1f} {f[2]:7.1f}] N {_validity(w.get('flags_text', []))}"
+        line = head + f"joint state {_validity(st.get('flags_text', []))} (wrench from `proprio estimate`)"
+    else:
+        f = w["force_n"]
+        line = head + f"F [{f[0]:7.1f} {f[1]:7.1f} {f[2]:7.1f}] N {_validity(w.get('flags_text', []))}"
+    rec = st.get("recorder")
+    if rec:
+        line += f" | rec {rec.get('bytes', 0) / 1e6:.1f} MB, {rec.get('dropped', 0)} dropped" + (" ERROR" if rec.get("error") else "")
+    return line
 
 
 def _validity(flags: list[str]) -> str:

@@ -15,9 +15,11 @@ def test_config_reference_matches_the_schema() -> None:
     assert config_reference.readme_section() == config_reference.reference(), "run: python tools/config_reference.py --update"
 
 
-def test_every_documented_command_has_help() -> None:
+def test_every_command_is_documented_and_has_help() -> None:
+    from gateway.cli import COMMANDS
+
     text = (REPO / "README.md").read_text()
-    for cmd in ("run", "sim", "estimate", "watch", "check-config"):
+    for cmd in COMMANDS:
         assert f"`proprio {cmd}" in text
         r = subprocess.run([sys.executable, "-m", "gateway.cli", cmd, "--help"], cwd=REPO, capture_output=True, text=True, timeout=60)
         assert r.returncode == 0 and "usage" in r.stdout

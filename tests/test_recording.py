@@ -118,6 +118,7 @@ def test_run_record_stops_cleanly_and_the_mcap_reader_decodes_every_channel(reco
     assert rc == 0, out
     assert stop_s < 2.0, f"took {stop_s:.2f} s to stop with the recorder"
     assert "recorded" in out and " 0 dropped" in out, out
+    assert "| rec " in out, "the status line shows the recording"
     files = recording_files([rec_dir])
     assert len(files) == 1
     with open(files[0], "rb") as f:
@@ -200,6 +201,20 @@ def test_replay_publishes_on_zenoh_as_the_daemon(recorded: tuple[Path, Path, Any
             assert client.alive(2.0)
     finally:
         proc.stop(signal.SIGINT, 10.0)
+
+
+@pytest.mark.slow
+def test_plot_of_a_recorded_session_writes_non_empty_pngs(recorded: tuple[Path, Path, Any], tmp_path: Path) -> None:
+    from matplotlib.image import imread
+
+    _, rec_dir, _ = recorded
+    r = subprocess.run([sys.executable, "-m", "gateway.cli", "plot", str(rec_dir), "--out", str(tmp_path)], cwd=REPO, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stdout + r.stderr
+    for name in ("wrench.png", "joint_torques.png"):
+        png = tmp_path / name
+        assert png.stat().st_size > 20_000
+        img = imread(png)
+        assert img.std() > 0.05, f"{name} is blank"
 
 
 # ------------------------------------------------------------------ hard kills
