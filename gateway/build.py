@@ -8,6 +8,7 @@ from dataclasses import asdict
 from typing import Any
 
 import numpy as np
+import pinocchio as pin
 
 from drivers.dbc import MessageCodec, load_dbc
 from drivers.ingest import FrameIngest, JointFrameSpec
@@ -25,7 +26,8 @@ from gateway.config.schema import Config, JointConfig
 HISTORY_LEN = 64
 
 
-def build_robot(cfg: Config) -> RobotModel:
+def build_plant_robot(cfg: Config) -> RobotModel:
+    """The URDF's model with the config's armature: the simulator's truth."""
     return RobotModel.from_urdf(
         cfg.robot.urdf,
         cfg.robot.tip_frame,
@@ -33,6 +35,27 @@ def build_robot(cfg: Config) -> RobotModel:
         armature_kgm2=[j.armature_kgm2 for j in cfg.joints],
         gravity_m_s2=cfg.robot.gravity_m_s2,
     )
+
+
+def _identified(cfg: Config) -> Any:
+    if cfg.robot.parameters is None:
+        return None
+    from identification import params
+
+    return params.load(cfg.robot.parameters, cfg.joint_names)
+
+
+def build_robot(cfg: Config) -> RobotModel:
+    """The estimators' model: the URDF, with the identified parameters when ``robot.parameters`` is set."""
+    robot = build_plant_robot(cfg)
+    ident = _identified(cfg)
+    if ident is None:
+        return robot
+    m = robot.model
+    for i, name in enumerate(cfg.joint_names, start=1):
+        m.inertias[i] = pin.Inertia.FromDynamicParameters(ident[name].dynamic)
+    m.armature = np.array([ident[n].armature_kgm2 for n in cfg.joint_names])
+    return robot
 
 
 def build_actuators(cfg: Config) -> list[Actuator]:
@@ -99,11 +122,12 @@ def build_joint_state_builder(cfg: Config) -> JointStateBuilder:
 
 
 def build_friction(cfg: Config) -> CoulombViscous:
-    return CoulombViscous(
-        np.array([j.friction.coulomb_nm for j in cfg.joints]),
-        np.array([j.friction.viscous_nm_s_per_rad for j in cfg.joints]),
-        np.array([j.friction.smooth_velocity_rad_s for j in cfg.joints]),
-    )
+    """The estimators' friction: the joints' (or the identified, with ``robot.parameters``)."""
+    ident = _identified(cfg)
+    vs = np.array([j.friction.smooth_velocity_rad_s for j in cfg.joints])
+    if ident is not None:
+        return CoulombViscous(np.array([ident[n].coulomb_nm for n in cfg.joint_names]), np.array([ident[n].viscous_nm_s_per_rad for n in cfg.joint_names]), vs)
+    return CoulombViscous(np.array([j.friction.coulomb_nm for j in cfg.joints]), np.array([j.friction.viscous_nm_s_per_rad for j in cfg.joints]), vs)
 
 
 def build_estimator(cfg: Config, robot: RobotModel, kind: str | None = None, friction: CoulombViscous | None = None) -> Any:

@@ -8,6 +8,7 @@
     proprio replay         a recording back through the drivers and estimator
     proprio plot           PNGs of wrench and joint torques from a recording
     proprio foxglove       live Foxglove WebSocket bridge of the Zenoh topics
+    proprio identify       identify the arm's dynamic parameters
     proprio check-config   validate a config file
 
 Exit codes: 0 ok, 1 runtime failure, 2 configuration error (one line naming the key).
@@ -97,6 +98,19 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--connect", action="append", default=None, metavar="ENDPOINT", help="Zenoh connect endpoint")
     p.add_argument("--verify", action="store_true", help="exit 1 unless the wrench equals the recorded one bit for bit (same config only)")
     p.add_argument("--log-level", default="WARNING", choices=["DEBUG", "INFO", "WARNING", "ERROR"])
+    p = sub.add_parser("identify", help="identify the arm's dynamic parameters (excitation, base parameters, weighted LS, validation)")
+    p.add_argument("--config", "-c", type=Path, default=None, help="the arm's config (default: the embedded one)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override one config value (VALUE is YAML; repeatable)")
+    src = p.add_mutually_exclusive_group(required=True)
+    src.add_argument("--simulate", action="store_true", help="design an excitation, play it on the offline simulator, compare with its truth")
+    src.add_argument("--data", nargs="+", type=Path, metavar="FILE", help="recorded data: MCAP (or a directory of it), a python-can log, or CSV")
+    p.add_argument("--validate", nargs="+", type=Path, default=[], metavar="FILE", help="held-out data for validation (default: the last quarter of --data)")
+    p.add_argument("--out", type=Path, default=Path("identification"), metavar="DIR", help="where parameters.yaml and the report go (default: ./identification)")
+    p.add_argument("--periods", type=float, default=3.0, help="--simulate: excitation periods to play")
+    p.add_argument("--harmonics", type=int, default=5, help="--simulate: Fourier harmonics per joint")
+    p.add_argument("--f0", type=float, default=0.1, help="--simulate: base frequency (Hz)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--no-sweeps", action="store_true", help="--simulate: skip the friction sweeps")
     p = sub.add_parser("check-config", help="validate a config file and exit")
     p.add_argument("file", type=Path)
     return ap
@@ -304,6 +318,22 @@ def cmd_replay(args: argparse.Namespace) -> int:
     return replay_command(files, cfg, opts, same, stop.is_set, lambda line: print(f"proprio replay: {line}", flush=True))
 
 
+def cmd_identify(args: argparse.Namespace) -> int:
+    from identification.run import identify_recorded, identify_simulated
+
+    cfg = load_config(args.config or default_config_path(), _overrides(args))
+    say = lambda line: print(f"proprio identify: {line}", flush=True)  # noqa: E731
+    try:
+        if args.simulate:
+            identify_simulated(cfg, args.out, args.periods, args.harmonics, args.f0, args.seed, not args.no_sweeps, say)
+        else:
+            identify_recorded(cfg, args.data, args.validate, args.out, say)
+    except (ValueError, OSError) as e:
+        print(f"proprio identify: {e}", file=sys.stderr)
+        return 1
+    return 0
+
+
 def cmd_check_config(args: argparse.Namespace) -> int:
     cfg = load_config(args.file)
     from gateway.build import build_ingest, build_robot
@@ -314,7 +344,7 @@ def cmd_check_config(args: argparse.Namespace) -> int:
     return 0
 
 
-COMMANDS = {"foxglove": cmd_foxglove, "plot": cmd_plot, "record": cmd_record, "replay": cmd_replay, "tare": cmd_tare, "bench": cmd_bench, "run": cmd_run, "sim": cmd_sim, "estimate": cmd_estimate, "watch": cmd_watch, "check-config": cmd_check_config}
+COMMANDS = {"identify": cmd_identify, "foxglove": cmd_foxglove, "plot": cmd_plot, "record": cmd_record, "replay": cmd_replay, "tare": cmd_tare, "bench": cmd_bench, "run": cmd_run, "sim": cmd_sim, "estimate": cmd_estimate, "watch": cmd_watch, "check-config": cmd_check_config}
 
 
 def main(argv: list[str] | None = None) -> int:

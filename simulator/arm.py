@@ -10,6 +10,7 @@ is integrated to t_{k+1}.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Callable
 
 import numpy as np
 import pinocchio as pin
@@ -17,13 +18,16 @@ from numpy.typing import NDArray
 
 from drivers.dbc import MessageCodec
 from estimator.model import RobotModel
-from gateway.build import build_actuators, build_codecs, build_robot
+from gateway.build import build_actuators, build_codecs, build_plant_robot
 from gateway.config.schema import Config
 from simulator.contact import FlatWall
-from simulator.controller import ImpedanceController
+from simulator.controller import ImpedanceController, JointTrackingController
 from simulator.friction import LuGreFriction, MixedFriction, SmoothFriction
 from simulator.plant import Plant
 from simulator.trajectory import WaypointTrajectory
+
+
+JointReference = Callable[[float], tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]]
 
 
 @dataclass
@@ -74,12 +78,13 @@ def build_plant_friction(cfg: Config, robot: RobotModel, q0: NDArray[np.float64]
 
 
 class SimulatedArm:
-    """:param robot: the plant's model (defaults to the config's URDF: the truth)."""
+    """:param robot: the plant's model (defaults to the config's URDF and armature: the truth,
+    never ``robot.parameters``)."""
 
     def __init__(self, cfg: Config, robot: RobotModel | None = None) -> None:
         sim = cfg.simulator
         self.cfg = cfg
-        self.robot = robot or build_robot(cfg)
+        self.robot = robot or build_plant_robot(cfg)
         n = self.robot.nv
         q0 = np.array(sim.initial_q_rad, dtype=float) if sim.initial_q_rad else pin.neutral(self.robot.model)
         w = sim.wall
@@ -106,6 +111,17 @@ class SimulatedArm:
         self._counters = [0] * n
         self._signal_names = [j.signals for j in cfg.joints]
         self.extra_tau_nm = np.zeros(n)  # an unmodelled torque added to the plant (e.g. a payload); 0 by default
+        # joint-space reference (identification runs): t → (q_d, q̇_d, q̈_d); replaces the Cartesian trajectory
+        self.joint_reference: JointReference | None = None
+        self.joint_controller = JointTrackingController(self.robot)
+
+    def set_state(self, q_rad: NDArray[np.float64], dq_rad_s: NDArray[np.float64]) -> None:
+        """Put the plant at (q, q̇) (e.g. the start of an excitation trajectory), friction at rest."""
+        p = self.plant
+        p.q[:] = q_rad
+        p.v[:] = dq_rad_s
+        p.friction.reset()
+        p._update_contact()
 
     def sense(self) -> tuple[list[tuple[int, bytes]], Truth]:
         """Sample the sensors now: encoded frames (frame id, data) and the truth at this instant."""
@@ -141,8 +157,12 @@ class SimulatedArm:
     def advance(self) -> None:
         """Compute the controller's next torque and integrate the plant over one sensor period."""
         p = self.plant
-        x_d, xd_d = self.trajectory.sample(self.t_s)
-        self.tau_act_nm = self.controller.torque(p.q, p.v, x_d, xd_d)
+        if self.joint_reference is not None:
+            q_d, dq_d, ddq_d = self.joint_reference(self.t_s + self.frame_period_s)
+            self.tau_act_nm = self.joint_controller.torque(p.q, p.v, q_d, dq_d, ddq_d)
+        else:
+            x_d, xd_d = self.trajectory.sample(self.t_s)
+            self.tau_act_nm = self.controller.torque(p.q, p.v, x_d, xd_d)
         p.advance(self.tau_act_nm + self.extra_tau_nm, self.frame_period_s, self.substeps)
         self.t_s += self.frame_period_s
         if not (np.isfinite(p.q).all() and np.isfinite(p.v).all()):

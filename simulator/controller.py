@@ -38,3 +38,24 @@ class ImpedanceController:
         tau += jac.T @ task
         tau -= self.joint_damping * v
         return tau
+
+
+class JointTrackingController:
+    """Joint-space tracking for identification runs (excitation, friction sweeps):
+    computed torque on the plant's own model,
+
+        τ = H(q)(q̈_d + Kp(q_d − q) + Kd(q̇_d − q̇)) + C(q, q̇)q̇ + g(q),
+
+    with Kp = ω², Kd = 2ζω per joint.  Friction is not compensated: it shows up as
+    tracking error, as on the real arm.
+    """
+
+    def __init__(self, robot: RobotModel, bandwidth_rad_s: float = 30.0, damping_ratio: float = 1.0) -> None:
+        self.model = robot.model
+        self.data = robot.new_data()
+        self.kp = bandwidth_rad_s**2
+        self.kd = 2.0 * damping_ratio * bandwidth_rad_s
+
+    def torque(self, q: NDArray[np.float64], v: NDArray[np.float64], q_d: NDArray[np.float64], dq_d: NDArray[np.float64], ddq_d: NDArray[np.float64]) -> NDArray[np.float64]:
+        a = ddq_d + self.kp * (q_d - q) + self.kd * (dq_d - v)
+        return pin.rnea(self.model, self.data, q, v, a).copy()

@@ -131,6 +131,10 @@ def _cross_check(cfg: Config) -> None:
     if names != movable:
         raise ConfigError("joints", f"must list every movable URDF joint in URDF order: {movable}")
 
+    if cfg.robot.parameters is not None:
+        from identification import params
+
+        params.load(cfg.robot.parameters, names)  # a bad parameter file stops start-up, naming the key
     db = _load_dbc(cfg.can.dbc)
     frame_names = [j.frame for j in cfg.joints]
     for i, j in enumerate(cfg.joints):

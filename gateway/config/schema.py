@@ -20,6 +20,7 @@ class RobotConfig:
     urdf: Path = documented(doc="the arm's URDF (relative to the config file)")
     tip_frame: str = documented(doc="URDF link or joint frame where the wrench is estimated")
     gravity_m_s2: tuple[float, float, float] = documented((0.0, 0.0, -9.81), "gravity in the URDF base frame")
+    parameters: Path | None = documented(None, "identified dynamic parameters (`proprio identify`): the estimators use its inertias, armature and friction instead of the URDF's and the joints' (the simulator keeps the URDF: it is the truth)")
 
 
 # --------------------------------------------------------------------- joints

@@ -1,0 +1,1 @@
+"""Dynamic parameter identification: excitation, base parameters, least squares, validation."""

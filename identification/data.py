@@ -1,0 +1,149 @@
+"""Identification data: joint positions and measured joint torques over time, from
+recordings (MCAP ``/joint_state``), python-can logs (decoded by the same drivers
+and actuator models as the daemon), CSV files, or the offline simulator; and the
+offline preparation (zero-phase filtering, differentiation).
+
+CSV columns (a header row, comma-separated, one row per sample, uniform rate):
+``t_s``, then ``q_<joint>`` (rad) and ``tau_<joint>`` (N·m, the measured actuator
+torque) for every configured joint, e.g. ``t_s,q_j1,q_j2,tau_j1,tau_j2``.
+"""
+
+from __future__ import annotations
+
+import csv
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+import scipy.signal
+from numpy.typing import NDArray
+
+from gateway.config.schema import Config
+
+
+@dataclass
+class JointData:
+    t_s: NDArray[np.float64]  # (N,)
+    q_rad: NDArray[np.float64]  # (N, n)
+    tau_nm: NDArray[np.float64]  # (N, n) measured actuator torque
+    source: str = ""
+
+    def __len__(self) -> int:
+        return len(self.t_s)
+
+
+@dataclass
+class Prepared:
+    """Filtered samples ready for the regressor (decimated)."""
+
+    q: NDArray[np.float64]
+    dq: NDArray[np.float64]
+    ddq: NDArray[np.float64]
+    tau: NDArray[np.float64]
+    t_s: NDArray[np.float64]
+    coulomb: NDArray[np.float64] | None = None  # tanh(q̇/v_s) filtered like τ (see prepare)
+
+
+def from_mcap(paths: Sequence[str | Path], joint_names: Sequence[str]) -> JointData:
+    """``/joint_state`` of a recording (valid samples only), in the config's joint order."""
+    from recording import schemas
+    from recording.reader import RecordingFile, recording_files
+
+    t, q, tau = [], [], []
+    for f in recording_files(paths):
+        for m in RecordingFile(f).messages([schemas.JOINT_STATE]):
+            d = m.data
+            if not d.get("valid", True):
+                continue
+            idx = [d["name"].index(n) for n in joint_names]
+            st = d["header"]["stamp"]
+            t.append(st["sec"] + st["nsec"] * 1e-9)
+            q.append([d["position"][i] for i in idx])
+            tau.append([d["effort"][i] for i in idx])
+    if not t:
+        raise ValueError(f"{[str(p) for p in paths]}: no valid /joint_state messages")
+    return JointData(np.array(t), np.array(q), np.array(tau), source=", ".join(map(str, paths)))
+
+
+def from_can_log(path: str | Path, cfg: Config) -> JointData:
+    """Decode a python-can log with the config's DBC and actuator models, on a grid at the gateway rate."""
+    from recording.replay import canlog_cycles
+    from gateway import build
+
+    ingest = build.build_ingest(cfg)
+    builder = build.build_joint_state_builder(cfg)
+    t, q, tau = [], [], []
+    for c in canlog_cycles(Path(path), cfg.gateway.rate_hz):
+        for m in c.frames:
+            ingest.handle(m)
+        store = ingest.store
+        if not (store.frames > 0).all():
+            continue
+        builder.update(store.position_history, store.p_a_pa, store.p_b_pa, store.current_a)
+        t.append(c.now_s)
+        q.append(builder.q_rad.copy())
+        tau.append(builder.tau_m_nm.copy())
+    if not t:
+        raise ValueError(f"{path}: no cycle with every joint's frame")
+    return JointData(np.array(t), np.array(q), np.array(tau), source=str(path))
+
+
+def from_csv(path: str | Path, joint_names: Sequence[str]) -> JointData:
+    with open(path, newline="") as f:
+        rows = list(csv.reader(f))
+    if not rows:
+        raise ValueError(f"{path}: empty")
+    header = [h.strip() for h in rows[0]]
+    need = ["t_s"] + [f"q_{n}" for n in joint_names] + [f"tau_{n}" for n in joint_names]
+    missing = [c for c in need if c not in header]
+    if missing:
+        raise ValueError(f"{path}: missing columns {missing} (expected {need})")
+    col = {h: i for i, h in enumerate(header)}
+    try:
+        data = np.array([[float(r[col[c]]) for c in need] for r in rows[1:] if r], dtype=float)
+    except (ValueError, IndexError) as e:
+        raise ValueError(f"{path}: not numeric: {e}") from None
+    n = len(joint_names)
+    return JointData(data[:, 0], data[:, 1 : 1 + n], data[:, 1 + n :], source=str(path))
+
+
+def write_csv(path: str | Path, data: JointData, joint_names: Sequence[str]) -> None:
+    with open(path, "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["t_s"] + [f"q_{n}" for n in joint_names] + [f"tau_{n}" for n in joint_names])
+        for k in range(len(data)):
+            w.writerow([repr(float(data.t_s[k]))] + [repr(float(x)) for x in data.q_rad[k]] + [repr(float(x)) for x in data.tau_nm[k]])
+
+
+def prepare(data: JointData, cutoff_hz: float = 10.0, decimate_to_hz: float = 100.0, trim_s: float = 0.5, smooth_velocity_rad_s: NDArray[np.float64] | None = None) -> Prepared:
+    """Zero-phase low-pass (4th-order Butterworth, forward-backward) of q and τ, q̇ and q̈ by
+    central differences of the filtered q, edges trimmed, decimated.  Offline only.
+
+    With ``smooth_velocity_rad_s``, the Coulomb column tanh(q̇/v_s) is computed from a
+    lightly filtered q̇ (5 × the cutoff) and then low-passed with the same filter as τ
+    ("parallel filtering"): filtering τ smooths its friction steps at velocity
+    reversals, and the regressor must see the same smoothing or Fc and Fv come out
+    biased (measured: up to 21 % on a 3-joint arm at a 10 Hz cutoff, < 2 % with it)."""
+    t = data.t_s
+    if len(t) < 50:
+        raise ValueError(f"{data.source}: too few samples ({len(t)})")
+    dt = float(np.median(np.diff(t)))
+    fs = 1.0 / dt
+    b, a = scipy.signal.butter(4, min(cutoff_hz / (fs / 2.0), 0.99))
+    q = scipy.signal.filtfilt(b, a, data.q_rad, axis=0)
+    tau = scipy.signal.filtfilt(b, a, data.tau_nm, axis=0)
+    dq = np.gradient(q, dt, axis=0)
+    ddq = np.gradient(dq, dt, axis=0)
+    k0 = int(trim_s / dt)
+    step = max(1, int(round(fs / decimate_to_hz)))
+    sl = slice(k0, len(t) - k0, step)
+    coulomb = None
+    if smooth_velocity_rad_s is not None:
+        bf, af = scipy.signal.butter(4, min(5.0 * cutoff_hz / (fs / 2.0), 0.99))
+        dq_fast = np.gradient(scipy.signal.filtfilt(bf, af, data.q_rad, axis=0), dt, axis=0)
+        coulomb = scipy.signal.filtfilt(b, a, np.tanh(dq_fast / np.asarray(smooth_velocity_rad_s, dtype=float)), axis=0)[sl]
+    return Prepared(q[sl], dq[sl], ddq[sl], tau[sl], t[sl], coulomb)
+
+
+

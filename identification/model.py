@@ -1,0 +1,74 @@
+"""The identification model: joint torques linear in the dynamic parameters.
+
+    τm = Y(q, q̇, q̈)·π + diag(q̈)·Ia + diag(tanh(q̇/v_s))·Fc + diag(q̇)·Fv
+
+π: Pinocchio's 10 dynamic parameters per body (m, m·c, inertia about the joint
+frame origin: Ixx Ixy Iyy Ixz Iyz Izz), Y from ``computeJointTorqueRegressor``;
+Ia the armature (rotor/actuator inertia, N·m·s²/rad), Fc and Fv the estimator's
+Coulomb (smooth sign, as in :mod:`estimator.friction`) and viscous friction.
+The full vector θ = [π, Ia, Fc, Fv] (13 per joint) is not identifiable as a
+whole; :mod:`identification.base` reduces it to base parameters.
+"""
+
+from __future__ import annotations
+
+from typing import Sequence
+
+import numpy as np
+import pinocchio as pin
+from numpy.typing import NDArray
+
+from estimator.friction import CoulombViscous
+from estimator.model import RobotModel
+
+INERTIAL_NAMES = ("m", "mcx", "mcy", "mcz", "Ixx", "Ixy", "Iyy", "Ixz", "Iyz", "Izz")
+
+
+class IdentificationModel:
+    """:param robot: gives the kinematics (and, through :meth:`theta_of`, a prior).
+    :param smooth_velocity_rad_s: v_s of the Coulomb term per joint (as the estimator uses)."""
+
+    def __init__(self, robot: RobotModel, smooth_velocity_rad_s: Sequence[float]) -> None:
+        self.robot = robot
+        self.model = robot.model
+        self.data = robot.new_data()
+        self.n = robot.nv
+        self.inv_vs = 1.0 / np.asarray(smooth_velocity_rad_s, dtype=float)
+        n = self.n
+        self.p = 13 * n
+        self.names = [f"{j}.{k}" for j in robot.joint_names for k in INERTIAL_NAMES] + [f"{j}.{k}" for k in ("armature", "coulomb", "viscous") for j in robot.joint_names]
+
+    def regressor(self, q: NDArray[np.float64], dq: NDArray[np.float64], ddq: NDArray[np.float64], coulomb: NDArray[np.float64] | None = None) -> NDArray[np.float64]:
+        """Y (n × 13n) at one sample; ``coulomb`` replaces tanh(q̇/v_s) (filtered data, see
+        :func:`identification.data.prepare`)."""
+        n = self.n
+        out = np.zeros((n, self.p))
+        out[:, : 10 * n] = pin.computeJointTorqueRegressor(self.model, self.data, q, dq, ddq)
+        idx = np.arange(n)
+        out[idx, 10 * n + idx] = ddq
+        out[idx, 11 * n + idx] = np.tanh(dq * self.inv_vs) if coulomb is None else coulomb
+        out[idx, 12 * n + idx] = dq
+        return out
+
+    def stack(self, q: NDArray[np.float64], dq: NDArray[np.float64], ddq: NDArray[np.float64], coulomb: NDArray[np.float64] | None = None) -> NDArray[np.float64]:
+        """Regressors of N samples stacked sample by sample: (N·n × 13n); rows of sample k are k·n … k·n+n−1."""
+        N = len(q)
+        out = np.zeros((N * self.n, self.p))
+        for k in range(N):
+            out[k * self.n : (k + 1) * self.n] = self.regressor(q[k], dq[k], ddq[k], None if coulomb is None else coulomb[k])
+        return out
+
+    def theta_of(self, robot: RobotModel, friction: CoulombViscous) -> NDArray[np.float64]:
+        """θ of a model (its link inertias and armature) and a friction model."""
+        m = robot.model
+        pi = np.concatenate([m.inertias[i].toDynamicParameters() for i in range(1, m.njoints)])
+        return np.concatenate([pi, np.asarray(m.armature, dtype=float), friction.fc, friction.fv])
+
+    def apply(self, robot: RobotModel, theta: NDArray[np.float64]) -> tuple[RobotModel, NDArray[np.float64], NDArray[np.float64]]:
+        """A copy of ``robot`` with θ's inertias and armature, and θ's (Fc, Fv)."""
+        n = self.n
+        m = robot.model.copy()
+        for i in range(n):
+            m.inertias[i + 1] = pin.Inertia.FromDynamicParameters(np.asarray(theta[10 * i : 10 * i + 10], dtype=float))
+        m.armature = np.asarray(theta[10 * n : 11 * n], dtype=float).copy()
+        return RobotModel(model=m, tip_frame_id=robot.tip_frame_id, joint_names=robot.joint_names), theta[11 * n : 12 * n].copy(), theta[12 * n :].copy()

@@ -1,0 +1,184 @@
+"""``proprio identify``: excitation → data → base parameters → weighted LS → validation → parameter file.
+
+Two ways in:
+
+* ``--simulate``: designs an excitation trajectory for the configured arm, plays
+  it (and a held-out one, and friction sweeps) on the offline simulator, and
+  compares the result with the simulator's truth;
+* ``--data FILE...`` (+ ``--validate FILE...``): recorded data — MCAP from the
+  recorder, python-can logs, or CSV (columns in :mod:`identification.data`).
+
+Writes into ``--out DIR``: ``parameters.yaml`` (for ``robot.parameters``),
+``identification.json`` (everything measured), ``identification.md`` (the tables),
+``validation.png``, and for simulated runs ``excitation.json`` and the data as CSV.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any, Callable, Sequence
+
+import numpy as np
+from numpy.typing import NDArray
+
+from gateway.build import build_friction, build_plant_robot, build_robot
+from gateway.config.schema import Config
+from identification import data as iddata
+from identification import params
+from identification.base import BaseParameters, base_parameters
+from identification.excitation import FourierTrajectory, Limits, design
+from identification.model import IdentificationModel
+from identification.solve import Identified, solve, validation
+
+Say = Callable[[str], None]
+
+
+def model_for(cfg: Config) -> IdentificationModel:
+    return IdentificationModel(build_plant_robot(cfg), [j.friction.smooth_velocity_rad_s for j in cfg.joints])
+
+
+def true_theta(cfg: Config, idm: IdentificationModel) -> NDArray[np.float64]:
+    """The simulator's θ: URDF inertias, config armature, the plant's Coulomb and viscous friction."""
+    theta = idm.theta_of(build_plant_robot(cfg), build_friction(cfg))
+    n = idm.n
+    for i, j in enumerate(cfg.joints):
+        pf = cfg.simulator.friction.get(j.name)
+        fc, fv = (pf.coulomb_nm, pf.viscous_nm_s_per_rad) if pf is not None else (j.friction.coulomb_nm, j.friction.viscous_nm_s_per_rad)
+        theta[11 * n + i], theta[12 * n + i] = fc, fv
+    return theta
+
+
+def load_data(paths: Sequence[Path], cfg: Config) -> iddata.JointData:
+    parts = []
+    for p in paths:
+        suf = p.suffix.lower()
+        if p.is_dir() or suf == ".mcap":
+            parts.append(iddata.from_mcap([p], cfg.joint_names))
+        elif suf == ".csv":
+            parts.append(iddata.from_csv(p, cfg.joint_names))
+        else:
+            parts.append(iddata.from_can_log(p, cfg))
+    if len(parts) == 1:
+        return parts[0]
+    raise ValueError("give one file per --data/--validate (concatenating separate recordings would differentiate across their joins)")
+
+
+def _table(cfg: Config, ident: Identified, val: dict[str, Any]) -> str:
+    lines = ["| joint | validation RMS (N·m) | % of torque range | torque range (N·m) | plausible |", "|---|---|---|---|---|"]
+    for i, j in enumerate(cfg.joints):
+        p = ident.plausibility[i]
+        lines.append(f"| {j.name} | {val['rms_nm'][i]:.2f} | {val['rms_pct_of_range'][i]:.2f} | {val['range_nm'][i]:.1f} | {'yes' if p['ok'] else '; '.join(p['problems'])} |")
+    return "\n".join(lines)
+
+
+def _plot(path: Path, cfg: Config, val: dict[str, Any]) -> None:
+    from matplotlib.figure import Figure
+
+    n = len(cfg.joints)
+    fig = Figure(figsize=(10, 1.8 * n + 1), constrained_layout=True)
+    axes = fig.subplots(n, 1, sharex=True)
+    t = val["t_s"] - val["t_s"][0]
+    for i, ax in enumerate(np.atleast_1d(axes)):
+        ax.plot(t, val["measured"][:, i], lw=1.0, label="measured τm")
+        ax.plot(t, val["predicted"][:, i], lw=1.0, ls="--", label="predicted (identified model)")
+        ax.set_ylabel(f"{cfg.joints[i].name}\nN·m", fontsize=8)
+        ax.set_title(f"RMS {val['rms_nm'][i]:.2f} N·m = {val['rms_pct_of_range'][i]:.1f} % of range", fontsize=8, loc="right")
+        if i == 0:
+            ax.legend(fontsize=8, loc="upper left")
+    np.atleast_1d(axes)[-1].set_xlabel("time (s), held-out trajectory")
+    fig.suptitle("proprio identify: joint torque prediction on held-out data")
+    fig.savefig(path, dpi=100)
+
+
+def finish(cfg: Config, idm: IdentificationModel, base: BaseParameters, ident: Identified, val: dict[str, Any], out: Path, sources: list[str], extra: dict[str, Any], say: Say) -> dict[str, Any]:
+    out.mkdir(parents=True, exist_ok=True)
+    report: dict[str, Any] = {
+        "robot": cfg.robot.name,
+        "sources": sources,
+        "samples": ident.samples,
+        "base_parameters": base.r,
+        "full_parameters": idm.p,
+        "condition_number": ident.condition,
+        "residual_rms_nm": ident.residual_rms_nm.tolist(),
+        "validation": {k: v for k, v in val.items() if k in ("rms_nm", "range_nm", "rms_pct_of_range")},
+        "plausible": ident.plausible,
+        "plausibility": ident.plausibility,
+        "beta": {"names": list(base.names), "values": ident.beta.tolist(), "std": ident.beta_std.tolist()},
+        **extra,
+    }
+    params.write(out / "parameters.yaml", cfg.robot.name, cfg.robot.urdf, cfg.joint_names, ident.theta, {k: report[k] for k in ("sources", "samples", "base_parameters", "condition_number", "validation", "plausible")})
+    (out / "identification.json").write_text(json.dumps(report, indent=2, default=float))
+    table = _table(cfg, ident, val)
+    md = [f"# proprio identify: {cfg.robot.name}", "", f"{base.r} base parameters of {idm.p}; weighted LS over {ident.samples} samples; condition number {ident.condition:.1f} (column-normalized)", "", table]
+    if "beta_vs_truth" in extra:
+        bt = extra["beta_vs_truth"]
+        md += ["", f"Base parameters vs the simulator's truth (|β| > 5 % of the largest): median error {bt['median_rel_error_pct']:.2f} %, max {bt['max_rel_error_pct']:.2f} %."]
+    (out / "identification.md").write_text("\n".join(md) + "\n")
+    _plot(out / "validation.png", cfg, val)
+    say(f"{base.r} base parameters, condition number {ident.condition:.1f}, {ident.samples} samples; physically plausible: {'yes' if ident.plausible else 'no (see identification.json)'}")
+    for line in table.splitlines():
+        say(line)
+    say(f"wrote {out / 'parameters.yaml'} (set robot.parameters to it), identification.json, identification.md, validation.png")
+    return report
+
+
+def identify_simulated(cfg: Config, out: Path, periods: float, harmonics: int, f0_hz: float, seed: int, sweeps: bool, say: Say) -> dict[str, Any]:
+    from identification.simulate import excitation_run, fit_sweeps, sweep_runs
+
+    idm = model_for(cfg)
+    base = base_parameters(idm)
+    lim = Limits.of(idm)
+    tr, cond = design(idm, base, lim, harmonics=harmonics, f0_hz=f0_hz, seed=seed)
+    held, _ = design(idm, base, lim, harmonics=harmonics, f0_hz=f0_hz, seed=seed + 1000)
+    say(f"excitation: {harmonics} harmonics at {f0_hz:g} Hz ({tr.period_s:g} s period), regressor condition number {cond:.1f}; playing {periods:g} period(s) and a held-out trajectory on the simulator")
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "excitation.json").write_text(json.dumps({"identification": tr.to_dict(), "validation": held.to_dict()}, indent=2))
+    d = excitation_run(cfg, tr, periods, seed=seed)
+    v = excitation_run(cfg, held, 1.0, seed=seed + 1)
+    iddata.write_csv(out / "excitation.csv", d, cfg.joint_names)
+    iddata.write_csv(out / "validation.csv", v, cfg.joint_names)
+    prior = idm.theta_of(build_robot(cfg), build_friction(cfg))
+    ident = solve(idm, base, iddata.prepare(d, smooth_velocity_rad_s=1.0 / idm.inv_vs), prior)
+    val = validation(idm, base, ident.beta, iddata.prepare(v, smooth_velocity_rad_s=1.0 / idm.inv_vs))
+    truth = true_theta(cfg, idm)
+    bt = base.project(truth)
+    big = np.abs(bt) > 0.05 * np.abs(bt).max()
+    rel = np.abs(ident.beta - bt) / np.maximum(np.abs(bt), 1e-12)
+    extra: dict[str, Any] = {
+        "excitation": {"harmonics": harmonics, "f0_hz": f0_hz, "periods": periods, "design_condition_number": cond},
+        "beta_vs_truth": {"true": bt.tolist(), "significant": big.tolist(), "median_rel_error_pct": float(100 * np.median(rel[big])), "max_rel_error_pct": float(100 * rel[big].max())},
+    }
+    if sweeps:
+        say("friction sweeps: each joint at constant speeds, forth and back")
+        fc, fv, pts = fit_sweeps(sweep_runs(cfg, lim, seed=seed), [j.friction.smooth_velocity_rad_s for j in cfg.joints])
+        n = idm.n
+        extra["friction_sweeps"] = {"coulomb_nm": fc.tolist(), "viscous_nm_s_per_rad": fv.tolist(), "points": pts, "true_coulomb_nm": truth[11 * n : 12 * n].tolist(), "true_viscous_nm_s_per_rad": truth[12 * n :].tolist()}
+        for i, j in enumerate(cfg.joints):
+            say(f"  {j.name}: sweeps Fc {fc[i]:.2f} N·m, Fv {fv[i]:.2f} N·m·s/rad; LS Fc {ident.theta[11 * n + i]:.2f}, Fv {ident.theta[12 * n + i]:.2f}; plant {truth[11 * n + i]:.2f}, {truth[12 * n + i]:.2f}")
+    say(f"base parameters vs the simulator's truth: median {extra['beta_vs_truth']['median_rel_error_pct']:.2f} %, max {extra['beta_vs_truth']['max_rel_error_pct']:.2f} % (the {int(big.sum())} significant ones)")
+    return finish(cfg, idm, base, ident, val, out, [d.source, v.source], extra, say)
+
+
+def identify_recorded(cfg: Config, data_paths: Sequence[Path], validate_paths: Sequence[Path], out: Path, say: Say) -> dict[str, Any]:
+    idm = model_for(cfg)
+    base = base_parameters(idm)
+    d = load_data(data_paths, cfg)
+    v = load_data(validate_paths, cfg) if validate_paths else None
+    prep = iddata.prepare(d, smooth_velocity_rad_s=1.0 / idm.inv_vs)
+    if v is None:  # hold out the last quarter
+        k = int(0.75 * len(prep.q))
+        c = prep.coulomb
+        fit = iddata.Prepared(prep.q[:k], prep.dq[:k], prep.ddq[:k], prep.tau[:k], prep.t_s[:k], None if c is None else c[:k])
+        held = iddata.Prepared(prep.q[k:], prep.dq[k:], prep.ddq[k:], prep.tau[k:], prep.t_s[k:], None if c is None else c[k:])
+        say("no --validate data: the last quarter of the data is held out for validation")
+    else:
+        fit, held = prep, iddata.prepare(v, smooth_velocity_rad_s=1.0 / idm.inv_vs)
+    prior = idm.theta_of(build_robot(cfg), build_friction(cfg))
+    ident = solve(idm, base, fit, prior)
+    val = validation(idm, base, ident.beta, held)
+    return finish(cfg, idm, base, ident, val, out, [str(p) for p in [*data_paths, *validate_paths]], {}, say)
+
+
+def trajectory_reference(path: Path, which: str = "identification") -> FourierTrajectory:
+    return FourierTrajectory.from_dict(json.loads(path.read_text())[which])

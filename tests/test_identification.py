@@ -1,0 +1,198 @@
+"""Identification: base parameters, excitation, least squares against known truth,
+friction sweeps, the parameter file, and identify → estimate on the simulator."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pinocchio as pin
+import pytest
+
+from conftest import REPO
+from estimator.friction import CoulombViscous
+from estimator.model import RobotModel
+from gateway.build import build_friction, build_plant_robot, build_robot, build_stage
+from gateway.config import load_config
+from gateway.errors import ConfigError
+from identification import data as iddata
+from identification.base import base_parameters, random_states
+from identification.excitation import Limits, design
+from identification.model import IdentificationModel
+from identification.simulate import SweepReference, fit_sweeps
+from identification.solve import solve, validation
+from test_estimators import planar_urdf
+
+DEFAULT = REPO / "configs" / "grips6.yaml"
+FC, FV, VS = np.array([3.0, 2.0, 0.5]), np.array([4.0, 1.5, 0.3]), np.full(3, 0.01)
+
+
+@pytest.fixture
+def planar(tmp_path: Path) -> tuple[RobotModel, IdentificationModel]:
+    robot = RobotModel.from_urdf(planar_urdf(tmp_path), "tip", ["j1", "j2", "j3"], armature_kgm2=[0.05, 0.03, 0.01])
+    return robot, IdentificationModel(robot, VS)
+
+
+def synthetic(robot: RobotModel, traj: object, duration_s: float, noise_nm: float, seed: int) -> iddata.JointData:
+    """What the arm would measure following ``traj`` exactly: τ = RNEA (armature included) + friction + noise, q quantized to 1e-5 rad."""
+    t = np.arange(0.0, duration_s, 1e-3)
+    q, dq, ddq = traj.sample(t)  # type: ignore[attr-defined]
+    data = robot.new_data()
+    fr = CoulombViscous(FC, FV, VS)
+    tau = np.array([pin.rnea(robot.model, data, q[k], dq[k], ddq[k]) + fr.torque_nm(dq[k], np.zeros(3)) for k in range(len(t))])
+    rng = np.random.default_rng(seed)
+    return iddata.JointData(t, np.round(q / 1e-5) * 1e-5, tau + rng.normal(0.0, noise_nm, tau.shape), "synthetic")
+
+
+def test_the_base_regressor_reproduces_the_full_dynamics(planar: tuple[RobotModel, IdentificationModel]) -> None:
+    robot, idm = planar
+    base = base_parameters(idm)
+    assert 0 < base.r < idm.p
+    theta = idm.theta_of(robot, CoulombViscous(FC, FV, VS))
+    q, dq, ddq = random_states(idm, 40, np.random.default_rng(3))
+    W = idm.stack(q, dq, ddq)
+    data = robot.new_data()
+    fr = CoulombViscous(FC, FV, VS)
+    tau = np.concatenate([pin.rnea(robot.model, data, q[k], dq[k], ddq[k]) + fr.torque_nm(dq[k], np.zeros(3)) for k in range(40)])
+    np.testing.assert_allclose(W @ theta, tau, atol=1e-9)  # the regressor is the model
+    np.testing.assert_allclose(base.columns(W) @ base.project(theta), tau, atol=1e-9)  # and so are the base parameters
+
+
+def test_excitation_respects_the_limits_and_is_well_conditioned(planar: tuple[RobotModel, IdentificationModel]) -> None:
+    _, idm = planar
+    base = base_parameters(idm)
+    lim = Limits.of(idm, accel_rad_s2=3.0)
+    tr, cond = design(idm, base, lim, harmonics=4, f0_hz=0.2, candidates=10, refine_evals=60)
+    q, dq, ddq = tr.sample(np.linspace(0.0, tr.period_s, 5000))
+    assert (q >= lim.q_min_rad - 1e-3).all() and (q <= lim.q_max_rad + 1e-3).all()
+    assert (np.abs(dq) <= lim.dq_max_rad_s * 1.01).all() and (np.abs(ddq) <= lim.ddq_max_rad_s2 * 1.01).all()
+    assert cond < 100.0
+    # periodic: no jump when it loops
+    q0, dq0, _ = tr.sample(0.0)
+    q1, dq1, _ = tr.sample(tr.period_s)
+    np.testing.assert_allclose(q0, q1, atol=1e-9)
+    np.testing.assert_allclose(dq0, dq1, atol=1e-9)
+    # random trajectories of the same size, within the same limits, are worse conditioned
+    rng = np.random.default_rng(1)
+    from identification.excitation import FourierTrajectory, _fit_to_limits, condition
+
+    t = np.linspace(0.0, tr.period_s, 480, endpoint=False)
+    rand = [condition(idm, base, _fit_to_limits(FourierTrajectory(0.2, rng.normal(size=(3, 4)), rng.normal(size=(3, 4)), np.zeros(3)), lim, t), t) for _ in range(10)]
+    assert condition(idm, base, tr, t) < np.median(rand), (cond, rand)
+
+
+def test_least_squares_recovers_known_parameters(planar: tuple[RobotModel, IdentificationModel]) -> None:
+    robot, idm = planar
+    base = base_parameters(idm)
+    lim = Limits.of(idm, accel_rad_s2=3.0)
+    tr, _ = design(idm, base, lim, harmonics=4, f0_hz=0.2, candidates=10, refine_evals=60, seed=0)
+    held, _ = design(idm, base, lim, harmonics=4, f0_hz=0.2, candidates=10, refine_evals=0, seed=5)
+    truth = idm.theta_of(robot, CoulombViscous(FC, FV, VS))
+    prior = truth * np.where(np.arange(idm.p) < 30, 1.2, 0.7)  # a wrong starting model
+    ident = solve(idm, base, iddata.prepare(synthetic(robot, tr, 15.0, 0.05, 1), smooth_velocity_rad_s=VS), prior)
+    beta_true = base.project(truth)
+    big = np.abs(beta_true) > 0.05 * np.abs(beta_true).max()
+    rel = np.abs(ident.beta - beta_true)[big] / np.abs(beta_true)[big]
+    assert rel.max() < 0.05, f"base parameters off by up to {100 * rel.max():.1f} %"
+    val = validation(idm, base, ident.beta, iddata.prepare(synthetic(robot, held, 5.0, 0.05, 2), smooth_velocity_rad_s=VS))
+    assert max(val["rms_pct_of_range"]) < 3.0, val["rms_pct_of_range"]
+    # the full θ reproduces β; its plausibility is reported per joint, and the checker itself
+    # passes the truth and flags a body with negative mass or an impossible inertia
+    np.testing.assert_allclose(base.project(ident.theta), ident.beta, rtol=1e-8, atol=1e-8)
+    assert [p["joint"] for p in ident.plausibility] == ["j1", "j2", "j3"]
+    from identification.run import model_for, true_theta
+    from identification.solve import plausibility
+
+    # (this test arm's thin links break the triangle inequality of inertias: the checker says so)
+    assert not all(p["ok"] for p in plausibility(idm, truth))
+    cfg = load_config(DEFAULT)
+    g6 = model_for(cfg)
+    real = true_theta(cfg, g6)
+    assert all(p["ok"] for p in plausibility(g6, real)), "the reference arm's URDF is physical"
+    bad = real.copy()
+    bad[0] = -1.0  # j1's mass
+    bad[16] = -0.5  # j2's Iyy
+    flags = plausibility(g6, bad)
+    assert not flags[0]["ok"] and "mass" in flags[0]["problems"][0] and not flags[1]["ok"] and flags[2]["ok"]
+    assert (ident.beta_std[big] < 0.05 * np.abs(ident.beta[big])).all()
+
+
+def test_friction_sweeps_cancel_gravity_and_recover_coulomb_and_viscous() -> None:
+    ref = SweepReference(0, np.zeros(1), -0.5, 0.5, (0.05, 0.1, 0.2, 0.4), accel=1.0)
+    t = np.arange(0.0, ref.duration_s, 1e-3)
+    q = np.array([ref(x)[0] for x in t])
+    dq = np.array([ref(x)[1] for x in t])
+    tau = 30.0 * np.sin(q + 0.3) + 6.0 * np.tanh(dq / 0.01) + 12.0 * dq  # gravity-like + Coulomb + viscous
+    fc, fv, pts = fit_sweeps([(iddata.JointData(t, q, tau), ref.segments)], [0.01])
+    assert abs(fc[0] - 6.0) < 0.1 and abs(fv[0] - 12.0) < 0.3, (fc, fv, pts)
+
+
+def test_csv_round_trip_and_column_errors(tmp_path: Path) -> None:
+    names = ["a", "b"]
+    d = iddata.JointData(np.arange(5) * 1e-3, np.random.rand(5, 2), np.random.rand(5, 2))
+    iddata.write_csv(tmp_path / "d.csv", d, names)
+    back = iddata.from_csv(tmp_path / "d.csv", names)
+    np.testing.assert_array_equal(back.q_rad, d.q_rad)
+    np.testing.assert_array_equal(back.tau_nm, d.tau_nm)
+    (tmp_path / "bad.csv").write_text("t_s,q_a,tau_a\n0,1,2\n")
+    with pytest.raises(ValueError, match="missing columns"):
+        iddata.from_csv(tmp_path / "bad.csv", names)
+
+
+def test_a_bad_parameter_file_stops_start_up_naming_the_key(tmp_path: Path) -> None:
+    bad = tmp_path / "p.yaml"
+    bad.write_text("joints: {j1_azimuth: {body: {mass_kg: 1}}}\n")
+    with pytest.raises(ConfigError) as e:
+        load_config(DEFAULT, {"robot.parameters": str(bad)})
+    assert e.value.key == "robot.parameters"
+    with pytest.raises(ConfigError) as e:
+        load_config(DEFAULT, {"robot.parameters": str(tmp_path / "missing.yaml")})
+    assert e.value.key == "robot.parameters"
+
+
+@pytest.mark.slow
+def test_identify_then_estimate_beats_the_wrong_model_on_a_held_out_push(tmp_path: Path) -> None:
+    """The estimator's model starts 15 % off (as the benchmark's `perturbed`); identification on the
+    simulator's excitation recovers it; the held-out run is the scripted push against the table."""
+    from identification.run import identify_simulated
+    from simulator.offline import record, replay
+
+    cfg = load_config(DEFAULT)
+    lines: list[str] = []
+    out = tmp_path / "ident"
+    # identification data from the simulator (LuGre friction in the plant, pressure noise, quantization)
+    report = identify_simulated(cfg, out, periods=3.0, harmonics=5, f0_hz=0.1, seed=0, sweeps=False, say=lines.append)
+    assert report["beta_vs_truth"]["median_rel_error_pct"] < 8.0, report["beta_vs_truth"]  # measured 4.9 % (3 periods)
+    assert max(report["validation"]["rms_pct_of_range"]) < 10.0
+    r = subprocess.run([sys.executable, "-m", "gateway.cli", "check-config", str(_config_with(tmp_path, out / "parameters.yaml"))], cwd=REPO, capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stdout + r.stderr
+    identified = load_config(_config_with(tmp_path, out / "parameters.yaml"))
+    # the estimators take the identified parameters; the simulator keeps the URDF (the truth)
+    assert not np.allclose(build_robot(identified).model.inertias[2].toDynamicParameters(), build_plant_robot(identified).model.inertias[2].toDynamicParameters())
+    # the held-out push, recorded once, estimated with the wrong and with the identified model
+    rec = record(cfg, 6.0)
+    plant = build_plant_robot(cfg)
+    fr = build_friction(cfg)
+    wrong = build_stage(cfg, plant.copy_with_inertia_scale([1.15] * 6), friction=CoulombViscous(fr.fc * 1.3, fr.fv * 0.7, 1.0 / fr.inv_vs))
+    errs = {}
+    for name, stage in (("wrong", wrong), ("identified", build_stage(identified))):
+        run = replay(stage, rec)
+        push = (np.linalg.norm(run.wrench_true[:, :3], axis=1) > 100.0) & run.valid
+        assert push.sum() > 500
+        e = np.linalg.norm(run.wrench_est[push, :3] - run.wrench_true[push, :3], axis=1) / np.linalg.norm(run.wrench_true[push, :3], axis=1)
+        errs[name] = float(np.median(e))
+    assert errs["identified"] < errs["wrong"], errs
+
+
+def _config_with(tmp_path: Path, params: Path) -> Path:
+    import yaml
+
+    data = yaml.safe_load(DEFAULT.read_text())
+    data["robot"]["urdf"] = str(REPO / "configs" / data["robot"]["urdf"])
+    data["can"]["dbc"] = str(REPO / "configs" / data["can"]["dbc"])
+    data["robot"]["parameters"] = str(params)
+    p = tmp_path / "identified.yaml"
+    p.write_text(yaml.safe_dump(data))
+    return p
