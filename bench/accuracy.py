@@ -9,7 +9,10 @@ estimator runs over it under three model conditions:
 - ``perturbed``: every link's mass and inertia off by 15 % and every joint's
   friction coefficients off by 30 %, each with a seeded random sign;
 - ``tared``: perturbed, with the estimate zeroed in free space at the hover pose
-  just before the scenario's contact or grasp.
+  just before the scenario's contact or grasp;
+- ``identified``: the model identified (``identification``) from the simulator's
+  excitation recording, starting from the perturbed model as the prior (the plant
+  unchanged): what ``proprio identify`` gives an installation.
 
 The model-error floor: at each sample the simulator knows both models and the
 plant's actual friction torque, so the tip error that the model difference alone
@@ -42,7 +45,7 @@ from simulator.arm import SimulatedArm
 from simulator.offline import ClosedRun, Recording, record, replay
 
 ESTIMATORS = ("direct", "luenberger", "sliding", "momentum")
-CONDITIONS = ("exact", "perturbed", "tared")
+CONDITIONS = ("exact", "perturbed", "tared", "identified")
 WARMUP_S = 0.5  # samples before this are not scored (the observers start from rest)
 INERTIA_ERROR = 0.15
 FRICTION_ERROR = 0.30
@@ -88,6 +91,27 @@ def condition_models(cfg: Config, plant: RobotModel, seed: int) -> dict[str, Est
     exact = EstimatorModel(plant, CoulombViscous(fc, fv, vs))
     perturbed = EstimatorModel(plant.copy_with_inertia_scale(inertia_scale), CoulombViscous(fc * fric_scale[0], fv * fric_scale[1], vs))
     return {"exact": exact, "perturbed": perturbed, "tared": perturbed}
+
+
+def identified_model(cfg: Config, plant: RobotModel, prior: EstimatorModel, seed: int, quick: bool) -> tuple[EstimatorModel, dict[str, Any]]:
+    """Identify the estimator's model from an excitation run of the simulated arm."""
+    from identification import data as iddata
+    from identification.base import base_parameters
+    from identification.excitation import Limits, design
+    from identification.model import IdentificationModel
+    from identification.simulate import excitation_run
+    from identification.solve import solve
+
+    vs = np.array([j.friction.smooth_velocity_rad_s for j in cfg.joints])
+    idm = IdentificationModel(plant, vs)
+    base = base_parameters(idm)
+    tr, cond = design(idm, base, Limits.of(idm), seed=seed, candidates=10 if quick else 30, refine_evals=40 if quick else 150)
+    periods = 1.5 if quick else 3.0
+    data = excitation_run(cfg, tr, periods, seed=seed)
+    ident = solve(idm, base, iddata.prepare(data, smooth_velocity_rad_s=vs), idm.theta_of(prior.robot, prior.friction))
+    robot, fc, fv = idm.apply(plant, ident.theta)
+    info = {"excitation_periods": periods, "period_s": tr.period_s, "design_condition_number": cond, "condition_number": ident.condition, "base_parameters": base.r, "plausible": ident.plausible}
+    return EstimatorModel(robot, CoulombViscous(fc, fv, vs)), info
 
 
 def make_stage(cfg: Config, kind: str, m: EstimatorModel) -> EstimationStage:
@@ -212,6 +236,9 @@ def run_benchmark(config_path: Path, seed: int = 0, quick: bool = False, estimat
     }
     traces: dict[str, dict[str, Any]] = {}
     t_start = time.monotonic()
+    plant0 = SimulatedArm(base).robot
+    ident_model, result["identification"] = identified_model(base, plant0, condition_models(base, plant0, seed)["perturbed"], seed, quick)
+    log(f"  identification: {result['identification']['excitation_periods']:g} × {result['identification']['period_s']:g} s excitation, {time.monotonic() - t_start:.0f} s elapsed")
     for sc in scenarios(hold_s=1.0 if quick else 2.0):
         cfg = load_config(config_path, {**overrides, **sc.overrides(), "simulator.seed": seed})
         arm = SimulatedArm(cfg)
@@ -221,7 +248,7 @@ def run_benchmark(config_path: Path, seed: int = 0, quick: bool = False, estimat
             def hook(k: int, t: float, a: SimulatedArm, sc: Scenario = sc) -> None:
                 a.plant.extra_force_n[:] = (0.0, 0.0, -sc.payload_kg * g) if t >= sc.payload_attach_s else 0.0
         rec = record(cfg, sc.duration_s, arm, hook)
-        models = condition_models(cfg, arm.robot, seed)
+        models = {**condition_models(cfg, arm.robot, seed), "identified": ident_model}
         k_tare = int(round(sc.tare_s / rec.dt_s))  # the tare is complete here
         tare_cycles = max(1, int(round(cfg.estimator.tare_ms * 1e-3 / rec.dt_s)))
         traces[sc.name] = {"t": rec.t_s, "true": rec.wrench_true[:, :3].copy()}

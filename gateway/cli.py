@@ -49,8 +49,10 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--no-sim", action="store_true", help="do not embed the simulator (read a real or separately simulated bus)")
     p.add_argument("--estimator-process", action="store_true", help="publish joint state only; the estimator runs in `proprio estimate`")
     p.add_argument("--record", metavar="DIR", default=None, help="record the session (CAN frames, joint state, torques, wrench, status) as MCAP into DIR")
+    p.add_argument("--excite", nargs="?", const="", default=None, metavar="FILE", help="the embedded simulator plays an identification excitation (FILE: excitation.json from `proprio identify`; default: a new design), wall removed")
     p = sub.add_parser("sim", help="run the simulated arm alone on the configured bus")
     _common(p)
+    p.add_argument("--excite", nargs="?", const="", default=None, metavar="FILE", help="play an identification excitation (FILE: excitation.json from `proprio identify`; default: a new design), wall removed")
     p = sub.add_parser("estimate", help="run the estimator stage alone, fed from Zenoh joint state")
     _common(p)
     p = sub.add_parser("watch", help="live view of the tip wrench, validity, rates and counters")
@@ -156,12 +158,21 @@ def _client_endpoints(args: argparse.Namespace, cfg: Any) -> list[str]:
     return list(args.listen or z.listen) + list(z.connect)
 
 
+def _excitation(args: argparse.Namespace, cfg: Any) -> Any:
+    if getattr(args, "excite", None) is None:
+        return None
+    from identification.simulate import excitation_for
+
+    return excitation_for(cfg, Path(args.excite) if args.excite else None)
+
+
 def cmd_run(args: argparse.Namespace) -> int:
     from gateway.daemon import Gateway
 
     cfg = _load(args)
     listen, connect = _endpoints(args, cfg)
-    gw = Gateway(cfg, listen=listen, connect=connect, embed_sim=False if args.no_sim else None, estimator_in_process=False if args.estimator_process else None, record_dir=args.record)
+    excite = _excitation(args, cfg)
+    gw = Gateway(cfg, listen=listen, connect=connect, embed_sim=False if args.no_sim else None, estimator_in_process=False if args.estimator_process else None, record_dir=args.record, excite=excite)
     _install_stop(gw.request_stop)
     try:
         gw.start()
@@ -197,6 +208,12 @@ def cmd_sim(args: argparse.Namespace) -> int:
     session = open_session(cfg.gateway.zenoh.mode, listen, connect)  # a peer: plays even before the gateway is up
     bus = open_bus(cfg.can.interface, cfg.can.channel, cfg.can.bitrate)
     runner = SimRunner(cfg, bus, realtime_publisher(session, Keys(cfg.gateway.zenoh.key_prefix).sub(cfg.simulator.truth_key), express=False))
+    excite = _excitation(args, cfg)
+    if excite is not None:
+        from identification.simulate import excite as play_excitation
+
+        play_excitation(runner.arm, excite)
+        print(f"proprio sim: playing an excitation trajectory ({excite.period_s:g} s period, wall removed)", flush=True)
     _install_stop(runner.loop.stop)
     print(f"proprio sim: {cfg.robot.name} on {cfg.can.interface}:{cfg.can.channel} at {cfg.simulator.frame_rate_hz:g} frames/s per joint; Ctrl-C to stop", flush=True)
     try:

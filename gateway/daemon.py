@@ -50,7 +50,8 @@ class Gateway:
     """:param listen, connect: override the config's Zenoh endpoints (tests use free ports).
     :param embed_sim: run the simulator in-process (default: ``simulator.enabled`` and a virtual bus).
     :param status_sink: called with each one-line status (default: print to stdout).
-    :param record_dir: record an MCAP session into this directory (default: ``recording.directory``)."""
+    :param record_dir: record an MCAP session into this directory (default: ``recording.directory``).
+    :param excite: an identification excitation (FourierTrajectory) for the embedded simulator to play."""
 
     def __init__(
         self,
@@ -61,6 +62,7 @@ class Gateway:
         estimator_in_process: bool | None = None,
         status_sink: Callable[[str], None] | None = None,
         record_dir: str | None = None,
+        excite: Any = None,
     ) -> None:
         self.cfg = cfg
         z = cfg.gateway.zenoh
@@ -85,6 +87,7 @@ class Gateway:
         self.pipeline = Pipeline(self.ingest, self.builder, self.stage, self.tare, cfg.can.stale_after_ms * 1e-3)
         self.record_dir = cfg.recording.directory if record_dir is None else record_dir
         self.recorder: PipeRecorder | None = None
+        self.excite = excite
         self._cycle_frames: list[can.Message] | None = None  # frames drained this cycle, when recording them
 
         # state shared with the monitor (plain values, written by the cycle)
@@ -140,6 +143,10 @@ class Gateway:
             if self.recorder is not None:
                 truth_pub = _Tee(truth_pub, self.recorder.truth)  # simulated sessions record their ground truth
             self.sim = SimRunner(cfg, self._sim_bus, truth_pub)
+            if self.excite is not None:
+                from identification.simulate import excite
+
+                excite(self.sim.arm, self.excite)
             self.sim.start()
         self._monitor = threading.Thread(target=self._monitor_loop, name="proprio-monitor", daemon=True)
         self._monitor.start()

@@ -13,7 +13,7 @@ from __future__ import annotations
 import csv
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Sequence
+from typing import Any, Sequence
 
 import numpy as np
 import scipy.signal
@@ -147,3 +147,29 @@ def prepare(data: JointData, cutoff_hz: float = 10.0, decimate_to_hz: float = 10
 
 
 
+
+
+def prepare_segments(data: JointData, min_segment_s: float = 3.0, max_gap_s: float = 0.05, **kw: Any) -> Prepared:
+    """:func:`prepare` for data sampled live: repeated stamps dropped, each stretch without a
+    gap over ``max_gap_s`` (e.g. samples dropped as invalid) resampled onto a uniform grid
+    at the median period (linear interpolation), prepared on its own, and the results
+    joined; stretches shorter than ``min_segment_s`` are skipped."""
+    t_all, idx = np.unique(data.t_s, return_index=True)
+    if len(t_all) < 2:
+        raise ValueError(f"{data.source}: too few samples ({len(t_all)})")
+    q_all, tau_all = data.q_rad[idx], data.tau_nm[idx]
+    dt = float(np.median(np.diff(t_all)))
+    cuts = np.nonzero(np.diff(t_all) > max(max_gap_s, 3.0 * dt))[0] + 1
+    parts = []
+    for a, b in zip(np.r_[0, cuts], np.r_[cuts, len(t_all)]):
+        t = t_all[a:b]
+        if t[-1] - t[0] < min_segment_s:
+            continue
+        grid = np.arange(t[0], t[-1], dt)
+        q = np.column_stack([np.interp(grid, t, q_all[a:b, j]) for j in range(q_all.shape[1])])
+        tau = np.column_stack([np.interp(grid, t, tau_all[a:b, j]) for j in range(tau_all.shape[1])])
+        parts.append(prepare(JointData(grid, q, tau, data.source), **kw))
+    if not parts:
+        raise ValueError(f"{data.source}: no stretch of {min_segment_s:g} s without a gap over {max_gap_s:g} s")
+    coulomb = None if parts[0].coulomb is None else np.concatenate([p.coulomb for p in parts])  # type: ignore[misc]
+    return Prepared(*(np.concatenate([getattr(p, k) for p in parts]) for k in ("q", "dq", "ddq", "tau", "t_s")), coulomb)

@@ -165,7 +165,7 @@ def identify_recorded(cfg: Config, data_paths: Sequence[Path], validate_paths: S
     base = base_parameters(idm)
     d = load_data(data_paths, cfg)
     v = load_data(validate_paths, cfg) if validate_paths else None
-    prep = iddata.prepare(d, smooth_velocity_rad_s=1.0 / idm.inv_vs)
+    prep = iddata.prepare_segments(d, smooth_velocity_rad_s=1.0 / idm.inv_vs)
     if v is None:  # hold out the last quarter
         k = int(0.75 * len(prep.q))
         c = prep.coulomb
@@ -173,7 +173,7 @@ def identify_recorded(cfg: Config, data_paths: Sequence[Path], validate_paths: S
         held = iddata.Prepared(prep.q[k:], prep.dq[k:], prep.ddq[k:], prep.tau[k:], prep.t_s[k:], None if c is None else c[k:])
         say("no --validate data: the last quarter of the data is held out for validation")
     else:
-        fit, held = prep, iddata.prepare(v, smooth_velocity_rad_s=1.0 / idm.inv_vs)
+        fit, held = prep, iddata.prepare_segments(v, smooth_velocity_rad_s=1.0 / idm.inv_vs)
     prior = idm.theta_of(build_robot(cfg), build_friction(cfg))
     ident = solve(idm, base, fit, prior)
     val = validation(idm, base, ident.beta, held)

@@ -11,6 +11,7 @@ a line through those points per joint gives Coulomb and viscous friction.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Sequence
 
 import numpy as np
@@ -31,7 +32,7 @@ def without_wall(cfg: Config, seed: int | None = None) -> Config:
     if seed is not None:
         set_dotted(plain, "simulator.seed", seed)
     plain.pop("source", None)
-    return parse_config(plain, cfg.source.parent if cfg.source else __import__("pathlib").Path("."))
+    return parse_config(plain, cfg.source.parent if cfg.source else Path("."))
 
 
 def play(cfg: Config, reference: object, duration_s: float, q0: NDArray[np.float64], dq0: NDArray[np.float64], label: str) -> JointData:
@@ -148,3 +149,33 @@ def fit_sweeps(runs: list[tuple[JointData, list[SweepSegment]]], smooth_velocity
         fc[j], fv[j] = sol
         points.append({"joint": j, "velocity_rad_s": vs, "friction_nm": fs})
     return fc, fv, points
+
+
+def excite(arm: SimulatedArm, tr: FourierTrajectory) -> None:
+    """Make a (live or offline) simulated arm play ``tr`` from its start, wall removed
+    (``proprio sim --excite``, ``proprio run --excite``)."""
+    arm.plant.wall = None
+    q0, dq0, _ = tr.sample(0.0)
+    arm.set_state(q0, dq0)
+    arm.t_s = 0.0
+    arm.joint_reference = tr.sample
+
+
+def excitation_for(cfg: Config, path: Path | None, seed: int = 0) -> FourierTrajectory:
+    """The identification trajectory of an ``excitation.json`` (from ``proprio identify``), or a new design."""
+    import json
+
+    from identification.base import base_parameters
+    from identification.excitation import design
+    from identification.run import model_for
+
+    if path is not None:
+        try:
+            return FourierTrajectory.from_dict(json.loads(path.read_text())["identification"])
+        except (OSError, ValueError, KeyError, TypeError) as e:
+            from gateway.errors import ConfigError
+
+            raise ConfigError("--excite", f"{path}: not an excitation file from `proprio identify`: {e}") from None
+    idm = model_for(cfg)
+    base = base_parameters(idm)
+    return design(idm, base, Limits.of(idm), seed=seed)[0]

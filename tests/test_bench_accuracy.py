@@ -75,6 +75,18 @@ def test_tare_lowers_the_error_under_model_error(quick: dict[str, Any]) -> None:
         assert c["tared"]["estimators"][name]["steady_state_error_pct"] < c["perturbed"]["estimators"][name]["steady_state_error_pct"]
 
 
+def test_the_identified_model_beats_the_perturbed_one(quick: dict[str, Any]) -> None:
+    """Identification from the simulator's excitation (prior: the perturbed model) lowers every
+    estimator's error, in the steady state and over the contact scenarios."""
+    c = quick["conditions"]
+    assert quick["identification"]["base_parameters"] > 0
+    for name in ESTIMATORS:
+        ident, pert = c["identified"]["estimators"][name], c["perturbed"]["estimators"][name]
+        assert ident["steady_state_error_pct"] < pert["steady_state_error_pct"], (name, ident["steady_state_error_pct"], pert["steady_state_error_pct"])
+        assert ident["rms_error_pct_of_peak"] < pert["rms_error_pct_of_peak"], (name, ident["rms_error_pct_of_peak"], pert["rms_error_pct_of_peak"])
+        assert ident["floor_pct"] < pert["floor_pct"]
+
+
 def test_floor_is_zero_without_model_error() -> None:
     """Plant and estimator share the model and neither has friction: floor ~0, error ~0."""
     cfg = load_config(DEFAULT_YAML)

@@ -196,3 +196,49 @@ def _config_with(tmp_path: Path, params: Path) -> Path:
     p = tmp_path / "identified.yaml"
     p.write_text(yaml.safe_dump(data))
     return p
+
+
+@pytest.mark.slow
+def test_run_excite_records_what_identify_reads(tmp_path: Path) -> None:
+    """`proprio run --excite FILE --record DIR` plays an excitation on the embedded simulator
+    (live, over the bus path) and records it; `proprio identify --data DIR` identifies from it."""
+    import json
+    import signal
+    import time
+
+    from conftest import Proc, free_port
+    from gateway.client import GatewayClient
+    from identification.run import model_for
+
+    cfg = load_config(DEFAULT)
+    idm = model_for(cfg)
+    base = base_parameters(idm)
+    tr, _ = design(idm, base, Limits.of(idm), harmonics=4, f0_hz=0.25, candidates=8, refine_evals=30)
+    exc = tmp_path / "excitation.json"
+    exc.write_text(json.dumps({"identification": tr.to_dict()}))
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    rec_dir = tmp_path / "rec"
+    proc = Proc(["run", "--excite", str(exc), "--record", str(rec_dir), "--listen", endpoint])
+    try:
+        with GatewayClient([endpoint], "proprio/grips6", joints=True, connect_timeout_s=30.0) as client:
+            deadline = time.monotonic() + 60.0
+            while len(client.joint_states) < 15000 and time.monotonic() < deadline:  # 15 s: 3.75 periods
+                assert proc.p.poll() is None, proc.p.stdout.read() if proc.p.stdout else ""
+                time.sleep(0.2)
+            js = list(client.joint_states)
+        assert len(js) >= 15000
+        q = np.array([s.arrays[0] for s in js[-4000:]])
+        assert (q.max(axis=0) - q.min(axis=0) > 0.05).all(), "every joint is excited"
+    finally:
+        rc, _, out = proc.stop(signal.SIGTERM, 15.0)
+    assert rc == 0, out
+    out_dir = tmp_path / "ident"
+    r = subprocess.run([sys.executable, "-m", "gateway.cli", "identify", "--data", str(rec_dir), "--out", str(out_dir)], cwd=REPO, capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stdout + r.stderr
+    report = json.loads((out_dir / "identification.json").read_text())
+    assert report["samples"] > 500
+    # live data (cycle jitter, stalls, a short held-out quarter): looser than offline, and still
+    # far below what a constant predictor gives (a sine's RMS about its mean is 35 % of its range)
+    pct = report["validation"]["rms_pct_of_range"]
+    assert max(pct) < 25.0 and float(np.median(pct)) < 15.0, report["validation"]
+    assert (out_dir / "parameters.yaml").is_file() and (out_dir / "validation.png").stat().st_size > 10_000
