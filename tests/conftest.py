@@ -101,6 +101,20 @@ class Proc:
             self.p.communicate(timeout=5)
 
 
+def wait_for(pred: Callable[[], Any], timeout_s: float, what: str, proc: Proc | None = None, poll_s: float = 0.05) -> Any:
+    """Poll ``pred`` until it returns something truthy (returned), failing after ``timeout_s``
+    or as soon as ``proc`` exits."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        v = pred()
+        if v:
+            return v
+        if proc is not None and proc.p.poll() is not None:
+            raise AssertionError(f"process exited early ({proc.p.returncode}) while waiting for {what}: {proc.p.stdout.read() if proc.p.stdout else ''}")
+        time.sleep(poll_s)
+    raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
+
+
 @pytest.fixture
 def spawn() -> Iterator[Callable[..., Proc]]:
     procs: list[Proc] = []

@@ -11,24 +11,12 @@ from typing import Any, Callable, Iterator
 import numpy as np
 import pytest
 
-from conftest import REPO, Proc, free_port, smooth_plant_overrides
+from conftest import REPO, Proc, free_port, smooth_plant_overrides, wait_for
 from gateway.client import GatewayClient
 from gateway.config import load_config
 
 KEY_PREFIX = "proprio/grips6"
 START_TIMEOUT_S = 30.0  # importing pinocchio and zenoh on a cold, shared 2-core machine
-
-
-def wait_for(pred: Callable[[], Any], timeout_s: float, what: str, proc: Proc | None = None, poll_s: float = 0.05) -> Any:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        v = pred()
-        if v:
-            return v
-        if proc is not None and proc.p.poll() is not None:
-            raise AssertionError(f"process exited early ({proc.p.returncode}) while waiting for {what}: {proc.p.stdout.read() if proc.p.stdout else ''}")
-        time.sleep(poll_s)
-    raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
 
 
 @pytest.fixture

@@ -18,7 +18,7 @@ import pytest
 import yaml
 from mcap.reader import make_reader
 
-from conftest import REPO, Proc, free_port, set_dotted, smooth_plant_overrides
+from conftest import REPO, Proc, free_port, set_dotted, smooth_plant_overrides, wait_for
 from gateway.client import GatewayClient
 from gateway.config import load_config, to_plain
 from gateway.wire import WrenchEncoder, decode_wrench
@@ -35,15 +35,7 @@ START_TIMEOUT_S = 30.0
 
 
 def wait_until(pred: Any, timeout_s: float, what: str, proc: Proc | None = None) -> Any:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        v = pred()
-        if v:
-            return v
-        if proc is not None and proc.p.poll() is not None:
-            raise AssertionError(f"process exited early ({proc.p.returncode}) while waiting for {what}: {proc.p.stdout.read() if proc.p.stdout else ''}")
-        time.sleep(0.1)
-    raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
+    return wait_for(pred, timeout_s, what, proc, poll_s=0.1)
 
 
 def smooth_config(dirpath: Path, extra: dict[str, Any] | None = None) -> Path:
