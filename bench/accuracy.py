@@ -128,7 +128,7 @@ def floor_wrench(cfg: Config, rec: Recording, plant: RobotModel, m: EstimatorMod
     out = np.zeros((len(rec.t_s), 3))
     for k in range(len(rec.t_s)):
         q, dq = rec.q_true[k], rec.dq_true[k]
-        d_tau = pin.rnea(m.robot.model, de, q, dq, zero) - pin.rnea(plant.model, dp, q, dq, zero)
+        d_tau = m.robot.rnea(de, q, dq, zero) - plant.rnea(dp, q, dq, zero)
         d_tau += m.friction.torque_nm(dq, tau_f) - rec.tau_friction_true[k]
         wm.update(q, d_tau)
         out[k] = wm.wrench[:3]

@@ -26,6 +26,7 @@ class DirectEstimator:
     :param lowpass_hz: cut-off of the output's first-order low-pass (0 = none)."""
 
     def __init__(self, robot: RobotModel, friction: CoulombViscous, window: int, polyorder: int, sample_period_s: float, lowpass_hz: float) -> None:
+        self.robot = robot
         self.model = robot.model
         self.data = robot.new_data()
         self.friction = friction
@@ -54,7 +55,7 @@ class DirectEstimator:
         h[:, -1] = q_rad
         np.dot(h, self.c1, out=self.dq)
         np.dot(h, self.c2, out=self.ddq)
-        self._raw[:] = pin.rnea(self.model, self.data, q_rad, self.dq, self.ddq)
+        self._raw[:] = self.robot.rnea(self.data, q_rad, self.dq, self.ddq)
         self._raw += self.friction.torque_nm(self.dq, self._tau_f)
         self._raw -= tau_m_nm
         if self.lowpass_hz > 0.0:

@@ -52,6 +52,7 @@ class StateObserver:
         k4_rad_s2: float = 0.0,
         boundary_layer_rad: float = 0.0,
     ) -> None:
+        self.robot = robot
         self.model = robot.model
         self.data = robot.new_data()
         self.friction = friction
@@ -90,16 +91,16 @@ class StateObserver:
         if not self._started:
             self.reset(q_rad, dq_rad_s)
             return True
-        model, data = self.model, self.data
+        robot, data = self.robot, self.data
         np.subtract(q_rad, self.x1, out=self.e1)
         self._switch()
         # correction K2 x̃1 + K4 s(x̃1): the observer's acceleration term, and (×H) the estimate
         np.multiply(self.e1, self.k2, out=self.corr)
         self.corr += self.k4 * self.s
         np.subtract(tau_m_nm, self.friction.torque_nm(dq_rad_s, self._tau_f), out=self._tau)
-        acc = pin.aba(model, data, q_rad, dq_rad_s, self._tau)
+        acc = robot.aba(data, q_rad, dq_rad_s, self._tau)
         self.x2 += (acc + self.corr) * dt_s
         self.x1 += (self.x2 + self.k1 * self.e1 + self.k3 * self.s) * dt_s
-        h = pin.crba(model, data, q_rad)  # pin >= 3 fills the whole matrix
+        h = robot.crba(data, q_rad)
         np.dot(h, self.corr, out=self.tau_ext_nm)
         return bool(np.isfinite(self.tau_ext_nm).all() and np.isfinite(self.x2).all())

@@ -23,6 +23,7 @@ class MomentumObserver:
     """:param gain_per_s: observer gain K (1/s), scalar or one per joint."""
 
     def __init__(self, robot: RobotModel, friction: CoulombViscous, gain_per_s: float | NDArray[np.float64]) -> None:
+        self.robot = robot
         self.model = robot.model
         self.data = robot.new_data()
         self.friction = friction
@@ -45,16 +46,16 @@ class MomentumObserver:
 
     def _momentum(self, q: NDArray[np.float64], dq: NDArray[np.float64], out: NDArray[np.float64]) -> None:
         """p = H(q)q̇, as rnea(q, 0, q̇) − g(q): no dependence on how crba fills H's lower triangle."""
-        out[:] = pin.rnea(self.model, self.data, q, self._zero, dq)
-        out -= pin.computeGeneralizedGravity(self.model, self.data, q)
+        out[:] = self.robot.rnea(self.data, q, self._zero, dq)
+        out -= self.robot.gravity(self.data, q)
 
     def update(self, q_rad: NDArray[np.float64], dq_rad_s: NDArray[np.float64], tau_m_nm: NDArray[np.float64], dt_s: float) -> bool:
         if not self._started:
             self.reset(q_rad, dq_rad_s)
             return True
-        model, data = self.model, self.data
-        c = pin.computeCoriolisMatrix(model, data, q_rad, dq_rad_s)
-        g = pin.computeGeneralizedGravity(model, data, q_rad)
+        robot, data = self.robot, self.data
+        c = robot.coriolis(data, q_rad, dq_rad_s)
+        g = robot.gravity(data, q_rad)
         np.dot(c.T, dq_rad_s, out=self._beta)  # Cᵀq̇
         self._beta -= g  # Cᵀq̇ − g
         self.friction.torque_nm(dq_rad_s, self._tau_f)

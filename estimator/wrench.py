@@ -37,6 +37,7 @@ class WrenchMap:
         w_sqrt = 1.0 / std
         self.w_sqrt = w_sqrt / np.sqrt(np.mean(w_sqrt**2))  # RMS 1: weights change the fit, not the scale
         self._tau_w = np.zeros(n)
+        self.robot = robot
         self.model = robot.model
         self.data = robot.new_data()
         self.tip = robot.tip_frame_id
@@ -48,7 +49,7 @@ class WrenchMap:
 
     def update(self, q_rad: NDArray[np.float64], tau_ext_nm: NDArray[np.float64]) -> bool:
         """Fill ``wrench`` and ``condition``; False if the SVD failed or the result is not finite."""
-        jac = pin.computeFrameJacobian(self.model, self.data, q_rad, self.tip, pin.LOCAL_WORLD_ALIGNED)
+        jac = self.robot.frame_jacobian(self.data, q_rad, self.tip)
         if self.mode == "force":
             jac = jac[:3]
         try:

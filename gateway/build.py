@@ -28,21 +28,25 @@ HISTORY_LEN = 64
 
 def build_plant_robot(cfg: Config) -> RobotModel:
     """The URDF's model with the config's armature: the simulator's truth."""
+    cc = cfg.robot.closed_chain
     return RobotModel.from_urdf(
         cfg.robot.urdf,
         cfg.robot.tip_frame,
         cfg.joint_names,
         armature_kgm2=[j.armature_kgm2 for j in cfg.joints],
         gravity_m_s2=cfg.robot.gravity_m_s2,
+        closed_chain=None if cc is None else {k: dict(v) for k, v in cc.tree.items()},
+        loops=() if cc is None else cc.loops,
     )
 
 
 def _identified(cfg: Config) -> Any:
     if cfg.robot.parameters is None:
         return None
+    from gateway.config import urdf_joint_names
     from identification import params
 
-    return params.load(cfg.robot.parameters, cfg.joint_names)
+    return params.load(cfg.robot.parameters, cfg.joint_names, urdf_joint_names(cfg.robot.urdf)[0])
 
 
 def build_robot(cfg: Config) -> RobotModel:
@@ -52,9 +56,13 @@ def build_robot(cfg: Config) -> RobotModel:
     if ident is None:
         return robot
     m = robot.model
-    for i, name in enumerate(cfg.joint_names, start=1):
-        m.inertias[i] = pin.Inertia.FromDynamicParameters(ident[name].dynamic)
-    m.armature = np.array([ident[n].armature_kgm2 for n in cfg.joint_names])
+    bodies = robot.body_names
+    for i, name in enumerate(bodies, start=1):
+        m.inertias[i] = pin.Inertia.FromDynamicParameters(ident.bodies[name])
+    arm = np.zeros(m.nv)
+    for n in cfg.joint_names:
+        arm[bodies.index(n)] = ident.joints[n].armature_kgm2
+    m.armature = arm
     return robot
 
 
@@ -126,7 +134,8 @@ def build_friction(cfg: Config) -> CoulombViscous:
     ident = _identified(cfg)
     vs = np.array([j.friction.smooth_velocity_rad_s for j in cfg.joints])
     if ident is not None:
-        return CoulombViscous(np.array([ident[n].coulomb_nm for n in cfg.joint_names]), np.array([ident[n].viscous_nm_s_per_rad for n in cfg.joint_names]), vs)
+        j = ident.joints
+        return CoulombViscous(np.array([j[n].coulomb_nm for n in cfg.joint_names]), np.array([j[n].viscous_nm_s_per_rad for n in cfg.joint_names]), vs)
     return CoulombViscous(np.array([j.friction.coulomb_nm for j in cfg.joints]), np.array([j.friction.viscous_nm_s_per_rad for j in cfg.joints]), vs)
 
 

@@ -6,8 +6,8 @@
 frame origin: Ixx Ixy Iyy Ixz Iyz Izz), Y from ``computeJointTorqueRegressor``;
 Ia the armature (rotor/actuator inertia, N·m·s²/rad), Fc and Fv the estimator's
 Coulomb (smooth sign, as in :mod:`estimator.friction`) and viscous friction.
-The full vector θ = [π, Ia, Fc, Fv] (13 per joint) is not identifiable as a
-whole; :mod:`identification.base` reduces it to base parameters.
+The full vector θ = [π (10 per tree body), Ia, Fc, Fv (per actuated joint)] is
+not identifiable as a whole; for a closed chain Y is Gᵀ·Y_tree; :mod:`identification.base` reduces it to base parameters.
 """
 
 from __future__ import annotations
@@ -33,21 +33,38 @@ class IdentificationModel:
         self.model = robot.model
         self.data = robot.new_data()
         self.n = robot.nv
+        self.nb = len(robot.body_names)  # moving bodies of the (spanning) tree
         self.inv_vs = 1.0 / np.asarray(smooth_velocity_rad_s, dtype=float)
-        n = self.n
-        self.p = 13 * n
-        self.names = [f"{j}.{k}" for j in robot.joint_names for k in INERTIAL_NAMES] + [f"{j}.{k}" for k in ("armature", "coulomb", "viscous") for j in robot.joint_names]
+        n, nb = self.n, self.nb
+        self.p = 10 * nb + 3 * n
+        self.names = [f"{j}.{k}" for j in robot.body_names for k in INERTIAL_NAMES] + [f"{j}.{k}" for k in ("armature", "coulomb", "viscous") for j in robot.joint_names]
+        # the actuated joints' armature sits on their tree counterparts (same names)
+        self._arm_idx = np.array([robot.body_names.index(j) for j in robot.joint_names])
+
+    # views into θ
+    def body(self, theta: NDArray[np.float64], i: int) -> NDArray[np.float64]:
+        """The 10 dynamic parameters of tree body ``i``."""
+        return theta[10 * i : 10 * i + 10]
+
+    def armature(self, theta: NDArray[np.float64]) -> NDArray[np.float64]:
+        return theta[10 * self.nb : 10 * self.nb + self.n]
+
+    def coulomb(self, theta: NDArray[np.float64]) -> NDArray[np.float64]:
+        return theta[10 * self.nb + self.n : 10 * self.nb + 2 * self.n]
+
+    def viscous(self, theta: NDArray[np.float64]) -> NDArray[np.float64]:
+        return theta[10 * self.nb + 2 * self.n :]
 
     def regressor(self, q: NDArray[np.float64], dq: NDArray[np.float64], ddq: NDArray[np.float64], coulomb: NDArray[np.float64] | None = None) -> NDArray[np.float64]:
         """Y (n × 13n) at one sample; ``coulomb`` replaces tanh(q̇/v_s) (filtered data, see
         :func:`identification.data.prepare`)."""
-        n = self.n
+        n, b = self.n, 10 * self.nb
         out = np.zeros((n, self.p))
-        out[:, : 10 * n] = pin.computeJointTorqueRegressor(self.model, self.data, q, dq, ddq)
+        out[:, :b] = self.robot.torque_regressor(self.data, q, dq, ddq)
         idx = np.arange(n)
-        out[idx, 10 * n + idx] = ddq
-        out[idx, 11 * n + idx] = np.tanh(dq * self.inv_vs) if coulomb is None else coulomb
-        out[idx, 12 * n + idx] = dq
+        out[idx, b + idx] = ddq
+        out[idx, b + n + idx] = np.tanh(dq * self.inv_vs) if coulomb is None else coulomb
+        out[idx, b + 2 * n + idx] = dq
         return out
 
     def stack(self, q: NDArray[np.float64], dq: NDArray[np.float64], ddq: NDArray[np.float64], coulomb: NDArray[np.float64] | None = None) -> NDArray[np.float64]:
@@ -62,13 +79,15 @@ class IdentificationModel:
         """θ of a model (its link inertias and armature) and a friction model."""
         m = robot.model
         pi = np.concatenate([m.inertias[i].toDynamicParameters() for i in range(1, m.njoints)])
-        return np.concatenate([pi, np.asarray(m.armature, dtype=float), friction.fc, friction.fv])
+        return np.concatenate([pi, np.asarray(m.armature, dtype=float)[self._arm_idx], friction.fc, friction.fv])
 
     def apply(self, robot: RobotModel, theta: NDArray[np.float64]) -> tuple[RobotModel, NDArray[np.float64], NDArray[np.float64]]:
         """A copy of ``robot`` with θ's inertias and armature, and θ's (Fc, Fv)."""
-        n = self.n
+        n, b = self.n, 10 * self.nb
         m = robot.model.copy()
-        for i in range(n):
+        for i in range(self.nb):
             m.inertias[i + 1] = pin.Inertia.FromDynamicParameters(np.asarray(theta[10 * i : 10 * i + 10], dtype=float))
-        m.armature = np.asarray(theta[10 * n : 11 * n], dtype=float).copy()
-        return RobotModel(model=m, tip_frame_id=robot.tip_frame_id, joint_names=robot.joint_names), theta[11 * n : 12 * n].copy(), theta[12 * n :].copy()
+        arm = np.zeros(m.nv)
+        arm[self._arm_idx] = theta[b : b + n]
+        m.armature = arm
+        return RobotModel(model=m, tip_frame_id=robot.tip_frame_id, joint_names=robot.joint_names, G=robot.G, loops=robot.loops), theta[b + n : b + 2 * n].copy(), theta[b + 2 * n :].copy()

@@ -41,11 +41,10 @@ def model_for(cfg: Config) -> IdentificationModel:
 def true_theta(cfg: Config, idm: IdentificationModel) -> NDArray[np.float64]:
     """The simulator's θ: URDF inertias, config armature, the plant's Coulomb and viscous friction."""
     theta = idm.theta_of(build_plant_robot(cfg), build_friction(cfg))
-    n = idm.n
+    fcs, fvs = idm.coulomb(theta), idm.viscous(theta)  # views
     for i, j in enumerate(cfg.joints):
         pf = cfg.simulator.friction.get(j.name)
-        fc, fv = (pf.coulomb_nm, pf.viscous_nm_s_per_rad) if pf is not None else (j.friction.coulomb_nm, j.friction.viscous_nm_s_per_rad)
-        theta[11 * n + i], theta[12 * n + i] = fc, fv
+        fcs[i], fvs[i] = (pf.coulomb_nm, pf.viscous_nm_s_per_rad) if pf is not None else (j.friction.coulomb_nm, j.friction.viscous_nm_s_per_rad)
     return theta
 
 
@@ -65,10 +64,15 @@ def load_data(paths: Sequence[Path], cfg: Config) -> iddata.JointData:
 
 
 def _table(cfg: Config, ident: Identified, val: dict[str, Any]) -> str:
-    lines = ["| joint | validation RMS (N·m) | % of torque range | torque range (N·m) | plausible |", "|---|---|---|---|---|"]
+    lines = ["| joint | validation RMS (N·m) | % of torque range | torque range (N·m) | body plausible |", "|---|---|---|---|---|"]
+    plaus = {p["joint"]: p for p in ident.plausibility}
     for i, j in enumerate(cfg.joints):
-        p = ident.plausibility[i]
+        p = plaus[j.name]
         lines.append(f"| {j.name} | {val['rms_nm'][i]:.2f} | {val['rms_pct_of_range'][i]:.2f} | {val['range_nm'][i]:.1f} | {'yes' if p['ok'] else '; '.join(p['problems'])} |")
+    passive = [p for p in ident.plausibility if p["joint"] not in cfg.joint_names]
+    if passive:
+        lines.append("")
+        lines.append("Passive bodies of the spanning tree: " + "; ".join(f"{p['joint']}: {'plausible' if p['ok'] else ', '.join(p['problems'])}" for p in passive))
     return "\n".join(lines)
 
 
@@ -107,7 +111,7 @@ def finish(cfg: Config, idm: IdentificationModel, base: BaseParameters, ident: I
         "beta": {"names": list(base.names), "values": ident.beta.tolist(), "std": ident.beta_std.tolist()},
         **extra,
     }
-    params.write(out / "parameters.yaml", cfg.robot.name, cfg.robot.urdf, cfg.joint_names, ident.theta, {k: report[k] for k in ("sources", "samples", "base_parameters", "condition_number", "validation", "plausible")})
+    params.write(out / "parameters.yaml", cfg.robot.name, cfg.robot.urdf, idm, ident.theta, {k: report[k] for k in ("sources", "samples", "base_parameters", "condition_number", "validation", "plausible")})
     (out / "identification.json").write_text(json.dumps(report, indent=2, default=float))
     table = _table(cfg, ident, val)
     md = [f"# proprio identify: {cfg.robot.name}", "", f"{base.r} base parameters of {idm.p}; weighted LS over {ident.samples} samples; condition number {ident.condition:.1f} (column-normalized)", "", table]
@@ -152,10 +156,10 @@ def identify_simulated(cfg: Config, out: Path, periods: float, harmonics: int, f
     if sweeps:
         say("friction sweeps: each joint at constant speeds, forth and back")
         fc, fv, pts = fit_sweeps(sweep_runs(cfg, lim, seed=seed), [j.friction.smooth_velocity_rad_s for j in cfg.joints])
-        n = idm.n
-        extra["friction_sweeps"] = {"coulomb_nm": fc.tolist(), "viscous_nm_s_per_rad": fv.tolist(), "points": pts, "true_coulomb_nm": truth[11 * n : 12 * n].tolist(), "true_viscous_nm_s_per_rad": truth[12 * n :].tolist()}
+        t_fc, t_fv, i_fc, i_fv = idm.coulomb(truth), idm.viscous(truth), idm.coulomb(ident.theta), idm.viscous(ident.theta)
+        extra["friction_sweeps"] = {"coulomb_nm": fc.tolist(), "viscous_nm_s_per_rad": fv.tolist(), "points": pts, "true_coulomb_nm": t_fc.tolist(), "true_viscous_nm_s_per_rad": t_fv.tolist()}
         for i, j in enumerate(cfg.joints):
-            say(f"  {j.name}: sweeps Fc {fc[i]:.2f} N·m, Fv {fv[i]:.2f} N·m·s/rad; LS Fc {ident.theta[11 * n + i]:.2f}, Fv {ident.theta[12 * n + i]:.2f}; plant {truth[11 * n + i]:.2f}, {truth[12 * n + i]:.2f}")
+            say(f"  {j.name}: sweeps Fc {fc[i]:.2f} N·m, Fv {fv[i]:.2f} N·m·s/rad; LS Fc {i_fc[i]:.2f}, Fv {i_fv[i]:.2f}; plant {t_fc[i]:.2f}, {t_fv[i]:.2f}")
     say(f"base parameters vs the simulator's truth: median {extra['beta_vs_truth']['median_rel_error_pct']:.2f} %, max {extra['beta_vs_truth']['max_rel_error_pct']:.2f} % (the {int(big.sum())} significant ones)")
     return finish(cfg, idm, base, ident, val, out, [d.source, v.source], extra, say)
 

@@ -74,13 +74,11 @@ def nearest_full(idm: IdentificationModel, base: BaseParameters, beta: NDArray[n
     """The full θ with T·θ = β nearest to the prior in relative terms:
     min Σ((θ−θ₀)/s)², s = |θ₀| (floored per body at 1 % of its largest value), so
     parameters the data cannot see keep their prior values and small ones stay small."""
-    n = idm.n
     s = np.abs(theta_prior).astype(float)
-    for i in range(n):
+    for i in range(idm.nb):
         blk = slice(10 * i, 10 * i + 10)
         s[blk] = np.maximum(s[blk], 0.01 * max(float(s[blk].max()), 1e-6))
-    for k in range(10 * n, 13 * n):
-        s[k] = max(s[k], 1e-3)
+    s[10 * idm.nb :] = np.maximum(s[10 * idm.nb :], 1e-3)
     T = base.matrix(idm.p)
     S2 = s**2
     A = (T * S2) @ T.T
@@ -88,13 +86,15 @@ def nearest_full(idm: IdentificationModel, base: BaseParameters, beta: NDArray[n
 
 
 def plausibility(idm: IdentificationModel, theta: NDArray[np.float64]) -> list[dict[str, Any]]:
-    n = idm.n
     out: list[dict[str, Any]] = []
-    for i, name in enumerate(idm.robot.joint_names):
-        pi = theta[10 * i : 10 * i + 10]
+    act = {name: k for k, name in enumerate(idm.robot.joint_names)}
+    arms, fcs, fvs = idm.armature(theta), idm.coulomb(theta), idm.viscous(theta)
+    for i, name in enumerate(idm.robot.body_names):
+        pi = idm.body(theta, i)
         mass = float(pi[0])
         eig = np.linalg.eigvalsh(pin.PseudoInertia.FromDynamicParameters(np.asarray(pi, dtype=float)).toMatrix())
-        arm, fc, fv = float(theta[10 * n + i]), float(theta[11 * n + i]), float(theta[12 * n + i])
+        k = act.get(name)
+        arm, fc, fv = (float(arms[k]), float(fcs[k]), float(fvs[k])) if k is not None else (0.0, 0.0, 0.0)
         problems = []
         if mass <= 0.0:
             problems.append(f"mass {mass:.3g} kg ≤ 0")

@@ -47,7 +47,7 @@ class Truth:
 def build_plant_friction(cfg: Config, robot: RobotModel, q0: NDArray[np.float64]) -> MixedFriction:
     n = len(cfg.joints)
     data = robot.new_data()
-    m_diag = np.diag(pin.crba(robot.model, data, q0)).copy()
+    m_diag = np.diag(robot.crba(data, q0)).copy()
     cols: dict[str, list[float]] = {k: [] for k in ("fc", "fs", "fv", "vs", "s0", "s1", "svs")}
     use_lugre = []
     for i, j in enumerate(cfg.joints):
@@ -86,12 +86,12 @@ class SimulatedArm:
         self.cfg = cfg
         self.robot = robot or build_plant_robot(cfg)
         n = self.robot.nv
-        q0 = np.array(sim.initial_q_rad, dtype=float) if sim.initial_q_rad else pin.neutral(self.robot.model)
+        q0 = np.array(sim.initial_q_rad, dtype=float) if sim.initial_q_rad else self.robot.neutral()
         w = sim.wall
         wall = FlatWall(np.array(w.point_m), np.array(w.normal), w.stiffness_n_per_m, w.damping_n_s_per_m, w.friction_coefficient, w.slip_velocity_m_s) if w.enabled else None
         self.plant = Plant(self.robot, build_plant_friction(cfg, self.robot, q0), wall, q0)
         data = self.robot.new_data()
-        pin.framesForwardKinematics(self.robot.model, data, q0)
+        self.robot.forward_kinematics(data, q0)
         start = data.oMf[self.robot.tip_frame_id]
         c = sim.controller
         jd = np.array(c.joint_damping_nm_s_per_rad, dtype=float) if c.joint_damping_nm_s_per_rad else np.zeros(n)

@@ -16,6 +16,7 @@ from estimator.model import RobotModel
 
 class ImpedanceController:
     def __init__(self, robot: RobotModel, kp_n_per_m: float, kd_n_s_per_m: float, kr_nm_per_rad: float, dr_nm_s_per_rad: float, joint_damping: NDArray[np.float64], rotation_target: NDArray[np.float64]) -> None:
+        self.robot = robot
         self.model = robot.model
         self.data = robot.new_data()
         self.tip = robot.tip_frame_id
@@ -26,15 +27,15 @@ class ImpedanceController:
 
     def torque(self, q: NDArray[np.float64], v: NDArray[np.float64], x_d: NDArray[np.float64], xd_d: NDArray[np.float64]) -> NDArray[np.float64]:
         model, data = self.model, self.data
-        pin.forwardKinematics(model, data, q, v)
-        pin.updateFramePlacements(model, data)
-        jac = pin.computeFrameJacobian(model, data, q, self.tip, pin.LOCAL_WORLD_ALIGNED)
+        robot = self.robot
+        robot.forward_kinematics(data, q, v)
+        jac = robot.frame_jacobian(data, q, self.tip)
         oMf = data.oMf[self.tip]
         twist = jac @ v
         task = self._task
         task[:3] = self.kp * (x_d - oMf.translation) + self.kd * (xd_d - twist[:3])
         task[3:] = self.kr * pin.log3(self.rotation_target @ oMf.rotation.T) - self.dr * twist[3:]
-        tau = pin.computeGeneralizedGravity(model, data, q).copy()
+        tau = robot.gravity(data, q).copy()
         tau += jac.T @ task
         tau -= self.joint_damping * v
         return tau
@@ -51,6 +52,7 @@ class JointTrackingController:
     """
 
     def __init__(self, robot: RobotModel, bandwidth_rad_s: float = 30.0, damping_ratio: float = 1.0) -> None:
+        self.robot = robot
         self.model = robot.model
         self.data = robot.new_data()
         self.kp = bandwidth_rad_s**2
@@ -58,4 +60,4 @@ class JointTrackingController:
 
     def torque(self, q: NDArray[np.float64], v: NDArray[np.float64], q_d: NDArray[np.float64], dq_d: NDArray[np.float64], ddq_d: NDArray[np.float64]) -> NDArray[np.float64]:
         a = ddq_d + self.kp * (q_d - q) + self.kd * (dq_d - v)
-        return pin.rnea(self.model, self.data, q, v, a).copy()
+        return self.robot.rnea(self.data, q, v, a).copy()

@@ -46,10 +46,10 @@ class Plant:
 
     def _update_contact(self) -> None:
         model, data = self.model, self.data
-        pin.forwardKinematics(model, data, self.q, self.v)
-        pin.updateFramePlacements(model, data)
+        robot = self.robot
+        robot.forward_kinematics(data, self.q, self.v)
         self.tip_pos_m[:] = data.oMf[self.tip].translation
-        jac = pin.computeFrameJacobian(model, data, self.q, self.tip, pin.LOCAL_WORLD_ALIGNED)
+        jac = robot.frame_jacobian(data, self.q, self.tip)
         self.tip_vel_m_s[:] = jac[:3] @ self.v
         if self.wall is None:
             self.wall_force_n[:] = 0.0
@@ -65,7 +65,7 @@ class Plant:
         for _ in range(substeps):
             tau_f = self.friction.step(self.v, dt)
             tau = tau_act_nm - tau_f + self.tau_ext_nm
-            a = pin.aba(self.model, self.data, self.q, self.v, tau)
+            a = self.robot.aba(self.data, self.q, self.v, tau)
             self.v += a * dt
             self.q += self.v * dt
             self._update_contact()

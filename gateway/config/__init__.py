@@ -128,13 +128,32 @@ def _cross_check(cfg: Config) -> None:
             raise ConfigError(f"joints[{i}].name", f"{n!r} is not a movable joint of {cfg.robot.urdf.name} (it has {movable})")
         if names.index(n) != i:
             raise ConfigError(f"joints[{i}].name", f"joint {n!r} is listed twice")
-    if names != movable:
-        raise ConfigError("joints", f"must list every movable URDF joint in URDF order: {movable}")
+    cc = cfg.robot.closed_chain
+    if cc is None:
+        if names != movable:
+            raise ConfigError("joints", f"must list every movable URDF joint in URDF order: {movable} (or describe the closed chain in robot.closed_chain)")
+    else:  # the configured joints are the actuated ones, in any order (G maps them)
+        for m in movable:
+            if m not in cc.tree:
+                raise ConfigError(f"robot.closed_chain.tree.{m}", f"every movable URDF joint needs its map onto the configured joints {names}")
+        for t, terms in cc.tree.items():
+            if t not in movable:
+                raise ConfigError(f"robot.closed_chain.tree.{t}", f"not a movable joint of {cfg.robot.urdf.name}")
+            for a in terms:
+                if a not in names:
+                    raise ConfigError(f"robot.closed_chain.tree.{t}.{a}", f"not a configured joint {names}")
+        for n in names:
+            if cc.tree.get(n) != {n: 1.0}:
+                raise ConfigError(f"robot.closed_chain.tree.{n}", f"a configured joint maps to itself: {{{n}: 1}}")
+        for i, (a, b) in enumerate(cc.loops):
+            for f in (a, b):
+                if f not in frames:
+                    raise ConfigError(f"robot.closed_chain.loops[{i}]", f"frame {f!r} is not a link or joint of {cfg.robot.urdf.name}")
 
     if cfg.robot.parameters is not None:
         from identification import params
 
-        params.load(cfg.robot.parameters, names)  # a bad parameter file stops start-up, naming the key
+        params.load(cfg.robot.parameters, names, movable)  # a bad parameter file stops start-up, naming the key
     db = _load_dbc(cfg.can.dbc)
     frame_names = [j.frame for j in cfg.joints]
     for i, j in enumerate(cfg.joints):

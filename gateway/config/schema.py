@@ -15,11 +15,21 @@ from gateway.config.typed import documented, num
 
 # --------------------------------------------------------------------- robot
 @dataclass(frozen=True)
+class ClosedChainConfig:
+    """A closed-chain arm (e.g. a parallelogram linkage) as its URDF's spanning tree plus a
+    constant map from the configured (actuated) joints to every tree joint, q_tree = G·q."""
+
+    tree: dict[str, dict[str, float]] = field(metadata={"doc": "every movable URDF joint → {configured joint: coefficient}; a configured joint maps to itself with 1"})
+    loops: tuple[tuple[str, str], ...] = documented((), "pairs of URDF frames the linkage keeps together (the loop closure; checked by the simulator's tests)")
+
+
+@dataclass(frozen=True)
 class RobotConfig:
     name: str = documented(doc="installation name, shown in status")
     urdf: Path = documented(doc="the arm's URDF (relative to the config file)")
     tip_frame: str = documented(doc="URDF link or joint frame where the wrench is estimated")
     gravity_m_s2: tuple[float, float, float] = documented((0.0, 0.0, -9.81), "gravity in the URDF base frame")
+    closed_chain: ClosedChainConfig | None = documented(None, "spanning tree + loop closure of a closed-chain arm; none = a serial arm whose movable URDF joints are the configured joints")
     parameters: Path | None = documented(None, "identified dynamic parameters (`proprio identify`): the estimators use its inertias, armature and friction instead of the URDF's and the joints' (the simulator keeps the URDF: it is the truth)")
 
 
