@@ -187,6 +187,9 @@ def scenario_metrics(sc: Scenario, run: ClosedRun, floor_f: NDArray[np.float64],
         w = (t >= sc.steady_window_s[0]) & (t < sc.steady_window_s[1])
         mean_true = f_true[w].mean(axis=0)
         ref = float(np.linalg.norm(mean_true))
+        if ref < 1.0:  # the scripted contact did not happen (e.g. the arm stuck in its stiction)
+            out["note"] = "no contact force in the steady window"
+            return out
         out["steady_state_error_n"] = float(np.linalg.norm(f_est[w].mean(axis=0) - mean_true))
         out["steady_state_error_pct"] = 100.0 * out["steady_state_error_n"] / ref
         out["floor_pct"] = 100.0 * float(np.linalg.norm(floor_f[w].mean(axis=0))) / ref
@@ -239,7 +242,7 @@ def run_benchmark(config_path: Path, seed: int = 0, quick: bool = False, estimat
     plant0 = SimulatedArm(base).robot
     ident_model, result["identification"] = identified_model(base, plant0, condition_models(base, plant0, seed)["perturbed"], seed, quick)
     log(f"  identification: {result['identification']['excitation_periods']:g} × {result['identification']['period_s']:g} s excitation, {time.monotonic() - t_start:.0f} s elapsed")
-    for sc in scenarios(hold_s=1.0 if quick else 2.0):
+    for sc in scenarios(base, hold_s=1.0 if quick else 2.0):
         cfg = load_config(config_path, {**overrides, **sc.overrides(), "simulator.seed": seed})
         arm = SimulatedArm(cfg)
         g = float(np.linalg.norm(arm.robot.model.gravity.linear))

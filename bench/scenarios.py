@@ -1,9 +1,12 @@
-"""The accuracy benchmark's scenarios: scripted tip trajectories on the reference arm.
+"""The accuracy benchmark's scenarios: scripted tip trajectories, placed relative to the robot.
 
-Table top at z = −0.15 m (the default config's wall).  Every scenario starts by
-moving to a hover point 7 cm above the table, where the ``tared`` condition zeros
-the estimate just before anything touches the tool.  ``hold_s`` scales the holds
-(``--quick`` shortens them).
+The hover point is the first waypoint of the config's trajectory (above its wall);
+pressing goes 2 cm through the wall's surface below it; sliding moves 20 cm along
+y; free motion goes 15 cm around the hover point.  For the reference arm (table
+top at z = −0.15 m) that is a hover 7 cm above the table.  Every scenario starts by
+moving to the hover point, where the ``tared`` condition zeros the estimate just
+before anything touches the tool.  ``hold_s`` scales the holds (``--quick``
+shortens them).
 """
 
 from __future__ import annotations
@@ -11,8 +14,11 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any
 
-HOVER = [0.80, 0.00, -0.08]
-PRESS = [0.80, 0.00, -0.17]  # 2 cm below the table top: ~200 N with the controller's stiffness
+import numpy as np
+
+from gateway.config.schema import Config
+
+PRESS_DEPTH_M = 0.02  # below the surface: ~200 N with the reference arm's controller stiffness
 
 
 @dataclass(frozen=True)
@@ -35,12 +41,34 @@ class Scenario:
         }
 
 
-def scenarios(hold_s: float = 2.0) -> list[Scenario]:
+def anchor_points(cfg: Config) -> tuple[list[float], list[float]]:
+    """(hover, press) of a config: its trajectory's first waypoint, and that point moved to
+    ``PRESS_DEPTH_M`` below its wall along the wall's normal."""
+    tr = cfg.simulator.trajectory
+    if tr is None or not tr.waypoints:
+        raise ValueError("the accuracy benchmark needs simulator.trajectory (its first waypoint is the hover point)")
+    hover = np.array(tr.waypoints[0].position_m, dtype=float)
+    w = cfg.simulator.wall
+    n = np.array(w.normal, dtype=float)
+    n /= np.linalg.norm(n)
+    height = float(np.dot(hover - np.array(w.point_m), n))
+    press = hover - (height + PRESS_DEPTH_M) * n
+    return hover.tolist(), press.tolist()
+
+
+def scenarios(cfg: Config, hold_s: float = 2.0) -> list[Scenario]:
     h = float(hold_s)
+    HOVER, PRESS = anchor_points(cfg)
+    hx, hy, hz = HOVER
+
+    def at(dx: float, dy: float, dz: float) -> list[float]:
+        return [hx + dx, hy + dy, hz + dz]
+
+    SLIDE = [PRESS[0], PRESS[1] + 0.20, PRESS[2]]
     return [
         Scenario(
             "free_space", "free motion in the air (no contact): bias and noise",
-            [(1.5, HOVER), (3.0, [0.65, -0.15, 0.05]), (4.5, [0.80, 0.15, -0.05]), (6.0, HOVER)],
+            [(1.5, HOVER), (3.0, at(-0.15, -0.15, 0.13)), (4.5, at(0.0, 0.15, 0.03)), (6.0, HOVER)],
             6.0 + 0.5 * h, None, contact=False,
         ),
         Scenario(
@@ -55,7 +83,7 @@ def scenarios(hold_s: float = 2.0) -> list[Scenario]:
         ),
         Scenario(
             "sliding", "press, then slide 20 cm along the table while pushing",
-            [(1.5, HOVER), (3.0, PRESS), (3.5, PRESS), (3.5 + 1.0 + h, [0.80, 0.20, -0.17])],
+            [(1.5, HOVER), (3.0, PRESS), (3.5, PRESS), (3.5 + 1.0 + h, SLIDE)],
             3.5 + 1.0 + h + 0.5, (3.5 + 0.25 * (1.0 + h), 3.5 + 0.75 * (1.0 + h)),
         ),
         Scenario(

@@ -88,13 +88,13 @@ simulator:
     stiffness_n_per_m: 2.0e5
     damping_n_s_per_m: 2000.0
     friction_coefficient: 0.2
-  controller:
-    stiffness_n_per_m: 12000.0
-    damping_n_s_per_m: 3000.0
+  controller:                  # stiff, as industrial position control: the gearboxes' stiction needs it
+    stiffness_n_per_m: 40000.0
+    damping_n_s_per_m: 6000.0
     rot_stiffness_nm_per_rad: 300.0
     rot_damping_nm_s_per_rad: 30.0
     joint_damping_nm_s_per_rad: [300.0, 400.0, 400.0, 40.0]
-  trajectory:                  # tool positions (m, world); 2.5 cm below the stack top ≈ a 300 N push
+  trajectory:                  # tool positions (m, world); 2.5 cm below the stack top
     loop: true
     loop_from_index: 0
     waypoints:

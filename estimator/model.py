@@ -111,6 +111,14 @@ class RobotModel:
             return pin.computeJointTorqueRegressor(self.model, data, q, v, a)
         return G.T @ pin.computeJointTorqueRegressor(self.model, data, G @ q, G @ v, G @ a)
 
+    def limits(self) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+        """(lower, upper position, velocity) limits of the actuated joints, from the URDF
+        (their tree counterparts for a closed chain); ±π and 1 rad/s where the URDF has none."""
+        m = self.model
+        idx = [self.model.names.tolist().index(n) - 1 for n in self.joint_names] if self.G is not None else list(range(self.nv))
+        lo, hi, vel = (np.asarray(x, dtype=float)[idx] for x in (m.lowerPositionLimit, m.upperPositionLimit, m.velocityLimit))
+        return np.where(np.isfinite(lo), lo, -np.pi), np.where(np.isfinite(hi), hi, np.pi), np.where(vel > 0, vel, 1.0)
+
     def neutral(self) -> NDArray[np.float64]:
         return pin.neutral(self.model) if self.G is None else np.zeros(self.nv)
 

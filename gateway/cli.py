@@ -66,7 +66,9 @@ def parser() -> argparse.ArgumentParser:
     p = sub.add_parser("bench", help="benchmarks that print their figures and write JSON")
     bsub = p.add_subparsers(dest="bench", required=True)
     b = bsub.add_parser("accuracy", help="every estimator on the same simulated runs, against ground truth")
-    b.add_argument("--config", "-c", type=Path, default=None, help="config of the robot to benchmark (default: the embedded one)")
+    rb = b.add_mutually_exclusive_group()
+    rb.add_argument("--config", "-c", type=Path, default=None, help="config of the robot to benchmark (default: the embedded one)")
+    rb.add_argument("--robot", default=None, help="a reference robot by name: grips6 (hydraulic, serial; the default) or pallet4 (electric parallelogram palletizer)")
     b.add_argument("--seed", type=int, default=0, help="seed of the sensor noise and the model perturbation")
     b.add_argument("--quick", action="store_true", help="shorter holds, for CI (under a minute)")
     b.add_argument("--json", type=Path, default=None, metavar="FILE", help="write the results as JSON")
@@ -275,7 +277,13 @@ def cmd_bench(args: argparse.Namespace) -> int:
     unknown = [e for e in est if e not in accuracy.ESTIMATORS]
     if unknown:
         raise ConfigError("--estimators", f"unknown estimator(s) {unknown} (known: {list(accuracy.ESTIMATORS)})")
-    return accuracy.main(args.config or default_config_path(), args.seed, args.quick, args.json, args.plots, est, _overrides(args))
+    config = args.config or default_config_path()
+    if args.robot:
+        config = default_config_path().parent / f"{args.robot}.yaml"
+        if not config.is_file():
+            known = sorted(p.stem for p in default_config_path().parent.glob("*.yaml"))
+            raise ConfigError("--robot", f"unknown reference robot {args.robot!r} (known: {known})")
+    return accuracy.main(config, args.seed, args.quick, args.json, args.plots, est, _overrides(args))
 
 
 def cmd_foxglove(args: argparse.Namespace) -> int:

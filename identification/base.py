@@ -45,9 +45,7 @@ class BaseParameters:
 
 
 def random_states(idm: IdentificationModel, samples: int, rng: np.random.Generator) -> tuple[NDArray[np.float64], ...]:
-    m = idm.model
-    lo = np.where(np.isfinite(m.lowerPositionLimit), m.lowerPositionLimit, -np.pi)
-    hi = np.where(np.isfinite(m.upperPositionLimit), m.upperPositionLimit, np.pi)
+    lo, hi, _ = idm.robot.limits()
     q = rng.uniform(lo, hi, (samples, idm.n))
     dq = rng.uniform(-2.0, 2.0, (samples, idm.n))
     ddq = rng.uniform(-5.0, 5.0, (samples, idm.n))

@@ -32,11 +32,9 @@ class Limits:
     @staticmethod
     def of(idm: IdentificationModel, accel_rad_s2: float = 2.0, margin: float = 0.9) -> "Limits":
         """From the URDF's limits (position range shrunk to ``margin`` of it, velocity × margin)."""
-        m = idm.model
-        lo = np.where(np.isfinite(m.lowerPositionLimit), m.lowerPositionLimit, -np.pi)
-        hi = np.where(np.isfinite(m.upperPositionLimit), m.upperPositionLimit, np.pi)
+        lo, hi, vel = idm.robot.limits()
         mid, half = (lo + hi) / 2.0, (hi - lo) / 2.0 * margin
-        vel = np.where(np.asarray(m.velocityLimit) > 0, m.velocityLimit, 1.0) * margin
+        vel = vel * margin
         return Limits(mid - half, mid + half, vel, np.full(idm.n, accel_rad_s2))
 
 

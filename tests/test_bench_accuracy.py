@@ -113,3 +113,16 @@ def test_cli_writes_json(tmp_path: Path) -> None:
     assert set(data["conditions"]) == set(CONDITIONS)
     r = subprocess.run([sys.executable, "-m", "gateway.cli", "bench", "accuracy", "--estimators", "kalman"], cwd=REPO, capture_output=True, text=True, timeout=60)
     assert r.returncode == 2 and "--estimators" in r.stderr
+
+
+def test_the_palletizer_in_the_same_json_shape() -> None:
+    """`--robot pallet4`: the closed-chain electric arm through the same benchmark and JSON shape."""
+    res = run_benchmark(REPO / "configs" / "pallet4.yaml", seed=0, quick=True, estimators=("momentum",), log=lambda s: None)
+    assert res["robot"] == "pallet4" and set(res["conditions"]) == set(CONDITIONS)
+    for cond in CONDITIONS:
+        e = res["conditions"][cond]["estimators"]["momentum"]
+        assert set(e["scenarios"]) == set(SCENARIOS)
+        for m in METRICS:
+            assert isinstance(e[m], float), (cond, m)
+        # the gearboxes' stiction dominates this arm, and the estimator still sits on the floor
+        assert abs(e["steady_state_error_pct"] - e["floor_pct"]) < 3.0, (cond, e["steady_state_error_pct"], e["floor_pct"])

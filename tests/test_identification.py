@@ -242,3 +242,17 @@ def test_run_excite_records_what_identify_reads(tmp_path: Path) -> None:
     pct = report["validation"]["rms_pct_of_range"]
     assert max(pct) < 25.0 and float(np.median(pct)) < 15.0, report["validation"]
     assert (out_dir / "parameters.yaml").is_file() and (out_dir / "validation.png").stat().st_size > 10_000
+
+
+@pytest.mark.slow
+def test_identification_through_the_closed_chain(tmp_path: Path) -> None:
+    """The palletizer: the regressor is Gᵀ·Y_tree, parameters of every tree body (bars too)."""
+    from identification.run import identify_simulated
+
+    cfg = load_config(REPO / "configs" / "pallet4.yaml")
+    report = identify_simulated(cfg, tmp_path, periods=2.0, harmonics=5, f0_hz=0.1, seed=0, sweeps=False, say=lambda s: None)
+    assert report["full_parameters"] == 10 * 7 + 3 * 4  # 7 tree bodies, 4 actuated joints
+    assert report["beta_vs_truth"]["median_rel_error_pct"] < 5.0, report["beta_vs_truth"]
+    assert max(report["validation"]["rms_pct_of_range"]) < 5.0, report["validation"]
+    ident = load_config(REPO / "configs" / "pallet4.yaml", {"robot.parameters": str(tmp_path / "parameters.yaml")})
+    assert build_robot(ident).closed and build_stage(ident) is not None

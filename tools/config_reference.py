@@ -84,7 +84,7 @@ def _rows(cls: type, prefix: str, out: list[str]) -> None:
             out.append(f"| `{key}` | list of mappings | {_default(f)} | | {doc} |")
             _rows(item, key + "[i].", out)
             continue
-        if get_origin(tp) is dict:
+        if get_origin(tp) is dict and dataclasses.is_dataclass(get_args(tp)[1]):
             item = get_args(tp)[1]
             out.append(f"| `{key}` | {_type_name(tp)} | {_default(f)} | | {doc or (item.__doc__ or '').strip().splitlines()[0]} |")
             _rows(item, key + ".<joint>.", out)
