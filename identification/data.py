@@ -13,7 +13,7 @@ from __future__ import annotations
 import csv
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any, Iterable, Iterator, Sequence
 
 import numpy as np
 import scipy.signal
@@ -64,6 +64,70 @@ def from_mcap(paths: Sequence[str | Path], joint_names: Sequence[str]) -> JointD
     if not t:
         raise ValueError(f"{[str(p) for p in paths]}: no valid /joint_state messages")
     return JointData(np.array(t), np.array(q), np.array(tau), source=", ".join(map(str, paths)))
+
+
+def from_frames(frames: Iterable[Any], cfg: Config, source: str) -> JointData:
+    """Joint samples from CAN frames on the *sensor's* clock: one sample per tick of the last
+    configured joint's frame, at t = k·``can.sensor_period_ms`` with k advanced by its rolling
+    counter (lost frames leave gaps), so the bus's receive-time jitter does not enter the
+    derivatives.  Without a counter signal the receive timestamps are used."""
+    from gateway import build
+
+    ingest = build.build_ingest(cfg)
+    builder = build.build_joint_state_builder(cfg)
+    store = ingest.store
+    last = len(cfg.joints) - 1
+    last_id = ingest.specs[last].codec.frame_id
+    has_counter = ingest.specs[last].has_counter
+    modulo = ingest.specs[last].counter_modulo
+    period = cfg.can.sensor_period_ms * 1e-3
+    t, q, tau = [], [], []
+    k = 0
+    prev_ctr = -1
+    prev_ts = None
+    for msg in frames:
+        before = int(store.frames[last])
+        ingest.handle(msg)
+        if msg.arbitration_id != last_id or int(store.frames[last]) == before or not (store.frames > 0).all():
+            continue
+        ts = float(msg.timestamp)
+        if has_counter:
+            ctr = int(store.counter[last])
+            gap = 1 if prev_ctr < 0 else (ctr - prev_ctr) % modulo
+            if prev_ts is not None and ts - prev_ts > 0.5 * modulo * period:  # longer than the counter can tell
+                gap = int(round((ts - prev_ts) / period))
+            k += max(gap, 1)
+            prev_ctr, prev_ts = ctr, ts
+            now = k * period
+        else:
+            now = ts
+        builder.update(store.position_history, store.p_a_pa, store.p_b_pa, store.current_a)
+        t.append(now)
+        q.append(builder.q_rad.copy())
+        tau.append(builder.tau_m_nm.copy())
+    if not t:
+        raise ValueError(f"{source}: no complete set of joint frames")
+    return JointData(np.array(t), np.array(q), np.array(tau), source=source)
+
+
+def from_mcap_frames(paths: Sequence[str | Path], cfg: Config) -> JointData | None:
+    """:func:`from_frames` over a recording's ``/can/frames`` (None if it has none)."""
+    from recording import schemas
+    from recording.reader import RecordingFile, recording_files
+
+    def frames() -> Iterator[Any]:
+        for f in recording_files(paths):
+            for m in RecordingFile(f).messages([schemas.CAN_FRAMES]):
+                for fr in m.data["frames"]:
+                    yield schemas.frame_from_json(fr)
+
+    it = frames()
+    first = next(it, None)
+    if first is None:
+        return None
+    import itertools
+
+    return from_frames(itertools.chain([first], it), cfg, ", ".join(map(str, paths)))
 
 
 def from_can_log(path: str | Path, cfg: Config) -> JointData:

@@ -52,12 +52,15 @@ def load_data(paths: Sequence[Path], cfg: Config) -> iddata.JointData:
     parts = []
     for p in paths:
         suf = p.suffix.lower()
-        if p.is_dir() or suf == ".mcap":
-            parts.append(iddata.from_mcap([p], cfg.joint_names))
+        if p.is_dir() or suf == ".mcap":  # the raw frames on the sensor clock if recorded, else /joint_state
+            parts.append(iddata.from_mcap_frames([p], cfg) or iddata.from_mcap([p], cfg.joint_names))
         elif suf == ".csv":
             parts.append(iddata.from_csv(p, cfg.joint_names))
         else:
-            parts.append(iddata.from_can_log(p, cfg))
+            import can
+
+            with can.LogReader(str(p)) as reader:
+                parts.append(iddata.from_frames(reader, cfg, str(p)))
     if len(parts) == 1:
         return parts[0]
     raise ValueError("give one file per --data/--validate (concatenating separate recordings would differentiate across their joins)")

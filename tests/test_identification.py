@@ -242,12 +242,11 @@ def test_run_excite_records_what_identify_reads(tmp_path: Path) -> None:
     assert r.returncode == 0, r.stdout + r.stderr
     report = json.loads((out_dir / "identification.json").read_text())
     assert report["samples"] > 500
-    # live data is stamped with the bus's receive times, which jitter by up to milliseconds on
-    # this shared VM (the simulator thread sends late), and differentiating over them costs
-    # accuracy (measured 10–23 % of range here, against 1–7 % offline); still well below a
-    # constant predictor (a sine's RMS about its mean is 35 % of its range)
+    # live data, on the sensor clock (rolling counters × sensor period, not the receive times,
+    # which jitter by milliseconds here: with them it was 10–23 % of range): measured 1–10 %,
+    # against 1–7 % offline; a constant predictor gives ~35 % (a sine's RMS about its mean)
     pct = report["validation"]["rms_pct_of_range"]
-    assert max(pct) < 30.0 and float(np.median(pct)) < 22.0, report["validation"]
+    assert max(pct) < 20.0 and float(np.median(pct)) < 10.0, report["validation"]
     assert (out_dir / "parameters.yaml").is_file() and (out_dir / "validation.png").stat().st_size > 10_000
     # and from the same bus as a python-can log (frames decoded by the config's DBC and actuator models)
     import can
@@ -263,7 +262,7 @@ def test_run_excite_records_what_identify_reads(tmp_path: Path) -> None:
     r = subprocess.run([sys.executable, "-m", "gateway.cli", "identify", "--data", str(log), "--out", str(tmp_path / "from_log")], cwd=REPO, capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stdout + r.stderr
     pct_log = json.loads((tmp_path / "from_log" / "identification.json").read_text())["validation"]["rms_pct_of_range"]
-    assert max(pct_log) < 30.0, pct_log
+    assert max(pct_log) < 20.0, pct_log
 
 
 @pytest.mark.slow
