@@ -109,10 +109,12 @@ def parser() -> argparse.ArgumentParser:
     src.add_argument("--simulate", action="store_true", help="design an excitation, play it on the offline simulator, compare with its truth")
     src.add_argument("--data", nargs="+", type=Path, metavar="FILE", help="recorded data: MCAP (or a directory of it), a python-can log, or CSV")
     p.add_argument("--validate", nargs="+", type=Path, default=[], metavar="FILE", help="held-out data for validation (default: the last quarter of --data)")
+    p.add_argument("--sweeps", nargs="+", type=Path, default=[], metavar="FILE", help="recorded constant-velocity friction sweeps (one joint at a time; detected in the data)")
     p.add_argument("--out", type=Path, default=Path("identification"), metavar="DIR", help="where parameters.yaml and the report go (default: ./identification)")
     p.add_argument("--periods", type=float, default=3.0, help="--simulate: excitation periods to play")
     p.add_argument("--harmonics", type=int, default=5, help="--simulate: Fourier harmonics per joint")
     p.add_argument("--f0", type=float, default=0.1, help="--simulate: base frequency (Hz)")
+    p.add_argument("--accel", type=float, default=2.0, help="--simulate: joint acceleration limit of the excitation (rad/s²)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--no-sweeps", action="store_true", help="--simulate: skip the friction sweeps")
     p = sub.add_parser("check-config", help="validate a config file and exit")
@@ -350,9 +352,11 @@ def cmd_identify(args: argparse.Namespace) -> int:
     say = lambda line: print(f"proprio identify: {line}", flush=True)  # noqa: E731
     try:
         if args.simulate:
-            identify_simulated(cfg, args.out, args.periods, args.harmonics, args.f0, args.seed, not args.no_sweeps, say)
+            if args.accel <= 0.0:
+                raise ConfigError("--accel", f"expected a positive acceleration limit, got {args.accel}")
+            identify_simulated(cfg, args.out, args.periods, args.harmonics, args.f0, args.seed, not args.no_sweeps, say, args.accel)
         else:
-            identify_recorded(cfg, args.data, args.validate, args.out, say)
+            identify_recorded(cfg, args.data, args.validate, args.out, say, args.sweeps)
     except (ValueError, OSError) as e:
         print(f"proprio identify: {e}", file=sys.stderr)
         return 1

@@ -130,12 +130,12 @@ def finish(cfg: Config, idm: IdentificationModel, base: BaseParameters, ident: I
     return report
 
 
-def identify_simulated(cfg: Config, out: Path, periods: float, harmonics: int, f0_hz: float, seed: int, sweeps: bool, say: Say) -> dict[str, Any]:
+def identify_simulated(cfg: Config, out: Path, periods: float, harmonics: int, f0_hz: float, seed: int, sweeps: bool, say: Say, accel_rad_s2: float = 2.0) -> dict[str, Any]:
     from identification.simulate import excitation_run, fit_sweeps, sweep_runs
 
     idm = model_for(cfg)
     base = base_parameters(idm)
-    lim = Limits.of(idm)
+    lim = Limits.of(idm, accel_rad_s2=accel_rad_s2)
     tr, cond = design(idm, base, lim, harmonics=harmonics, f0_hz=f0_hz, seed=seed)
     held, _ = design(idm, base, lim, harmonics=harmonics, f0_hz=f0_hz, seed=seed + 1000)
     say(f"excitation: {harmonics} harmonics at {f0_hz:g} Hz ({tr.period_s:g} s period), regressor condition number {cond:.1f}; playing {periods:g} period(s) and a held-out trajectory on the simulator")
@@ -153,7 +153,7 @@ def identify_simulated(cfg: Config, out: Path, periods: float, harmonics: int, f
     big = np.abs(bt) > 0.05 * np.abs(bt).max()
     rel = np.abs(ident.beta - bt) / np.maximum(np.abs(bt), 1e-12)
     extra: dict[str, Any] = {
-        "excitation": {"harmonics": harmonics, "f0_hz": f0_hz, "periods": periods, "design_condition_number": cond},
+        "excitation": {"harmonics": harmonics, "f0_hz": f0_hz, "periods": periods, "accel_limit_rad_s2": accel_rad_s2, "design_condition_number": cond},
         "beta_vs_truth": {"true": bt.tolist(), "significant": big.tolist(), "median_rel_error_pct": float(100 * np.median(rel[big])), "max_rel_error_pct": float(100 * rel[big].max())},
     }
     if sweeps:
@@ -167,7 +167,7 @@ def identify_simulated(cfg: Config, out: Path, periods: float, harmonics: int, f
     return finish(cfg, idm, base, ident, val, out, [d.source, v.source], extra, say)
 
 
-def identify_recorded(cfg: Config, data_paths: Sequence[Path], validate_paths: Sequence[Path], out: Path, say: Say) -> dict[str, Any]:
+def identify_recorded(cfg: Config, data_paths: Sequence[Path], validate_paths: Sequence[Path], out: Path, say: Say, sweep_paths: Sequence[Path] = ()) -> dict[str, Any]:
     idm = model_for(cfg)
     base = base_parameters(idm)
     d = load_data(data_paths, cfg)
@@ -184,7 +184,20 @@ def identify_recorded(cfg: Config, data_paths: Sequence[Path], validate_paths: S
     prior = idm.theta_of(build_robot(cfg), build_friction(cfg))
     ident = solve(idm, base, fit, prior)
     val = validation(idm, base, ident.beta, held)
-    return finish(cfg, idm, base, ident, val, out, [str(p) for p in [*data_paths, *validate_paths]], {}, say)
+    extra: dict[str, Any] = {}
+    if sweep_paths:
+        from identification.simulate import detect_sweeps, fit_sweeps
+
+        runs = detect_sweeps(load_data(sweep_paths, cfg))
+        if not runs:
+            raise ValueError(f"{[str(p) for p in sweep_paths]}: no constant-velocity sweep found (one joint moving steadily, the others at rest)")
+        fc, fv, pts = fit_sweeps(runs, [j.friction.smooth_velocity_rad_s for j in cfg.joints])
+        found = [r[1][0].joint for r in runs]
+        extra["friction_sweeps"] = {"joints": [cfg.joints[j].name for j in found], "coulomb_nm": [float(fc[i]) for i in range(len(found))], "viscous_nm_s_per_rad": [float(fv[i]) for i in range(len(found))], "points": pts}
+        i_fc, i_fv = idm.coulomb(ident.theta), idm.viscous(ident.theta)
+        for i, j in enumerate(found):
+            say(f"  {cfg.joints[j].name}: sweeps Fc {fc[i]:.2f} N·m, Fv {fv[i]:.2f} N·m·s/rad ({len(pts[i]['velocity_rad_s'])} speeds); LS Fc {i_fc[j]:.2f}, Fv {i_fv[j]:.2f}")
+    return finish(cfg, idm, base, ident, val, out, [str(p) for p in [*data_paths, *validate_paths, *sweep_paths]], extra, say)
 
 
 def trajectory_reference(path: Path, which: str = "identification") -> FourierTrajectory:

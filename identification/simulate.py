@@ -101,13 +101,13 @@ class SweepReference:
         return q, dq, ddq
 
 
-def sweep_runs(cfg: Config, lim: Limits, speeds: Sequence[float] = (0.05, 0.1, 0.2, 0.4), accel_rad_s2: float = 1.0, range_fraction: float = 0.5, seed: int = 0) -> list[tuple[JointData, list[SweepSegment]]]:
-    """One sweep run per joint, the others held mid-range."""
+def sweep_runs(cfg: Config, lim: Limits, speeds: Sequence[float] = (0.05, 0.1, 0.2, 0.4), accel_rad_s2: float = 1.0, range_fraction: float = 0.5, seed: int = 0, joints: Sequence[int] | None = None) -> list[tuple[JointData, list[SweepSegment]]]:
+    """One sweep run per joint (all, or ``joints``), the others held mid-range."""
     c = without_wall(cfg, seed)
     n = len(cfg.joints)
     mid = (lim.q_min_rad + lim.q_max_rad) / 2.0
     out = []
-    for j in range(n):
+    for j in range(n) if joints is None else joints:
         half = (lim.q_max_rad[j] - lim.q_min_rad[j]) / 2.0 * range_fraction
         v_ok = [v for v in speeds if v <= lim.dq_max_rad_s[j]]
         ref = SweepReference(j, mid, mid[j] - half, mid[j] + half, v_ok, accel_rad_s2)
@@ -121,14 +121,25 @@ def fit_sweeps(runs: list[tuple[JointData, list[SweepSegment]]], smooth_velocity
     """(Coulomb Fc, viscous Fv, per-joint points) from sweep runs: at each speed, the mean
     over position bins of (τ(+v) − τ(−v))/2, then a least-squares line Fc·tanh(v/vs) + Fv·v."""
     n = len(runs)
-    fc, fv = np.zeros(n), np.zeros(n)
+    fc, fv = np.zeros(n), np.zeros(n)  # per run, in the order given
     points: list[dict[str, object]] = []
-    for data, segs in runs:
+    for r, (data, segs) in enumerate(runs):
         j = segs[0].joint
         by_speed: dict[float, dict[float, list[NDArray[np.float64]]]] = {}
+        levels: list[float] = []  # speeds within 15 % of each other are one level (recorded sweeps)
         for s in segs:
             m = (data.t_s >= s.t0_s) & (data.t_s <= s.t1_s)
-            by_speed.setdefault(abs(s.velocity_rad_s), {})[np.sign(s.velocity_rad_s)] = [data.q_rad[m, j], data.tau_nm[m, j]]
+            v = abs(s.velocity_rad_s)
+            level = next((x for x in levels if abs(v - x) <= 0.15 * x), None)
+            if level is None:
+                levels.append(v)
+                level = v
+            d = by_speed.setdefault(level, {})
+            sign = float(np.sign(s.velocity_rad_s))
+            if sign in d:  # a second sweep at this level and direction: pool it
+                d[sign] = [np.concatenate([d[sign][0], data.q_rad[m, j]]), np.concatenate([d[sign][1], data.tau_nm[m, j]])]
+            else:
+                d[sign] = [data.q_rad[m, j], data.tau_nm[m, j]]
         vs, fs = [], []
         for v, d in sorted(by_speed.items()):
             if 1.0 not in d or -1.0 not in d:
@@ -144,9 +155,11 @@ def fit_sweeps(runs: list[tuple[JointData, list[SweepSegment]]], smooth_velocity
             if diffs:
                 vs.append(v)
                 fs.append(float(np.mean(diffs)))
+        if not vs:
+            raise ValueError(f"joint {j}: no speed swept in both directions")
         A = np.column_stack([np.tanh(np.array(vs) / smooth_velocity_rad_s[j]), np.array(vs)])
         sol, *_ = np.linalg.lstsq(A, np.array(fs), rcond=None)
-        fc[j], fv[j] = sol
+        fc[r], fv[r] = sol
         points.append({"joint": j, "velocity_rad_s": vs, "friction_nm": fs})
     return fc, fv, points
 
@@ -179,3 +192,38 @@ def excitation_for(cfg: Config, path: Path | None, seed: int = 0) -> FourierTraj
     idm = model_for(cfg)
     base = base_parameters(idm)
     return design(idm, base, Limits.of(idm), seed=seed)[0]
+
+
+def detect_sweeps(data: JointData, min_speed_rad_s: float = 0.02, rest_rad_s: float = 0.01, min_duration_s: float = 0.5, tolerance: float = 0.1) -> list[tuple[JointData, list[SweepSegment]]]:
+    """Constant-velocity sweeps found in recorded data: stretches where one joint moves at a
+    steady speed (within ``tolerance`` of its median) above ``min_speed_rad_s`` for at least
+    ``min_duration_s`` while the others rest; grouped per joint for :func:`fit_sweeps`."""
+    from identification.data import prepare_segments
+
+    p = prepare_segments(data, min_segment_s=1.0, decimate_to_hz=200.0, trim_s=0.2)
+    n = p.q.shape[1]
+    jd = JointData(p.t_s, p.q, p.tau, data.source)
+    dt = float(np.median(np.diff(p.t_s)))
+    out = []
+    for j in range(n):
+        others = np.delete(np.abs(p.dq), j, axis=1).max(axis=1) if n > 1 else np.zeros(len(p.t_s))
+        moving = (np.abs(p.dq[:, j]) > min_speed_rad_s) & (others < rest_rad_s)
+        segs: list[SweepSegment] = []
+        k = 0
+        while k < len(moving):
+            if not moving[k]:
+                k += 1
+                continue
+            e = k
+            while e < len(moving) and moving[e] and np.sign(p.dq[e, j]) == np.sign(p.dq[k, j]) and (p.t_s[e] - p.t_s[max(e - 1, 0)]) < 5 * dt:
+                e += 1
+            v = p.dq[k:e, j]
+            med = float(np.median(v))
+            steady = np.abs(v - med) <= tolerance * abs(med)
+            idx = np.nonzero(steady)[0]
+            if idx.size and p.t_s[k + idx[-1]] - p.t_s[k + idx[0]] >= min_duration_s:
+                segs.append(SweepSegment(j, med, float(p.t_s[k + idx[0]]), float(p.t_s[k + idx[-1]])))
+            k = e
+        if segs:
+            out.append((jd, segs))
+    return out

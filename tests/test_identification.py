@@ -156,7 +156,7 @@ def test_a_bad_parameter_file_stops_start_up_naming_the_key(tmp_path: Path) -> N
 def test_identify_then_estimate_beats_the_wrong_model_on_a_held_out_push(tmp_path: Path) -> None:
     """The estimator's model starts 15 % off (as the benchmark's `perturbed`); identification on the
     simulator's excitation recovers it; the held-out run is the scripted push against the table."""
-    from identification.run import identify_simulated
+    from identification.run import identify_simulated, model_for
     from simulator.offline import record, replay
 
     cfg = load_config(DEFAULT)
@@ -171,6 +171,16 @@ def test_identify_then_estimate_beats_the_wrong_model_on_a_held_out_push(tmp_pat
 
     csv_report = identify_recorded(cfg, [out / "excitation.csv"], [out / "validation.csv"], tmp_path / "from_csv", say=lines.append)
     np.testing.assert_allclose(csv_report["beta"]["values"], report["beta"]["values"], rtol=1e-6, atol=1e-6)
+    # friction sweeps recorded elsewhere (here: the simulator's, as CSV without their segment
+    # times) are found in the data and fitted: the shoulder's plant friction is 15 N·m + 30 N·m·s/rad
+    from identification.excitation import Limits
+    from identification.simulate import sweep_runs
+
+    (sweep, _segs), = sweep_runs(cfg, Limits.of(model_for(cfg)), speeds=(0.1, 0.2, 0.4), range_fraction=0.25, joints=[1])
+    iddata.write_csv(tmp_path / "sweeps.csv", sweep, cfg.joint_names)
+    sw = identify_recorded(cfg, [out / "excitation.csv"], [out / "validation.csv"], tmp_path / "with_sweeps", say=lines.append, sweep_paths=[tmp_path / "sweeps.csv"])["friction_sweeps"]
+    assert sw["joints"] == ["j2_shoulder"], sw["joints"]
+    assert abs(sw["coulomb_nm"][0] - 15.0) < 1.0 and abs(sw["viscous_nm_s_per_rad"][0] - 30.0) < 3.0, sw
     r = subprocess.run([sys.executable, "-m", "gateway.cli", "check-config", str(_config_with(tmp_path, out / "parameters.yaml"))], cwd=REPO, capture_output=True, text=True, timeout=60)
     assert r.returncode == 0, r.stdout + r.stderr
     identified = load_config(_config_with(tmp_path, out / "parameters.yaml"))
