@@ -12,7 +12,6 @@ memoryless, but the noisiest and, through the filter, the slowest.
 from __future__ import annotations
 
 import numpy as np
-import pinocchio as pin
 from numpy.typing import NDArray
 
 from estimator.differentiation import causal_sg_coefficients
@@ -27,7 +26,6 @@ class DirectEstimator:
 
     def __init__(self, robot: RobotModel, friction: CoulombViscous, window: int, polyorder: int, sample_period_s: float, lowpass_hz: float) -> None:
         self.robot = robot
-        self.model = robot.model
         self.data = robot.new_data()
         self.friction = friction
         n = robot.nv

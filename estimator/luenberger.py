@@ -29,7 +29,6 @@ cycle period (x̂2 first, then x̂1 with the new x̂2).
 from __future__ import annotations
 
 import numpy as np
-import pinocchio as pin
 from numpy.typing import NDArray
 
 from estimator.friction import CoulombViscous
@@ -53,7 +52,6 @@ class StateObserver:
         boundary_layer_rad: float = 0.0,
     ) -> None:
         self.robot = robot
-        self.model = robot.model
         self.data = robot.new_data()
         self.friction = friction
         n = robot.nv

@@ -12,7 +12,6 @@ step in the integral); stable for K·dt < 1.
 from __future__ import annotations
 
 import numpy as np
-import pinocchio as pin
 from numpy.typing import NDArray
 
 from estimator.friction import CoulombViscous
@@ -24,7 +23,6 @@ class MomentumObserver:
 
     def __init__(self, robot: RobotModel, friction: CoulombViscous, gain_per_s: float | NDArray[np.float64]) -> None:
         self.robot = robot
-        self.model = robot.model
         self.data = robot.new_data()
         self.friction = friction
         n = robot.nv

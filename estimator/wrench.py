@@ -20,7 +20,6 @@ The published torques are then 0.  ``mode="wrench"`` is the full 6-D map.
 from __future__ import annotations
 
 import numpy as np
-import pinocchio as pin
 from numpy.typing import NDArray
 
 from estimator.model import RobotModel
@@ -38,7 +37,6 @@ class WrenchMap:
         self.w_sqrt = w_sqrt / np.sqrt(np.mean(w_sqrt**2))  # RMS 1: weights change the fit, not the scale
         self._tau_w = np.zeros(n)
         self.robot = robot
-        self.model = robot.model
         self.data = robot.new_data()
         self.tip = robot.tip_frame_id
         self.lambda_max_sq = float(max_damping) ** 2

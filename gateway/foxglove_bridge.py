@@ -103,15 +103,15 @@ class FoxgloveBridge:
                     context=self._context,
                 )
             k = self.keys
-            names = self.joint_names
+            names = schemas.names_json(self.joint_names)
             subs: list[tuple[str, Callable[[Any], None]]] = [
-                (k.wrench, self._binary(schemas.WRENCH, schemas.wrench_message)),
-                (k.joint_state, self._binary(schemas.JOINT_STATE, lambda p: schemas.joint_state_message(p, names))),
-                (k.tau_ext, self._binary(schemas.TAU_EXT, lambda p: schemas.tau_message(p, names))),
+                (k.wrench, self._binary(schemas.WRENCH, schemas.wrench_json)),
+                (k.joint_state, self._binary(schemas.JOINT_STATE, lambda p: schemas.joint_json(p, names, 3))),
+                (k.tau_ext, self._binary(schemas.TAU_EXT, lambda p: schemas.joint_json(p, names, 1))),
                 (k.status, self._on_status),
             ]
             if self.truth:
-                subs.append((k.sub("truth/wrench"), self._binary(schemas.TRUTH, schemas.wrench_message)))
+                subs.append((k.sub("truth/wrench"), self._binary(schemas.TRUTH, schemas.wrench_json)))
             for key, cb in subs:
                 self._subs.append(self._session.declare_subscriber(key, cb))
         except BaseException:
@@ -166,14 +166,15 @@ class FoxgloveBridge:
         with self._lock:
             self.malformed += 1
 
-    def _binary(self, topic: str, convert: Callable[[bytes], dict[str, Any]]) -> Callable[[Any], None]:
+    def _binary(self, topic: str, convert: Callable[[bytes], bytes]) -> Callable[[Any], None]:
+        """A callback converting a wire payload with the recorder's own formatter (same bytes as in a recording)."""
         def on_sample(sample: Any) -> None:
             ch = self._channels.get(topic)
             if ch is None or not ch.has_sinks():
                 return
             try:
                 payload = sample.payload.to_bytes()
-                msg = schemas.encode(convert(payload))
+                msg = convert(payload)
                 ch.log(msg, log_time=_publish_ns(payload))
             except Exception:
                 # WireFormatError: not the wire layout; OverflowError: a negative publish

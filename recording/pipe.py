@@ -40,7 +40,7 @@ from typing import IO, Any, Sequence
 import can
 
 from recording.session import SessionInfo
-from recording.schemas import CAN_FRAMES
+from recording.schemas import CAN_FRAMES, frame_fields_json
 from recording.writer import K_CYCLE, K_JOINT, K_STATUS, K_TAU, K_TRUTH, K_WRENCH, Recorder
 
 REC = struct.Struct("<BI")
@@ -275,11 +275,7 @@ def _frames_json(cycle: int, body: bytes, k: int, nf: int) -> tuple[bytes, int]:
     for _ in range(nf):
         t, fid, flags, dlc, dl = FRAME.unpack_from(body, k)
         k += FRAME.size
-        sec, nsec = divmod(round(t * 1e9), 1_000_000_000)
-        parts.append(
-            f'{{"timestamp":{{"sec":{sec},"nsec":{nsec}}},"t_s":{t!r},"id":{fid},"extended":{"true" if flags & 1 else "false"},'
-            f'"error":{"true" if flags & 2 else "false"},"remote":{"true" if flags & 4 else "false"},"dlc":{dlc},"data":[{",".join(map(str, body[k : k + dl]))}]}}'
-        )
+        parts.append(frame_fields_json(t, fid, bool(flags & 1), bool(flags & 2), bool(flags & 4), dlc, body[k : k + dl]))
         k += dl
     return f'{{"cycle":{cycle},"frames":[{",".join(parts)}]}}'.encode(), round(t * 1e9)
 

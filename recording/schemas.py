@@ -216,16 +216,18 @@ def tau_message(payload: bytes, names: Sequence[str]) -> dict[str, Any]:
     }
 
 
-def frame_json(msg: can.Message) -> str:
-    """One frame as a JSON object (formatted directly: it is the most frequent record)."""
-    t = float(msg.timestamp)
-    sec, nsec = divmod(round(t * 1e9), 1_000_000_000)
-    data = ",".join(map(str, msg.data))
+def frame_fields_json(t_s: float, frame_id: int, extended: bool, error: bool, remote: bool, dlc: int, data: bytes | bytearray) -> str:
+    """One frame as a JSON object, formatted directly (it is the most frequent record)."""
+    sec, nsec = divmod(round(t_s * 1e9), 1_000_000_000)
     return (
-        f'{{"timestamp":{{"sec":{sec},"nsec":{nsec}}},"t_s":{t!r},"id":{int(msg.arbitration_id)},'
-        f'"extended":{"true" if msg.is_extended_id else "false"},"error":{"true" if msg.is_error_frame else "false"},'
-        f'"remote":{"true" if msg.is_remote_frame else "false"},"dlc":{int(msg.dlc)},"data":[{data}]}}'
+        f'{{"timestamp":{{"sec":{sec},"nsec":{nsec}}},"t_s":{t_s!r},"id":{frame_id},'
+        f'"extended":{"true" if extended else "false"},"error":{"true" if error else "false"},'
+        f'"remote":{"true" if remote else "false"},"dlc":{dlc},"data":[{",".join(map(str, data))}]}}'
     )
+
+
+def frame_json(msg: can.Message) -> str:
+    return frame_fields_json(float(msg.timestamp), int(msg.arbitration_id), msg.is_extended_id, msg.is_error_frame, msg.is_remote_frame, int(msg.dlc), msg.data)
 
 
 def frames_json(cycle: int, msgs: Sequence[can.Message]) -> bytes:
@@ -262,7 +264,7 @@ _FLAGS_JSON: dict[int, str] = {}
 def _flags_json(flags: int) -> str:
     t = _FLAGS_JSON.get(flags)
     if t is None:
-        t = json.dumps(describe(flags))
+        t = json.dumps(describe(flags), separators=(",", ":"))
         if len(_FLAGS_JSON) < 1 << 16:  # flags are a u16
             _FLAGS_JSON[flags] = t
     return t
@@ -299,9 +301,14 @@ def wrench_json(payload: bytes) -> bytes:
 _FRAME_JSON = {k: json.dumps(v) for k, v in FRAME_NAMES.items()}
 
 
+def names_json(names: Sequence[str]) -> str:
+    """The joint-name list as :func:`joint_json` takes it."""
+    return json.dumps(list(names), separators=(",", ":"))
+
+
 def joint_json(payload: bytes, names_json: str, n_arrays: int) -> bytes:
     """``encode(joint_state_message(...))`` (3 arrays) or ``encode(tau_message(...))`` (1 array),
-    formatted directly.  ``names_json``: ``json.dumps(list_of_joint_names)``."""
+    formatted directly.  ``names_json``: from :func:`names_json`."""
     version, n, flags, mask, seq, sample_ns, pub_ns = _HEADER.unpack_from(payload, 0)
     if version != 1 or len(payload) != _HEADER.size + _DT.size + 8 * n * n_arrays:
         raise ValueError("malformed joint payload")

@@ -17,7 +17,6 @@ killed hard leaves a file readable up to its last closed chunk (see
 from __future__ import annotations
 
 import collections
-import json
 import logging
 import struct
 import threading
@@ -74,7 +73,7 @@ class Recorder:
         self.directory = Path(directory)
         self.session = session
         self.names = list(joint_names)
-        self._names_json = json.dumps(self.names)
+        self._names_json = schemas.names_json(self.names)
         self._last_flush = 0.0
         self.queue_items = int(queue_items)
         self.flush_s = float(flush_s)
@@ -332,7 +331,7 @@ class Recorder:
             self.fail(e)
 
 
-def recorder_from_config(rec_cfg: Any, directory: str | Path, session: SessionInfo, joint_names: Sequence[str], prefix: str = "proprio", may_work: Callable[[], bool] | None = None) -> Recorder:
+def recorder_from_config(rec_cfg: Any, directory: str | Path, session: SessionInfo, joint_names: Sequence[str], prefix: str = "proprio") -> Recorder:
     """A :class:`Recorder` with the ``recording`` section's settings."""
     return Recorder(
         directory,
@@ -345,6 +344,5 @@ def recorder_from_config(rec_cfg: Any, directory: str | Path, session: SessionIn
         rotate_bytes=int(rec_cfg.rotate_mb * 1024 * 1024),
         rotate_s=rec_cfg.rotate_s,
         prefix=prefix,
-        may_work=may_work,
     )
 

@@ -17,7 +17,6 @@ from estimator.model import RobotModel
 class ImpedanceController:
     def __init__(self, robot: RobotModel, kp_n_per_m: float, kd_n_s_per_m: float, kr_nm_per_rad: float, dr_nm_s_per_rad: float, joint_damping: NDArray[np.float64], rotation_target: NDArray[np.float64]) -> None:
         self.robot = robot
-        self.model = robot.model
         self.data = robot.new_data()
         self.tip = robot.tip_frame_id
         self.kp, self.kd, self.kr, self.dr = kp_n_per_m, kd_n_s_per_m, kr_nm_per_rad, dr_nm_s_per_rad
@@ -26,8 +25,7 @@ class ImpedanceController:
         self._task = np.zeros(6)
 
     def torque(self, q: NDArray[np.float64], v: NDArray[np.float64], x_d: NDArray[np.float64], xd_d: NDArray[np.float64]) -> NDArray[np.float64]:
-        model, data = self.model, self.data
-        robot = self.robot
+        robot, data = self.robot, self.data
         robot.forward_kinematics(data, q, v)
         jac = robot.frame_jacobian(data, q, self.tip)
         oMf = data.oMf[self.tip]
@@ -53,7 +51,6 @@ class JointTrackingController:
 
     def __init__(self, robot: RobotModel, bandwidth_rad_s: float = 30.0, damping_ratio: float = 1.0) -> None:
         self.robot = robot
-        self.model = robot.model
         self.data = robot.new_data()
         self.kp = bandwidth_rad_s**2
         self.kd = 2.0 * damping_ratio * bandwidth_rad_s

@@ -8,7 +8,6 @@ from __future__ import annotations
 from typing import Protocol
 
 import numpy as np
-import pinocchio as pin
 from numpy.typing import NDArray
 
 from estimator.model import RobotModel
@@ -26,7 +25,6 @@ class PlantFriction(Protocol):
 class Plant:
     def __init__(self, robot: RobotModel, friction: PlantFriction, wall: FlatWall | None, q0_rad: NDArray[np.float64]) -> None:
         self.robot = robot
-        self.model = robot.model
         self.data = robot.new_data()
         self.tip = robot.tip_frame_id
         self.friction = friction
@@ -45,8 +43,7 @@ class Plant:
         self._update_contact()
 
     def _update_contact(self) -> None:
-        model, data = self.model, self.data
-        robot = self.robot
+        robot, data = self.robot, self.data
         robot.forward_kinematics(data, self.q, self.v)
         self.tip_pos_m[:] = data.oMf[self.tip].translation
         jac = robot.frame_jacobian(data, self.q, self.tip)

@@ -321,10 +321,10 @@ def test_rotation_by_size_keeps_every_message_in_order(tmp_path: Path) -> None:
     rec = Recorder(tmp_path, _session(), [f"j{i}" for i in range(6)], flush_s=0.02, chunk_bytes=16 * 1024, compression="none", rotate_bytes=64 * 1024)
     rec.start()
     enc = WrenchEncoder()
-    for i in range(3000):
-        rec.wrench(_wrench(enc, i))
-        if i % 200 == 0:
-            time.sleep(0.03)  # let the writer flush and rotate between bursts
+    for burst in range(3):  # 1000 wrenches ≈ 300 kB uncompressed: more than one file each
+        for i in range(1000 * burst, 1000 * (burst + 1)):
+            rec.wrench(_wrench(enc, i))
+        wait_for(lambda: rec.stats()["queued"] == 0 and len(rec.files) >= burst + 2, 10.0, "the writer to rotate", poll_s=0.01)
     rec.close()
     files = recording_files([tmp_path])
     assert len(files) >= 3, files
