@@ -187,9 +187,11 @@ def test_replay_publishes_on_zenoh_as_the_daemon(recorded: tuple[Path, Path, Any
             wrenches, _ = client.snapshot()
             seqs = np.array([s.seq for _, s in wrenches])
             assert np.all(np.diff(seqs) >= 1)
-            # 1x real time: about 1000 wrenches per second of the recording
+            # 1x real time: about 1000 wrenches per second of the recording, counted by seq (the
+            # publisher drops rather than queues, so a lagging subscriber on a loaded machine sees
+            # fewer than were published: CI saw 580 received per second)
             span_s = (wrenches[-1][0] - wrenches[0][0]) * 1e-9
-            assert 600 < (len(wrenches) - 1) / span_s < 1400
+            assert 600 < (seqs[-1] - seqs[0]) / span_s < 1400
             assert client.alive(2.0)
     finally:
         proc.stop(signal.SIGINT, 10.0)
