@@ -100,7 +100,7 @@ def identified_model(cfg: Config, plant: RobotModel, prior: EstimatorModel, seed
     from identification.excitation import Limits, design
     from identification.model import IdentificationModel
     from identification.simulate import excitation_run
-    from identification.solve import solve
+    from identification.solve import DEFAULT_MIN_SPEED_RAD_S, solve
 
     vs = np.array([j.friction.smooth_velocity_rad_s for j in cfg.joints])
     idm = IdentificationModel(plant, vs)
@@ -108,7 +108,7 @@ def identified_model(cfg: Config, plant: RobotModel, prior: EstimatorModel, seed
     tr, cond = design(idm, base, Limits.of(idm), seed=seed, candidates=10 if quick else 30, refine_evals=40 if quick else 150)
     periods = 1.5 if quick else 3.0
     data = excitation_run(cfg, tr, periods, seed=seed)
-    ident = solve(idm, base, iddata.prepare(data, smooth_velocity_rad_s=vs), idm.theta_of(prior.robot, prior.friction))
+    ident = solve(idm, base, iddata.prepare(data, smooth_velocity_rad_s=vs), idm.theta_of(prior.robot, prior.friction), DEFAULT_MIN_SPEED_RAD_S)
     robot, fc, fv = idm.apply(plant, ident.theta)
     info = {"excitation_periods": periods, "period_s": tr.period_s, "design_condition_number": cond, "condition_number": ident.condition, "base_parameters": base.r, "plausible": ident.plausible}
     return EstimatorModel(robot, CoulombViscous(fc, fv, vs)), info

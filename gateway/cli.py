@@ -115,6 +115,7 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--harmonics", type=int, default=5, help="--simulate: Fourier harmonics per joint")
     p.add_argument("--f0", type=float, default=0.1, help="--simulate: base frequency (Hz)")
     p.add_argument("--accel", type=float, default=2.0, help="--simulate: joint acceleration limit of the excitation (rad/s²)")
+    p.add_argument("--min-speed", type=float, default=0.1, metavar="RAD_S", help="leave out rows of joints slower than this (sticking: friction unmodelled there); 0 keeps every sample (default 0.1 rad/s)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--no-sweeps", action="store_true", help="--simulate: skip the friction sweeps")
     p = sub.add_parser("check-config", help="validate a config file and exit")
@@ -351,12 +352,14 @@ def cmd_identify(args: argparse.Namespace) -> int:
     cfg = load_config(args.config or default_config_path(), _overrides(args))
     say = lambda line: print(f"proprio identify: {line}", flush=True)  # noqa: E731
     try:
+        if args.min_speed < 0.0:
+            raise ConfigError("--min-speed", f"expected a speed >= 0 rad/s, got {args.min_speed}")
         if args.simulate:
             if args.accel <= 0.0:
                 raise ConfigError("--accel", f"expected a positive acceleration limit, got {args.accel}")
-            identify_simulated(cfg, args.out, args.periods, args.harmonics, args.f0, args.seed, not args.no_sweeps, say, args.accel)
+            identify_simulated(cfg, args.out, args.periods, args.harmonics, args.f0, args.seed, not args.no_sweeps, say, args.accel, args.min_speed)
         else:
-            identify_recorded(cfg, args.data, args.validate, args.out, say, args.sweeps)
+            identify_recorded(cfg, args.data, args.validate, args.out, say, args.sweeps, args.min_speed)
     except (ValueError, OSError) as e:
         print(f"proprio identify: {e}", file=sys.stderr)
         return 1

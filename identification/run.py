@@ -29,7 +29,7 @@ from identification import params
 from identification.base import BaseParameters, base_parameters
 from identification.excitation import FourierTrajectory, Limits, design
 from identification.model import IdentificationModel
-from identification.solve import Identified, solve, validation
+from identification.solve import DEFAULT_MIN_SPEED_RAD_S, Identified, solve, validation
 
 Say = Callable[[str], None]
 
@@ -67,11 +67,14 @@ def load_data(paths: Sequence[Path], cfg: Config) -> iddata.JointData:
 
 
 def _table(cfg: Config, ident: Identified, val: dict[str, Any]) -> str:
-    lines = ["| joint | validation RMS (N·m) | % of torque range | torque range (N·m) | body plausible |", "|---|---|---|---|---|"]
+    lines = [
+        f"| joint | validation RMS (N·m), moving ≥ {val['min_speed_rad_s']:g} rad/s | % of torque range | all samples, % of range | torque range (N·m) | rows used | body consistent |",
+        "|---|---|---|---|---|---|---|",
+    ]
     plaus = {p["joint"]: p for p in ident.plausibility}
     for i, j in enumerate(cfg.joints):
         p = plaus[j.name]
-        lines.append(f"| {j.name} | {val['rms_nm'][i]:.2f} | {val['rms_pct_of_range'][i]:.2f} | {val['range_nm'][i]:.1f} | {'yes' if p['ok'] else '; '.join(p['problems'])} |")
+        lines.append(f"| {j.name} | {val['rms_nm'][i]:.2f} | {val['rms_pct_of_range'][i]:.2f} | {val['rms_all_pct_of_range'][i]:.2f} | {val['range_nm'][i]:.1f} | {100 * ident.kept_fraction[i]:.0f} % | {'yes' if p['ok'] else '; '.join(p['problems'])} |")
     passive = [p for p in ident.plausibility if p["joint"] not in cfg.joint_names]
     if passive:
         lines.append("")
@@ -90,7 +93,9 @@ def _plot(path: Path, cfg: Config, val: dict[str, Any]) -> None:
         ax.plot(t, val["measured"][:, i], lw=1.0, label="measured τm")
         ax.plot(t, val["predicted"][:, i], lw=1.0, ls="--", label="predicted (identified model)")
         ax.set_ylabel(f"{cfg.joints[i].name}\nN·m", fontsize=8)
-        ax.set_title(f"RMS {val['rms_nm'][i]:.2f} N·m = {val['rms_pct_of_range'][i]:.1f} % of range", fontsize=8, loc="right")
+        slow = np.abs(val["dq"][:, i]) < val["min_speed_rad_s"]
+        ax.fill_between(t, 0, 1, where=slow, transform=ax.get_xaxis_transform(), color="0.85", lw=0, label=f"|q̇| < {val['min_speed_rad_s']:g} rad/s (not fitted)" if i == 0 else None)
+        ax.set_title(f"RMS {val['rms_nm'][i]:.2f} N·m = {val['rms_pct_of_range'][i]:.1f} % of range moving, {val['rms_all_pct_of_range'][i]:.1f} % all samples", fontsize=8, loc="right")
         if i == 0:
             ax.legend(fontsize=8, loc="upper left")
     np.atleast_1d(axes)[-1].set_xlabel("time (s), held-out trajectory")
@@ -108,29 +113,33 @@ def finish(cfg: Config, idm: IdentificationModel, base: BaseParameters, ident: I
         "full_parameters": idm.p,
         "condition_number": ident.condition,
         "residual_rms_nm": ident.residual_rms_nm.tolist(),
-        "validation": {k: v for k, v in val.items() if k in ("rms_nm", "range_nm", "rms_pct_of_range")},
+        "validation": {k: v for k, v in val.items() if k in ("min_speed_rad_s", "kept_fraction", "rms_nm", "range_nm", "rms_pct_of_range", "rms_all_nm", "rms_all_pct_of_range")},
+        "kept_fraction": ident.kept_fraction.tolist(),
         "plausible": ident.plausible,
         "plausibility": ident.plausibility,
+        "consistency": ident.consistency,
+        "plausible_without_constraints": all(p["ok"] for p in ident.plausibility_nearest),
         "beta": {"names": list(base.names), "values": ident.beta.tolist(), "std": ident.beta_std.tolist()},
         **extra,
     }
     params.write(out / "parameters.yaml", cfg.robot.name, cfg.robot.urdf, idm, ident.theta, {k: report[k] for k in ("sources", "samples", "base_parameters", "condition_number", "validation", "plausible")})
     (out / "identification.json").write_text(json.dumps(report, indent=2, default=float))
     table = _table(cfg, ident, val)
-    md = [f"# proprio identify: {cfg.robot.name}", "", f"{base.r} base parameters of {idm.p}; weighted LS over {ident.samples} samples; condition number {ident.condition:.1f} (column-normalized)", "", table]
+    md = [f"# proprio identify: {cfg.robot.name}", "", f"{base.r} base parameters of {idm.p}; weighted LS over {ident.samples} samples; condition number {ident.condition:.1f} (column-normalized); rows of joints slower than {val['min_speed_rad_s']:g} rad/s left out (sticking)", "", f"Full parameters (parameters.yaml) physically consistent by construction (log-Cholesky fit), reproducing β within {ident.consistency['beta_error_sigma_rms']:.2f} σ RMS, {ident.consistency['beta_error_sigma_max']:.2f} σ max; the unconstrained set nearest the prior is {'also' if all(p['ok'] for p in ident.plausibility_nearest) else 'not'} physical.", "", table]
     if "beta_vs_truth" in extra:
         bt = extra["beta_vs_truth"]
-        md += ["", f"Base parameters vs the simulator's truth (|β| > 5 % of the largest): median error {bt['median_rel_error_pct']:.2f} %, max {bt['max_rel_error_pct']:.2f} %."]
+        md += ["", f"Base parameters vs the simulator's truth (|β| > 5 % of the largest): median error {bt['median_rel_error_pct']:.2f} %, max {bt['max_rel_error_pct']:.2f} % (identified β); parameter file {bt['parameter_file_median_rel_error_pct']:.2f} %, max {bt['parameter_file_max_rel_error_pct']:.2f} %."]
     (out / "identification.md").write_text("\n".join(md) + "\n")
     _plot(out / "validation.png", cfg, val)
-    say(f"{base.r} base parameters, condition number {ident.condition:.1f}, {ident.samples} samples; physically plausible: {'yes' if ident.plausible else 'no (see identification.json)'}")
+    c = ident.consistency
+    say(f"{base.r} base parameters, condition number {ident.condition:.1f}, {ident.samples} samples; full parameters physically consistent: {'yes' if ident.plausible else 'no (see identification.json)'}, reproducing β within {c['beta_error_sigma_rms']:.2f} σ RMS ({c['beta_error_sigma_max']:.2f} σ max)")
     for line in table.splitlines():
         say(line)
     say(f"wrote {out / 'parameters.yaml'} (set robot.parameters to it), identification.json, identification.md, validation.png")
     return report
 
 
-def identify_simulated(cfg: Config, out: Path, periods: float, harmonics: int, f0_hz: float, seed: int, sweeps: bool, say: Say, accel_rad_s2: float = 2.0) -> dict[str, Any]:
+def identify_simulated(cfg: Config, out: Path, periods: float, harmonics: int, f0_hz: float, seed: int, sweeps: bool, say: Say, accel_rad_s2: float = 2.0, min_speed_rad_s: float = DEFAULT_MIN_SPEED_RAD_S) -> dict[str, Any]:
     from identification.simulate import excitation_run, fit_sweeps, sweep_runs
 
     idm = model_for(cfg)
@@ -146,15 +155,16 @@ def identify_simulated(cfg: Config, out: Path, periods: float, harmonics: int, f
     iddata.write_csv(out / "excitation.csv", d, cfg.joint_names)
     iddata.write_csv(out / "validation.csv", v, cfg.joint_names)
     prior = idm.theta_of(build_robot(cfg), build_friction(cfg))
-    ident = solve(idm, base, iddata.prepare(d, smooth_velocity_rad_s=1.0 / idm.inv_vs), prior)
-    val = validation(idm, base, ident.beta, iddata.prepare(v, smooth_velocity_rad_s=1.0 / idm.inv_vs))
+    ident = solve(idm, base, iddata.prepare(d, smooth_velocity_rad_s=1.0 / idm.inv_vs), prior, min_speed_rad_s)
+    val = validation(idm, base, base.project(ident.theta), iddata.prepare(v, smooth_velocity_rad_s=1.0 / idm.inv_vs), min_speed_rad_s)
     truth = true_theta(cfg, idm)
     bt = base.project(truth)
     big = np.abs(bt) > 0.05 * np.abs(bt).max()
     rel = np.abs(ident.beta - bt) / np.maximum(np.abs(bt), 1e-12)
+    rel_file = np.abs(base.project(ident.theta) - bt) / np.maximum(np.abs(bt), 1e-12)
     extra: dict[str, Any] = {
         "excitation": {"harmonics": harmonics, "f0_hz": f0_hz, "periods": periods, "accel_limit_rad_s2": accel_rad_s2, "design_condition_number": cond},
-        "beta_vs_truth": {"true": bt.tolist(), "significant": big.tolist(), "median_rel_error_pct": float(100 * np.median(rel[big])), "max_rel_error_pct": float(100 * rel[big].max())},
+        "beta_vs_truth": {"true": bt.tolist(), "significant": big.tolist(), "median_rel_error_pct": float(100 * np.median(rel[big])), "max_rel_error_pct": float(100 * rel[big].max()), "parameter_file_median_rel_error_pct": float(100 * np.median(rel_file[big])), "parameter_file_max_rel_error_pct": float(100 * rel_file[big].max())},
     }
     if sweeps:
         say("friction sweeps: each joint at constant speeds, forth and back")
@@ -167,7 +177,7 @@ def identify_simulated(cfg: Config, out: Path, periods: float, harmonics: int, f
     return finish(cfg, idm, base, ident, val, out, [d.source, v.source], extra, say)
 
 
-def identify_recorded(cfg: Config, data_paths: Sequence[Path], validate_paths: Sequence[Path], out: Path, say: Say, sweep_paths: Sequence[Path] = ()) -> dict[str, Any]:
+def identify_recorded(cfg: Config, data_paths: Sequence[Path], validate_paths: Sequence[Path], out: Path, say: Say, sweep_paths: Sequence[Path] = (), min_speed_rad_s: float = DEFAULT_MIN_SPEED_RAD_S) -> dict[str, Any]:
     idm = model_for(cfg)
     base = base_parameters(idm)
     d = load_data(data_paths, cfg)
@@ -182,8 +192,8 @@ def identify_recorded(cfg: Config, data_paths: Sequence[Path], validate_paths: S
     else:
         fit, held = prep, iddata.prepare_segments(v, smooth_velocity_rad_s=1.0 / idm.inv_vs)
     prior = idm.theta_of(build_robot(cfg), build_friction(cfg))
-    ident = solve(idm, base, fit, prior)
-    val = validation(idm, base, ident.beta, held)
+    ident = solve(idm, base, fit, prior, min_speed_rad_s)
+    val = validation(idm, base, base.project(ident.theta), held, min_speed_rad_s)
     extra: dict[str, Any] = {}
     if sweep_paths:
         from identification.simulate import detect_sweeps, fit_sweeps

@@ -5,10 +5,22 @@ weighted by 1/σ_j of its residual, so a joint with large torques does not drown
 the others.  The standard deviation of each base parameter comes from the
 weighted residual and (WᵀW)⁻¹.
 
-A full θ consistent with the identified β (β = T·θ) is the one nearest to a
-prior (the URDF's values) in relative terms (:func:`nearest_full`).  Its physical plausibility
-is checked per body (mass > 0, pseudo-inertia positive definite, i.e. the
-inertia is that of a real mass distribution) and per joint (armature, friction ≥ 0).
+The full θ written to the parameter file is physically consistent and reproduces
+β as well as a real rigid body can (:mod:`identification.consistent`, log-Cholesky
+parameters); the unconstrained θ with T·θ = β exactly, nearest to the prior (the
+URDF's values) in relative terms (:func:`nearest_full`), is its comparison.
+Physical plausibility is checked per body (mass > 0, pseudo-inertia positive
+definite, i.e. the inertia is that of a real mass distribution) and per joint
+(armature, friction ≥ 0) and reported for both.
+
+Rows of a joint moving slower than ``min_speed_rad_s`` are left out of the fit and
+of the validation figure (and counted): near a velocity reversal a joint sticks,
+and its friction is then anything up to the breakaway torque — the Coulomb +
+viscous model does not hold there and no joint signal says what it is.  Measured
+on grips6 (LuGre plant): with every sample even the *true* parameters predict
+joint 6 to only 6.9 % of its range, and the fitted base parameters are off by up
+to 8.9 %; leaving out rows below 0.1 rad/s gives 0.7 % and 1.6 %.  The
+validation also reports the all-samples figure, which shows that floor.
 """
 
 from __future__ import annotations
@@ -21,6 +33,7 @@ import pinocchio as pin
 from numpy.typing import NDArray
 
 from identification.base import BaseParameters
+from identification.consistent import consistent_full
 from identification.data import Prepared
 from identification.model import IdentificationModel
 
@@ -29,12 +42,16 @@ from identification.model import IdentificationModel
 class Identified:
     beta: NDArray[np.float64]
     beta_std: NDArray[np.float64]
-    theta: NDArray[np.float64]  # full, nearest to the prior
+    theta: NDArray[np.float64]  # full, physically consistent (what the parameter file holds)
+    theta_nearest: NDArray[np.float64]  # full, T·θ = β exactly, nearest to the prior (may be unphysical)
     joint_weights: NDArray[np.float64]  # 1/σ_j used
     residual_rms_nm: NDArray[np.float64]  # per joint, on the identification data
     condition: float  # of the column-normalized weighted base regressor
     samples: int
-    plausibility: list[dict[str, Any]] = field(default_factory=list)
+    kept_fraction: NDArray[np.float64]  # per joint, of the samples' rows used (moving fast enough)
+    plausibility: list[dict[str, Any]] = field(default_factory=list)  # of theta
+    plausibility_nearest: list[dict[str, Any]] = field(default_factory=list)
+    consistency: dict[str, Any] = field(default_factory=dict)  # how well theta reproduces beta (in σ)
 
     @property
     def plausible(self) -> bool:
@@ -46,15 +63,30 @@ def predict(idm: IdentificationModel, base: BaseParameters, beta: NDArray[np.flo
     return (base.columns(idm.stack(d.q, d.dq, d.ddq, d.coulomb)) @ beta).reshape(len(d.q), idm.n)
 
 
-def solve(idm: IdentificationModel, base: BaseParameters, d: Prepared, theta_prior: NDArray[np.float64]) -> Identified:
+DEFAULT_MIN_SPEED_RAD_S = 0.1  # rows of slower joints are left out (see the module docstring)
+
+
+def moving_rows(d: Prepared, min_speed_rad_s: float) -> NDArray[np.bool_]:
+    """(N, n) mask: True where the joint moves at ≥ ``min_speed_rad_s`` (rad/s)."""
+    return np.abs(d.dq) >= min_speed_rad_s
+
+
+def solve(idm: IdentificationModel, base: BaseParameters, d: Prepared, theta_prior: NDArray[np.float64], min_speed_rad_s: float = 0.0) -> Identified:
+    """Two-step WLS of the base parameters on the rows of joints moving at ≥ ``min_speed_rad_s``."""
     n = idm.n
-    W = base.columns(idm.stack(d.q, d.dq, d.ddq, d.coulomb))
-    y = d.tau.reshape(-1)
+    keep = moving_rows(d, min_speed_rad_s)
+    short = [idm.robot.joint_names[j] for j in range(n) if keep[:, j].sum() < max(10, base.r // n)]
+    if short:
+        raise ValueError(f"too few samples moving at >= {min_speed_rad_s:g} rad/s for {', '.join(short)} (lower --min-speed or excite them more)")
+    mask = keep.reshape(-1)
+    W = base.columns(idm.stack(d.q, d.dq, d.ddq, d.coulomb))[mask]
+    y = d.tau.reshape(-1)[mask]
+    joint_of_row = np.tile(np.arange(n), len(d.q))[mask]
     beta0, *_ = np.linalg.lstsq(W, y, rcond=None)
-    res = (y - W @ beta0).reshape(-1, n)
-    sigma = np.sqrt(np.mean(res**2, axis=0))
+    res = y - W @ beta0
+    sigma = np.sqrt(np.array([np.mean(res[joint_of_row == j] ** 2) for j in range(n)]))
     w = 1.0 / np.maximum(sigma, 1e-9 * max(float(sigma.max()), 1e-12))
-    rows_w = np.tile(w, len(d.q))
+    rows_w = w[joint_of_row]
     Ww, yw = W * rows_w[:, None], y * rows_w
     beta, *_ = np.linalg.lstsq(Ww, yw, rcond=None)
     resw = yw - Ww @ beta
@@ -63,10 +95,15 @@ def solve(idm: IdentificationModel, base: BaseParameters, d: Prepared, theta_pri
     cov = s2 * np.linalg.pinv(Ww.T @ Ww)
     norms = np.linalg.norm(Ww, axis=0)
     cond = float(np.linalg.cond(Ww / np.where(norms > 0, norms, 1.0)))
-    theta = nearest_full(idm, base, beta, theta_prior)
-    residual = (y - W @ beta).reshape(-1, n)
-    out = Identified(beta, np.sqrt(np.maximum(np.diag(cov), 0.0)), theta, w, np.sqrt(np.mean(residual**2, axis=0)), cond, len(d.q))
-    out.plausibility = plausibility(idm, theta)
+    beta_std = np.sqrt(np.maximum(np.diag(cov), 0.0))
+    nearest = nearest_full(idm, base, beta, theta_prior)
+    fit = consistent_full(idm, base, beta, beta_std, theta_prior)
+    residual = y - W @ beta
+    rms = np.sqrt(np.array([np.mean(residual[joint_of_row == j] ** 2) for j in range(n)]))
+    out = Identified(beta, beta_std, fit.theta, nearest, w, rms, cond, len(d.q), keep.mean(axis=0))
+    out.plausibility = plausibility(idm, fit.theta)
+    out.plausibility_nearest = plausibility(idm, nearest)
+    out.consistency = {"beta_error_sigma_max": fit.beta_error_sigma_max, "beta_error_sigma_rms": fit.beta_error_sigma_rms, "converged": fit.success, "message": fit.message}
     return out
 
 
@@ -98,8 +135,8 @@ def plausibility(idm: IdentificationModel, theta: NDArray[np.float64]) -> list[d
         problems = []
         if mass <= 0.0:
             problems.append(f"mass {mass:.3g} kg ≤ 0")
-        if eig.min() <= 0.0:
-            problems.append(f"pseudo-inertia not positive definite (min eigenvalue {eig.min():.3g})")
+        if eig.min() < -1e-9 * max(float(eig.max()), 1e-12):  # semidefinite (a rod, a plate) is a real limit
+            problems.append(f"pseudo-inertia not positive semidefinite (min eigenvalue {eig.min():.3g})")
         if arm < 0.0:
             problems.append(f"armature {arm:.3g} < 0")
         if fc < 0.0 or fv < 0.0:
@@ -108,17 +145,26 @@ def plausibility(idm: IdentificationModel, theta: NDArray[np.float64]) -> list[d
     return out
 
 
-def validation(idm: IdentificationModel, base: BaseParameters, beta: NDArray[np.float64], d: Prepared) -> dict[str, Any]:
-    """Torque prediction error per joint on held-out data: RMS (N·m) and % of the joint's measured torque range."""
+def validation(idm: IdentificationModel, base: BaseParameters, beta: NDArray[np.float64], d: Prepared, min_speed_rad_s: float = 0.0) -> dict[str, Any]:
+    """Torque prediction error per joint on held-out data: RMS (N·m) and % of the joint's
+    measured torque range (all samples), over the samples where the joint moves at
+    ≥ ``min_speed_rad_s`` (the model's domain, as fitted) and over all samples."""
     pred = predict(idm, base, beta, d)
     err = pred - d.tau
-    rms = np.sqrt(np.mean(err**2, axis=0))
+    keep = moving_rows(d, min_speed_rad_s)
+    rms = np.sqrt(np.sum(err**2 * keep, axis=0) / np.maximum(keep.sum(axis=0), 1))
+    rms_all = np.sqrt(np.mean(err**2, axis=0))
     rng = d.tau.max(axis=0) - d.tau.min(axis=0)
     return {
+        "min_speed_rad_s": min_speed_rad_s,
+        "kept_fraction": keep.mean(axis=0).tolist(),
         "rms_nm": rms.tolist(),
         "range_nm": rng.tolist(),
         "rms_pct_of_range": (100.0 * rms / np.maximum(rng, 1e-9)).tolist(),
+        "rms_all_nm": rms_all.tolist(),
+        "rms_all_pct_of_range": (100.0 * rms_all / np.maximum(rng, 1e-9)).tolist(),
         "t_s": d.t_s,
+        "dq": d.dq,
         "measured": d.tau,
         "predicted": pred,
     }

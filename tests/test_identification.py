@@ -98,9 +98,14 @@ def test_least_squares_recovers_known_parameters(planar: tuple[RobotModel, Ident
     assert rel.max() < 0.05, f"base parameters off by up to {100 * rel.max():.1f} %"
     val = validation(idm, base, ident.beta, iddata.prepare(synthetic(robot, held, 5.0, 0.05, 2), smooth_velocity_rad_s=VS))
     assert max(val["rms_pct_of_range"]) < 3.0, val["rms_pct_of_range"]
-    # the full θ reproduces β; its plausibility is reported per joint, and the checker itself
-    # passes the truth and flags a body with negative mass or an impossible inertia
-    np.testing.assert_allclose(base.project(ident.theta), ident.beta, rtol=1e-8, atol=1e-8)
+    # the unconstrained full θ reproduces β exactly; the one written to the parameter file is a
+    # real rigid body per link and reproduces β within its uncertainty; plausibility is reported
+    # per joint, and the checker itself passes the truth and flags a body with negative mass or an
+    # impossible inertia
+    np.testing.assert_allclose(base.project(ident.theta_nearest), ident.beta, rtol=1e-8, atol=1e-8)
+    assert ident.plausible, ident.plausibility  # (this arm's thin rods sit on the boundary: semidefinite)
+    rel_file = np.abs(base.project(ident.theta) - beta_true)[big] / np.abs(beta_true)[big]
+    assert rel_file.max() < 0.05, f"the parameter file's base parameters off by up to {100 * rel_file.max():.1f} %"
     assert [p["joint"] for p in ident.plausibility] == ["j1", "j2", "j3"]
     from identification.run import model_for, true_theta
     from identification.solve import plausibility
@@ -164,8 +169,14 @@ def test_identify_then_estimate_beats_the_wrong_model_on_a_held_out_push(tmp_pat
     out = tmp_path / "ident"
     # identification data from the simulator (LuGre friction in the plant, pressure noise, quantization)
     report = identify_simulated(cfg, out, periods=3.0, harmonics=5, f0_hz=0.1, seed=0, sweeps=False, say=lines.append)
-    assert report["beta_vs_truth"]["median_rel_error_pct"] < 8.0, report["beta_vs_truth"]  # measured 4.9 % (3 periods)
-    assert max(report["validation"]["rms_pct_of_range"]) < 10.0
+    # the issue's targets: base parameters within 5 % of the truth, validation RMS ≤ 3 % of each joint's
+    # range (rows of joints slower than 0.1 rad/s left out: sticking; measured max 1.6 % and 0.7 %)
+    bt = report["beta_vs_truth"]
+    assert bt["max_rel_error_pct"] < 5.0 and bt["parameter_file_max_rel_error_pct"] < 5.0, bt
+    assert max(report["validation"]["rms_pct_of_range"]) < 3.0, report["validation"]
+    # with every sample, joint 6 (3 N·m range) shows the stiction floor: even the truth gets 6.9 %
+    assert max(report["validation"]["rms_all_pct_of_range"]) < 10.0, report["validation"]
+    assert report["plausible"], report["plausibility"]
     # the same data through the CSV path (what a lab's own logger would write) gives the same fit
     from identification.run import identify_recorded
 
@@ -283,7 +294,28 @@ def test_identification_through_the_closed_chain(tmp_path: Path) -> None:
     cfg = load_config(REPO / "configs" / "pallet4.yaml")
     report = identify_simulated(cfg, tmp_path, periods=2.0, harmonics=5, f0_hz=0.1, seed=0, sweeps=False, say=lambda s: None)
     assert report["full_parameters"] == 10 * 7 + 3 * 4  # 7 tree bodies, 4 actuated joints
-    assert report["beta_vs_truth"]["median_rel_error_pct"] < 5.0, report["beta_vs_truth"]
-    assert max(report["validation"]["rms_pct_of_range"]) < 5.0, report["validation"]
+    assert report["beta_vs_truth"]["max_rel_error_pct"] < 5.0, report["beta_vs_truth"]  # measured 2.6 % (3 periods)
+    assert max(report["validation"]["rms_pct_of_range"]) < 3.0, report["validation"]
+    assert report["plausible"], report["plausibility"]  # the bars of the spanning tree too
     ident = load_config(REPO / "configs" / "pallet4.yaml", {"robot.parameters": str(tmp_path / "parameters.yaml")})
     assert build_robot(ident).closed and build_stage(ident) is not None
+
+
+def test_log_cholesky_coordinates_round_trip_and_repair_an_impossible_body() -> None:
+    """The consistent fit's coordinates: a real body maps to them and back exactly; a body with
+    an impossible inertia is moved to a real one (every candidate of the fit is a rigid body)."""
+    import pinocchio as pin
+
+    from identification.consistent import log_cholesky_of
+
+    rng = np.random.default_rng(3)
+    for _ in range(5):  # boxes at random poses (pin.Inertia.Random() need not be a real body)
+        box = pin.Inertia.FromBox(rng.uniform(0.5, 5.0), *rng.uniform(0.05, 0.5, 3))
+        pi = pin.SE3.Random().act(box).toDynamicParameters()
+        back = pin.LogCholeskyParameters(log_cholesky_of(pi)).toDynamicParameters()
+        np.testing.assert_allclose(back, pi, rtol=1e-9, atol=1e-12)
+    bad = pin.Inertia(2.0, np.zeros(3), np.diag([1.0, 1.0, 3.0])).toDynamicParameters()  # Izz > Ixx + Iyy
+    assert np.linalg.eigvalsh(pin.PseudoInertia.FromDynamicParameters(bad).toMatrix()).min() < 0.0
+    fixed = pin.LogCholeskyParameters(log_cholesky_of(bad)).toDynamicParameters()
+    assert np.linalg.eigvalsh(pin.PseudoInertia.FromDynamicParameters(fixed).toMatrix()).min() >= -1e-12
+    assert abs(fixed[0] - 2.0) < 0.5
