@@ -1,7 +1,9 @@
 """Drain the bus once per cycle: decode the configured joint frames into the store.
 
 Every frame that is not used is counted by reason and dropped; nothing here
-raises.  A rolling-counter gap is counted (``counter_jumps`` events and
+raises.  Error frames are counted (the pipeline holds ``bus_fault`` for
+``can.error_hold_ms`` after one); a bus-off error frame sets :attr:`FrameIngest.bus_off`
+until a "restarted" error frame or the next decoded data frame.  A rolling-counter gap is counted (``counter_jumps`` events and
 ``frames_lost`` frames) and the frame itself is *kept*: it is fresh, valid data,
 and dropping it would only lose one more sample.  A repeated counter value is a
 duplicate and is dropped.
@@ -18,6 +20,9 @@ from drivers.dbc import MessageCodec
 from drivers.store import JointSampleStore
 
 COUNTER_MODULO_DEFAULT = 16
+# error classes in a Linux CAN error frame's id (linux/can/error.h), as python-can delivers them
+CAN_ERR_BUSOFF = 0x40
+CAN_ERR_RESTARTED = 0x100
 
 
 @dataclass
@@ -35,6 +40,7 @@ class IngestCounters:
     remote_frames: int = 0
     decode_errors: int = 0
     bus_errors: int = 0
+    bus_off_events: int = 0
 
     def dropped(self) -> int:
         return self.unknown_id + self.wrong_length + self.duplicate + self.error_frames + self.remote_frames + self.decode_errors
@@ -64,6 +70,7 @@ class FrameIngest:
     counters: IngestCounters = field(default_factory=IngestCounters)
     max_frames_per_drain: int = 10_000
     tap: Callable[[can.Message], None] | None = None  # sees every frame drained (the recorder)
+    bus_off: bool = False  # a bus-off error frame was seen, and neither a restart nor data since
 
     def __post_init__(self) -> None:
         self._by_id: dict[int, JointFrameSpec] = {s.codec.frame_id: s for s in self.specs}
@@ -108,6 +115,12 @@ class FrameIngest:
         c.frames_received += 1
         if msg.is_error_frame:
             c.error_frames += 1
+            cls = msg.arbitration_id
+            if cls & CAN_ERR_BUSOFF:
+                self.bus_off = True
+                c.bus_off_events += 1
+            elif cls & CAN_ERR_RESTARTED:
+                self.bus_off = False
             return
         if msg.is_remote_frame:
             c.remote_frames += 1
@@ -158,3 +171,5 @@ class FrameIngest:
         st.rx_time_s[j] = msg.timestamp
         st.frames[j] += 1
         c.frames_decoded += 1
+        if self.bus_off:  # data flows again: the controller has recovered
+            self.bus_off = False

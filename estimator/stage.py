@@ -16,9 +16,11 @@ from estimator.wrench import WrenchMap
 
 
 class EstimationStage:
-    """:param warmup_s: outputs carry WARMING_UP until the estimator has run this long."""
+    """:param warmup_s: outputs carry WARMING_UP until the estimator has run this long.
+    :param max_force_n, max_torque_nm: an estimated tip force (torque) whose norm exceeds this is
+        a diverged estimate, not a measurement: flagged NUMERIC_FAULT and the estimator reset."""
 
-    def __init__(self, robot: RobotModel, estimator: Estimator, wrench_map: WrenchMap, max_condition: float, warmup_s: float) -> None:
+    def __init__(self, robot: RobotModel, estimator: Estimator, wrench_map: WrenchMap, max_condition: float, warmup_s: float, max_force_n: float = float("inf"), max_torque_nm: float = float("inf")) -> None:
         self.robot = robot
         self.estimator = estimator
         self.wrench_map = wrench_map
@@ -30,7 +32,10 @@ class EstimationStage:
         self.tare_wrench = np.zeros(6)
         self.tared = False
         self.run_time_s = 0.0
-        self.numeric_faults = 0
+        self.numeric_faults = 0  # NaN/inf steps and diverged estimates, both reset the estimator
+        self.divergences = 0  # of which: a finite estimate beyond the bounds
+        self._max_force2 = float(max_force_n) ** 2
+        self._max_torque2 = float(max_torque_nm) ** 2
         self._tare_left = 0  # cycles still to average for a pending tare
         self._tare_n = 0
         self._tare_sum = np.zeros(6)
@@ -68,6 +73,13 @@ class EstimationStage:
         if ok:
             self.tau_ext_nm[:] = self.estimator.tau_ext_nm
             ok = self.wrench_map.update(q_rad, self.tau_ext_nm)
+        if ok:
+            w = self.wrench_map.wrench
+            f2 = w[0] * w[0] + w[1] * w[1] + w[2] * w[2]
+            t2 = w[3] * w[3] + w[4] * w[4] + w[5] * w[5]
+            if f2 > self._max_force2 or t2 > self._max_torque2:
+                self.divergences += 1
+                ok = False
         if not ok:
             self.numeric_faults += 1
             self.tau_ext_nm[:] = 0.0

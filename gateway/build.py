@@ -166,7 +166,7 @@ def build_stage(cfg: Config, robot: RobotModel | None = None, kind: str | None =
     est_cfg = cfg.estimator
     estimator = build_estimator(cfg, robot, kind, friction)
     wm = est_cfg.wrench
-    return EstimationStage(robot, estimator, build_wrench_map(cfg, robot, friction), wm.max_condition, est_cfg.warmup_ms * 1e-3)
+    return EstimationStage(robot, estimator, build_wrench_map(cfg, robot, friction), wm.max_condition, est_cfg.warmup_ms * 1e-3, est_cfg.max_force_n, est_cfg.max_torque_nm)
 
 
 def build_wrench_map(cfg: Config, robot: RobotModel, friction: CoulombViscous | None = None) -> WrenchMap:

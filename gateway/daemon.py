@@ -26,6 +26,7 @@ from gateway.loop import CycleStats, FixedRateLoop, WallClock
 from gateway.status import Rates, flags_text, status_line, to_json
 from gateway.tare import TareControl
 from gateway.pipeline import Pipeline
+from estimator.quality import Flags
 from gateway.zenoh_io import Keys, open_session, realtime_publisher
 from recording.session import SessionInfo
 from recording.pipe import PipeRecorder
@@ -84,7 +85,7 @@ class Gateway:
         self.stats = CycleStats()
         self.loop = FixedRateLoop(self.period_ns, WallClock(int(cfg.gateway.spin_us * 1000)), self._cycle, self.stats)
         self.tare = TareControl(self.stage, int(round(cfg.estimator.tare_ms * 1e-3 * cfg.gateway.rate_hz)))
-        self.pipeline = Pipeline(self.ingest, self.builder, self.stage, self.tare, cfg.can.stale_after_ms * 1e-3)
+        self.pipeline = Pipeline(self.ingest, self.builder, self.stage, self.tare, cfg.can.stale_after_ms * 1e-3, cfg.can.error_hold_ms * 1e-3)
         self.record_dir = cfg.recording.directory if record_dir is None else record_dir
         self.recorder: PipeRecorder | None = None
         self.excite = excite
@@ -306,7 +307,7 @@ class Gateway:
             "frames": {**counters, "dropped": c.dropped()},
             "frames_decoded_per_s": rates["frames_decoded"],
             "published": self.published,
-            "bus": {"interface": self.cfg.can.interface, "channel": self.cfg.can.channel, "fault": self.bus_fault, "reopens": self.bus_reopens, "down_events": self.bus_down_events},
+            "bus": {"interface": self.cfg.can.interface, "channel": self.cfg.can.channel, "fault": self.bus_fault or bool(p.flags & Flags.BUS_FAULT), "bus_off": self.ingest.bus_off, "reopens": self.bus_reopens, "down_events": self.bus_down_events},
             "estimator": {"kind": self.cfg.estimator.kind, "in_process": self.in_process},
             "flags": p.flags,
             "flags_text": flags_text(p.flags),
@@ -315,7 +316,7 @@ class Gateway:
         if self.recorder is not None:
             st["recorder"] = self.recorder.stats()
         if self.stage is not None:
-            st["estimator"].update({"numeric_faults": self.stage.numeric_faults, "tared": self.stage.tared, "tare_wrench": self.stage.tare_wrench.tolist(), "tare_requests": self.tare.count})
+            st["estimator"].update({"numeric_faults": self.stage.numeric_faults, "divergences": self.stage.divergences, "tared": self.stage.tared, "tare_wrench": self.stage.tare_wrench.tolist(), "tare_requests": self.tare.count})
             st["wrench"] = {
                 "force_n": p.last_wrench[:3].tolist(),
                 "torque_nm": p.last_wrench[3:].tolist(),

@@ -22,10 +22,15 @@ from gateway.wire import JointEncoder, WrenchEncoder
 class Pipeline:
     """:param stage: the estimator stage, or None when it runs in ``proprio estimate``
     (then only joint state is produced).
-    :param stale_after_s: a joint whose newest frame is older than this is stale."""
+    :param stale_after_s: a joint whose newest frame is older than this is stale.
+    :param error_hold_s: outputs carry BUS_FAULT this long after the ingest counted a CAN error frame
+        (measured on the cycle's clock, so a replay reproduces it)."""
 
-    def __init__(self, ingest: FrameIngest, builder: JointStateBuilder, stage: EstimationStage | None, tare: TareControl, stale_after_s: float) -> None:
+    def __init__(self, ingest: FrameIngest, builder: JointStateBuilder, stage: EstimationStage | None, tare: TareControl, stale_after_s: float, error_hold_s: float = 0.0) -> None:
         self.ingest = ingest
+        self.error_hold_s = float(error_hold_s)
+        self._error_frames_seen = 0
+        self._bus_error_until_s = float("-inf")
         self.builder = builder
         self.stage = stage
         self.tare = tare
@@ -60,6 +65,13 @@ class Pipeline:
         self.dt_s = dt_s
         store = self.ingest.store
         flags = int(Flags.LATE) if late else 0
+        ingest = self.ingest
+        ef = ingest.counters.error_frames
+        if ef != self._error_frames_seen:
+            self._error_frames_seen = ef
+            self._bus_error_until_s = now_s + self.error_hold_s
+        if ingest.bus_off or now_s < self._bus_error_until_s:
+            bus_fault = True
         if bus_fault:
             flags |= Flags.BUS_FAULT
         self.tare_applied = 0

@@ -170,7 +170,7 @@ class ReplayEngine:
         self.robot = build.build_robot(cfg)
         self.stage = build.build_stage(cfg, self.robot)
         self.tare = TareControl(self.stage, int(round(cfg.estimator.tare_ms * 1e-3 * cfg.gateway.rate_hz)))
-        self.pipeline = Pipeline(self.ingest, self.builder, self.stage, self.tare, cfg.can.stale_after_ms * 1e-3)
+        self.pipeline = Pipeline(self.ingest, self.builder, self.stage, self.tare, cfg.can.stale_after_ms * 1e-3, cfg.can.error_hold_ms * 1e-3)
 
     def step(self, c: CycleInput) -> tuple[bytes | None, bytes | None, bytes | None]:
         handle = self.ingest.handle

@@ -112,6 +112,7 @@ class CanConfig:
     stale_after_ms: float = num(5.0, gt=0.0, le=1000.0, doc="a joint whose newest frame is older is stale")
     sensor_period_ms: float = num(1.0, gt=0.0, le=100.0, doc="nominal period of each joint's frames")
     kernel_filters: bool = documented(True, "install receive filters for the configured ids (kernel-side on socketcan)")
+    error_hold_ms: float = num(20.0, ge=0.0, le=10000.0, doc="outputs carry bus_fault for this long after a CAN error frame (bus-off: until the controller restarts or data flows again)")
 
 
 # --------------------------------------------------------------------- estimator
@@ -170,6 +171,8 @@ class EstimatorConfig:
     wrench: WrenchMapConfig = WrenchMapConfig()
     warmup_ms: float = num(100.0, ge=0.0, doc="outputs are flagged invalid until the estimator has run this long")
     tare_ms: float = num(100.0, ge=0.0, le=10000.0, doc="a tare averages the estimate over this long before zeroing it")
+    max_force_n: float = num(20000.0, gt=0.0, doc="an estimated tip force above this is a diverged estimate: flagged numeric_fault, estimator reset")
+    max_torque_nm: float = num(5000.0, gt=0.0, doc="the same bound for the estimated tip torque")
 
 
 # --------------------------------------------------------------------- gateway
