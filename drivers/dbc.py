@@ -11,6 +11,7 @@ cantools on random frames.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Sequence
@@ -63,10 +64,16 @@ class MessageCodec:
         self._needs_be = any(p.big_endian for p in self.plans)
 
     def decode(self, data: bytes | bytearray) -> list[float]:
-        """Physical values of the selected signals (scale and offset applied)."""
+        """Physical values of the selected signals (scale and offset applied).
+
+        A fallback (cantools) decode raises for a frame it cannot decode, and ValueError for a
+        float signal carrying NaN or ±inf: a value the store must never hold."""
         if self.fallback:
             d = self.message.decode(bytes(data), decode_choices=False, scaling=True)
-            return [float(d[n]) for n in self.signal_names]
+            vals = [float(d[n]) for n in self.signal_names]
+            if not all(map(math.isfinite, vals)):
+                raise ValueError(f"{self.name}: non-finite signal value in {bytes(data).hex()}")
+            return vals
         le = int.from_bytes(data, "little")
         be = int.from_bytes(data, "big") if self._needs_be else 0
         out = []

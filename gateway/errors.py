@@ -27,7 +27,14 @@ class ConfigError(ProprioError):
     def __init__(self, key: str, message: str) -> None:
         self.key = key
         self.message = message
-        super().__init__(f"config error at '{key}': {message}" if key else f"config error: {message}")
+        msg, where = _one_line(message), _one_line(key)  # printed as one line: e.g. a YAML error's caret diagram
+        super().__init__(f"config error at '{where}': {msg}" if key else f"config error: {msg}")
+
+
+def _one_line(text: str) -> str:
+    if len((text + "x").splitlines()) == 1:  # no line break at all: unchanged
+        return text
+    return " ".join(ln.strip() for ln in text.splitlines() if ln.strip())
 
 
 class ModelError(ProprioError):

@@ -19,6 +19,9 @@ from gateway.tare import TareControl
 from gateway.wire import JointEncoder, WrenchEncoder
 
 
+FUTURE_TOLERANCE_S = 1.0  # a frame stamped further ahead of the cycle's clock than this has a broken timestamp
+
+
 class Pipeline:
     """:param stage: the estimator stage, or None when it runs in ``proprio estimate``
     (then only joint state is produced).
@@ -81,16 +84,21 @@ class Pipeline:
             return
         b = self.builder
         b.update(store.position_history, store.p_a_pa, store.p_b_pa, store.current_a)
-        stale = (now_s - store.rx_time_s) > self.stale_after_s
+        rx = store.rx_time_s
+        age = now_s - rx
+        # fresh: not older than the bound and not from the future (a NaN/inf or far-future bus
+        # timestamp is a broken clock: the joint is faulty, and its time is not trusted below)
+        stale = ~((age <= self.stale_after_s) & (age >= -FUTURE_TOLERANCE_S))
         sensor_fault = store.status_bits != 0
         faulty = stale | sensor_fault
         mask = int(self._bit[faulty].sum()) if faulty.any() else 0
         if stale.any():
             flags |= Flags.STALE_JOINT
+            rx = np.where(np.isfinite(age) & (age >= -FUTURE_TOLERANCE_S), rx, now_s)  # only on a fault
         if sensor_fault.any():
             flags |= Flags.SENSOR_FAULT
-        newest = float(store.rx_time_s.max())
-        oldest = float(store.rx_time_s.min())
+        newest = float(rx.max())
+        oldest = float(rx.min())
         stage = self.stage
         if stage is None:  # the estimator runs in its own process: joint state only
             self._out(flags, mask, newest, oldest, None, 0.0, True)

@@ -100,12 +100,15 @@ class Loader:
         if tp is int:
             if isinstance(value, bool) or not isinstance(value, int):
                 raise ConfigError(key, f"expected an integer, got {value!r}")
-            self._check_range(float(value), key, meta)
+            self._check_range(value, key, meta)  # compared as an int: a huge one has no float
             return value
         if tp is float:
             if isinstance(value, bool) or not isinstance(value, (int, float)):
                 raise ConfigError(key, f"expected a number, got {value!r}")
-            f = float(value)
+            try:
+                f = float(value)
+            except OverflowError:
+                raise ConfigError(key, "expected a finite number, got an integer beyond the float range") from None
             if f != f or f in (float("inf"), float("-inf")):
                 raise ConfigError(key, f"expected a finite number, got {value!r}")
             self._check_range(f, key, meta)
@@ -122,14 +125,15 @@ class Loader:
         if not meta:
             return
         ge, gt, le, lt = meta.get("ge"), meta.get("gt"), meta.get("le"), meta.get("lt")
+        shown = f"{x:g}" if isinstance(x, float) or abs(x) < 10**300 else "an integer beyond the float range"
         if ge is not None and x < ge:
-            raise ConfigError(key, f"must be >= {ge}, got {x:g}")
+            raise ConfigError(key, f"must be >= {ge}, got {shown}")
         if gt is not None and x <= gt:
-            raise ConfigError(key, f"must be > {gt}, got {x:g}")
+            raise ConfigError(key, f"must be > {gt}, got {shown}")
         if le is not None and x > le:
-            raise ConfigError(key, f"must be <= {le}, got {x:g}")
+            raise ConfigError(key, f"must be <= {le}, got {shown}")
         if lt is not None and x >= lt:
-            raise ConfigError(key, f"must be < {lt}, got {x:g}")
+            raise ConfigError(key, f"must be < {lt}, got {shown}")
 
     def _dataclass(self, cls: Any, value: Any, key: str) -> Any:
         if not isinstance(value, dict):
@@ -139,7 +143,7 @@ class Loader:
         for k in value:
             if k not in fields:
                 known = ", ".join(sorted(fields))
-                raise ConfigError(_join(key, str(k)), f"unknown key (known keys here: {known})")
+                raise ConfigError(_join(key, str(k) or repr(k)), f"unknown key (known keys here: {known})")
         kwargs: dict[str, Any] = {}
         for name, f in fields.items():
             sub = _join(key, name)
@@ -166,7 +170,8 @@ class Loader:
             kinds = {k: a for a in args for k in _kind_of(a)}
             if not isinstance(value, dict) or "kind" not in value:
                 raise ConfigError(_join(key, "kind"), f"required key is missing (one of {sorted(kinds)})")
-            cls = kinds.get(value["kind"])
+            kind = value["kind"]
+            cls = kinds.get(kind) if isinstance(kind, str) else None  # a list or mapping is not hashable
             if cls is None:
                 raise ConfigError(_join(key, "kind"), f"unknown kind {value['kind']!r}; expected one of {sorted(kinds)}")
             return self._dataclass(cls, value, key)
@@ -202,10 +207,14 @@ class Loader:
     def _path(self, value: Any, key: str) -> Path:
         if not isinstance(value, str) or not value:
             raise ConfigError(key, f"expected a file path, got {value!r}")
-        p = Path(value).expanduser()
-        if not p.is_absolute():
-            p = (self.base_dir / p).resolve()
-        if not p.is_file():
+        try:
+            p = Path(value).expanduser()
+            if not p.is_absolute():
+                p = (self.base_dir / p).resolve()
+            found = p.is_file()
+        except (OSError, ValueError, RuntimeError) as e:  # name too long, NUL byte, unknown ~user
+            raise ConfigError(key, f"not a usable file path {value!r}: {e}") from None
+        if not found:
             raise ConfigError(key, f"file not found: {p}")
         return p
 
