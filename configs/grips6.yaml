@@ -89,6 +89,8 @@ gateway:
     listen: [tcp/127.0.0.1:7447]
     connect: []
     key_prefix: proprio/grips6
+    config_file: null          # e.g. zenoh/acl.json5 (usrpwd + access control) or zenoh/tls.json5 (mutual TLS; listen on tls/...)
+    allow_tare: false          # P/tare changes the estimate: true needs authentication in config_file
 
 simulator:
   enabled: true                # `proprio run` embeds the simulated arm on the same virtual bus

@@ -14,7 +14,10 @@ import collections
 import json
 import threading
 import time
+from pathlib import Path
 from typing import Any, Deque
+
+import zenoh
 
 from gateway.errors import WireFormatError
 from gateway.wire import JointSample, WrenchSample, decode_joint, decode_wrench
@@ -25,11 +28,14 @@ class GatewayClient:
     """:param connect: Zenoh endpoints of the gateway (explicit; scouting is off).
     :param history: how many recent samples of each stream are kept.
     :param connect_timeout_s: how long to keep trying to reach the gateway
-        (raises ``gateway.zenoh_io.NotReachable`` after that; None: until interrupted)."""
+        (raises ``gateway.zenoh_io.NotReachable`` after that; None: until interrupted).
+    :param zenoh_config: the client's own Zenoh config file (JSON5): its credentials
+        (``transport/auth/usrpwd`` user and password) or TLS client certificate, for a
+        gateway that authenticates its peers (README: "Network surface and security")."""
 
-    def __init__(self, connect: list[str], key_prefix: str, history: int = 20000, truth: bool = False, joints: bool = False, tau: bool = False, connect_timeout_s: float | None = 10.0) -> None:
+    def __init__(self, connect: list[str], key_prefix: str, history: int = 20000, truth: bool = False, joints: bool = False, tau: bool = False, connect_timeout_s: float | None = 10.0, zenoh_config: str | Path | None = None) -> None:
         self.keys = Keys(key_prefix)
-        self.session = open_leaf_session(connect, connect_timeout_s)
+        self.session = open_leaf_session(connect, connect_timeout_s, config_file=zenoh_config)
         self._lock = threading.Lock()
         self.wrenches: Deque[tuple[int, WrenchSample]] = collections.deque(maxlen=history)  # (receive ns, sample)
         self.truths: Deque[tuple[int, WrenchSample]] = collections.deque(maxlen=history)
@@ -135,8 +141,13 @@ class GatewayClient:
             self.joint_states.clear()
 
     def query(self, key: str, timeout_s: float = 2.0) -> dict[str, Any] | None:
-        """A JSON queryable's answer (status, config), or None if nobody answered in time."""
-        for reply in self.session.get(key, timeout=timeout_s):
+        """A JSON queryable's answer (status, config), or None if nobody answered in time.
+
+        The first answer is returned as soon as it arrives (no consolidation): with the
+        default one Zenoh holds the replies until the query is complete, and measured
+        with 1.10, a query to a peer that has lost its router (eclipse-zenoh/zenoh#2454)
+        is never complete before its timeout, although the gateway answered in 1 ms."""
+        for reply in self.session.get(key, timeout=timeout_s, consolidation=zenoh.ConsolidationMode.NONE):
             if reply.ok is not None:
                 try:
                     return json.loads(reply.ok.payload.to_string())  # type: ignore[no-any-return]
@@ -151,11 +162,25 @@ class GatewayClient:
         return self.query(self.keys.config, timeout_s)
 
     def tare(self, clear: bool = False, timeout_s: float = 5.0) -> dict[str, Any] | None:
-        """Zero the gateway's estimate at the current pose (or remove the offset); its JSON reply."""
+        """Zero the gateway's estimate at the current pose (or remove the offset); its JSON reply.
+
+        None if nobody answered: the gateway declares ``P/tare`` only with
+        ``gateway.zenoh.allow_tare: true`` (which needs authentication), and its
+        access control may deny this client the query."""
         return self.query(self.keys.tare + ("/clear" if clear else ""), timeout_s)
 
     def alive(self, timeout_s: float = 2.0) -> bool:
         return any(r.ok is not None for r in self.session.liveliness().get(self.keys.alive, timeout=timeout_s))
+
+    def connected(self) -> bool:
+        """Whether the session has a transport to a router or peer right now (cheap, no traffic).
+
+        When it loses it (router or gateway gone), Zenoh itself retries the connect
+        endpoints, measured with 1.10 at 0, 1, 3, 7 s and then every 4 s after the loss
+        (``connect/retry``: 1 s doubling to 4 s), and redeclares the subscribers, so the
+        wrenches resume without anything done here."""
+        info = self.session.info
+        return bool(info.routers_zid() or info.peers_zid())
 
     def close(self) -> None:
         for s in self._subs:

@@ -12,6 +12,7 @@ from __future__ import annotations
 import logging
 import threading
 import time
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -31,8 +32,11 @@ UPSTREAM_INVALID = int(Flags.STALE_JOINT | Flags.BUS_FAULT | Flags.NO_DATA)
 
 
 class EstimatorProcess:
-    def __init__(self, cfg: Config, listen: list[str], connect: list[str]) -> None:
+    def __init__(self, cfg: Config, listen: list[str], connect: list[str], zenoh_config: str | Path | None = None) -> None:
+        """:param zenoh_config: this process's own Zenoh config file (``--zenoh-config``: its credentials);
+            with ``gateway.zenoh.allow_tare`` it must authenticate this session's peers too."""
         self.cfg = cfg
+        self.zenoh_config = zenoh_config
         self.keys = Keys(cfg.gateway.zenoh.key_prefix)
         self.stage = build.build_stage(cfg)
         self.n = len(cfg.joints)
@@ -51,12 +55,13 @@ class EstimatorProcess:
 
     def start(self) -> None:
         # a peer (not a client): it opens without the gateway and connects when it comes up
-        self.session = open_session(self.cfg.gateway.zenoh.mode, self.listen, self.connect)
+        tare = self.cfg.gateway.zenoh.allow_tare  # it declares the tare queryables itself in the split wiring
+        self.session = open_session(self.cfg.gateway.zenoh.mode, self.listen, self.connect, self.zenoh_config, "--zenoh-config", "gateway.zenoh.allow_tare" if tare else None)
         self.pub_wrench = realtime_publisher(self.session, self.keys.wrench)
         self.pub_tau = realtime_publisher(self.session, self.keys.tau_ext, express=False)
         self.pub_status = self.session.declare_publisher(self.keys.estimator_status)
         self.sub = self.session.declare_subscriber(self.keys.joint_state, self._on_joint_state)
-        self.q_tare = self.tare.declare(self.session, self.keys.tare)
+        self.q_tare = self.tare.declare(self.session, self.keys.tare) if tare else []
 
     def _on_joint_state(self, sample: Any) -> None:
         try:

@@ -29,6 +29,7 @@ from __future__ import annotations
 import json
 import threading
 import time
+from pathlib import Path
 from typing import Any, Callable, Sequence
 
 import foxglove
@@ -57,13 +58,15 @@ class FoxgloveBridge:
     :param host: address the WebSocket server binds to.
     :param port: TCP port of the WebSocket server; 0 picks a free one (see :attr:`port`).
     :param truth: also forward the simulator's ``P/truth/wrench`` on /truth/wrench.
+    :param zenoh_config: the bridge's own Zenoh config file (``--zenoh-config``: its credentials).
 
     Counters (read them from any thread): :attr:`forwarded` (messages logged to
     Foxglove, per topic) and :attr:`malformed` (payloads that did not decode).
     """
 
-    def __init__(self, connect: list[str], key_prefix: str, joint_names: Sequence[str], host: str = "127.0.0.1", port: int = 8765, truth: bool = True) -> None:
+    def __init__(self, connect: list[str], key_prefix: str, joint_names: Sequence[str], host: str = "127.0.0.1", port: int = 8765, truth: bool = True, zenoh_config: str | Path | None = None) -> None:
         self.connect = list(connect)
+        self.zenoh_config = zenoh_config
         self.keys = Keys(key_prefix)
         self.joint_names = list(joint_names)
         self.host = host
@@ -91,7 +94,7 @@ class FoxgloveBridge:
         """
         if self._session is not None or self._closed:
             raise RuntimeError("FoxgloveBridge.start() may be called once")
-        self._session = open_leaf_session(self.connect, connect_timeout_s, stop)
+        self._session = open_leaf_session(self.connect, connect_timeout_s, stop, self.zenoh_config)
         try:
             self._server = foxglove.start_server(name="proprio", host=self.host, port=self._port, context=self._context)
             for topic in self.topics:
@@ -201,14 +204,14 @@ class FoxgloveBridge:
         self._count(schemas.STATUS)
 
 
-def run_bridge(connect: list[str], key_prefix: str, joint_names: Sequence[str], host: str, port: int, stop: threading.Event, say: Callable[[str], None], connect_timeout_s: float | None = 10.0) -> int:
+def run_bridge(connect: list[str], key_prefix: str, joint_names: Sequence[str], host: str, port: int, stop: threading.Event, say: Callable[[str], None], connect_timeout_s: float | None = 10.0, zenoh_config: str | Path | None = None) -> int:
     """``proprio foxglove``: serve the gateway to Foxglove until ``stop`` is set; the exit code.
 
     ``say`` prints one line (it adds the ``proprio foxglove: `` prefix, like the
     other commands' ``say``).  Returns 1 with a message if no gateway is reachable
     within ``connect_timeout_s`` (s) or the server cannot bind ``host:port``.
     """
-    bridge = FoxgloveBridge(connect, key_prefix, joint_names, host=host, port=port)
+    bridge = FoxgloveBridge(connect, key_prefix, joint_names, host=host, port=port, zenoh_config=zenoh_config)
     try:
         bridge.start(connect_timeout_s, stop)
     except NotReachable as e:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import time
+from pathlib import Path
 from typing import Any, Sequence
 
 from rich.console import Console, Group
@@ -87,14 +88,14 @@ def render(client: GatewayClient, status: dict[str, Any] | None, names: Sequence
     return Group(t, *([jt] if jt is not None else []), *lines)
 
 
-def watch(connect: list[str], key_prefix: str, once: bool = False, timeout_s: float = 5.0) -> int:
+def watch(connect: list[str], key_prefix: str, once: bool = False, timeout_s: float = 5.0, zenoh_config: str | Path | None = None) -> int:
     console = Console()
     if not once:
         console.print(f"proprio watch: connecting to the gateway at {connect} (Ctrl-C to stop)")
     try:
-        client = GatewayClient(connect, key_prefix, joints=True, tau=True, connect_timeout_s=timeout_s if once else None)
+        client = GatewayClient(connect, key_prefix, joints=True, tau=True, connect_timeout_s=timeout_s if once else None, zenoh_config=zenoh_config)
     except NotReachable:
-        console.print(f"no wrench: no gateway reachable at {connect} within {timeout_s:.0f} s")
+        console.print(f"no wrench: no gateway reachable at {connect} within {timeout_s:.0f} s (or it refused this client's credentials: --zenoh-config)")
         return 1
     except KeyboardInterrupt:
         return 0

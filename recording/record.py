@@ -12,6 +12,7 @@ from __future__ import annotations
 import json
 import threading
 import time
+from pathlib import Path
 from typing import Any, Callable
 
 from gateway.config.schema import RecordingConfig
@@ -40,11 +41,12 @@ def record_command(
     stop: threading.Event,
     say: Callable[[str], None],
     connect_timeout_s: float = 10.0,
+    zenoh_config: str | Path | None = None,
 ) -> int:
     """Record until ``stop`` is set or ``duration_s`` has passed; returns the exit code."""
     keys = Keys(key_prefix)
     try:
-        session = open_leaf_session(connect, connect_timeout_s, stop)
+        session = open_leaf_session(connect, connect_timeout_s, stop, zenoh_config)
     except NotReachable as e:
         say(str(e))
         return 1

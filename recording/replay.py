@@ -103,6 +103,9 @@ def recorded_config(files: Sequence[Path], overrides: dict[str, Any] | None = No
         out.write_bytes(data)
         plain[section][key] = str(out)
     plain.pop("source", None)
+    zenoh = plain.get("gateway", {}).get("zenoh", {})
+    zenoh.pop("config_file", None)  # the daemon's Zenoh file and tare are not replay's (it takes --zenoh-config)
+    zenoh.pop("allow_tare", None)
     for k, v in (overrides or {}).items():
         set_dotted(plain, k, v)
     return parse_config(plain, workdir)
@@ -238,6 +241,7 @@ class ReplayOptions:
     listen: list[str] = field(default_factory=list)
     connect: list[str] = field(default_factory=list)
     verify: bool = False
+    zenoh_config: Path | None = None  # the replay session's own Zenoh config file (--zenoh-config)
 
 
 def recorded_wrenches(files: Sequence[Path]) -> list[dict[str, Any]]:
@@ -270,7 +274,7 @@ def replay_command(files: Sequence[Path], cfg: Config, opts: ReplayOptions, same
     keys = Keys(cfg.gateway.zenoh.key_prefix)
     try:
         if opts.publish:
-            session = open_session(cfg.gateway.zenoh.mode, opts.listen, opts.connect)
+            session = open_session(cfg.gateway.zenoh.mode, opts.listen, opts.connect, opts.zenoh_config)
             pubs = (realtime_publisher(session, keys.joint_state, express=False), realtime_publisher(session, keys.wrench), realtime_publisher(session, keys.tau_ext, express=False))
             pub_status = session.declare_publisher(keys.status)
             token = session.liveliness().declare_token(keys.alive)

@@ -164,3 +164,19 @@ def vcan_overrides(rate_hz: float = 50.0) -> dict[str, Any]:
         "simulator.controller": {"stiffness_n_per_m": 3600.0, "damping_n_s_per_m": 150.0, "rot_stiffness_nm_per_rad": 90.0, "rot_damping_nm_s_per_rad": 4.5, "joint_damping_nm_s_per_rad": [6.0, 9.0, 6.0, 0.6, 0.3, 0.09]},
         "gateway.status_period_s": 0.5,
     }
+
+
+def write_usrpwd(dirpath: Path, users: dict[str, str], daemon_user: tuple[str, str] = ("gateway", "gateway-secret")) -> Path:
+    """A daemon's Zenoh config file with user-password authentication (its own user and
+    password, and a dictionary of ``users`` who may connect), written into ``dirpath``."""
+    (dirpath / "users.txt").write_text("".join(f"{u}:{p}\n" for u, p in users.items()))
+    f = dirpath / "gateway-zenoh.json5"
+    f.write_text('{ transport: { auth: { usrpwd: { user: "%s", password: "%s", dictionary_file: "users.txt" } } } }\n' % daemon_user)
+    return f
+
+
+def write_client_auth(dirpath: Path, user: str, password: str) -> Path:
+    """A client's own Zenoh config file: its credentials (``--zenoh-config``)."""
+    f = dirpath / f"{user}-zenoh.json5"
+    f.write_text('{ transport: { auth: { usrpwd: { user: "%s", password: "%s" } } } }\n' % (user, password))
+    return f

@@ -48,6 +48,8 @@ CASES: list[tuple[str, dict[str, Any], str, str]] = [
     ("SG order vs window", {"estimator.direct.window": 3, "estimator.direct.polyorder": 3}, "estimator.direct.polyorder", "smaller than"),
     ("unknown estimator section key", {"estimator.sliding.k5": 1.0}, "estimator.sliding.k5", "unknown key"),
     ("non-finite number", {"estimator.momentum.gain_per_s": float("nan")}, "estimator.momentum.gain_per_s", "finite"),
+    ("tare without authentication", {"gateway.zenoh.allow_tare": True}, "gateway.zenoh.allow_tare", "needs authentication"),
+    ("missing Zenoh config file", {"gateway.zenoh.config_file": "/nonexistent/zenoh.json5"}, "gateway.zenoh.config_file", "file not found"),
 ]
 
 

@@ -11,9 +11,10 @@ from typing import Any, Callable, Iterator
 import numpy as np
 import pytest
 
-from conftest import REPO, Proc, free_port, smooth_plant_overrides, wait_for
+from conftest import REPO, Proc, free_port, smooth_plant_overrides, wait_for, write_client_auth, write_usrpwd
 from gateway.client import GatewayClient
 from gateway.config import load_config
+from gateway.zenoh_io import NotReachable
 
 KEY_PREFIX = "proprio/grips6"
 START_TIMEOUT_S = 30.0  # importing pinocchio and zenoh on a cold, shared 2-core machine
@@ -34,8 +35,8 @@ def connect(endpoint: str) -> Iterator[Callable[..., GatewayClient]]:
     """Connect a client once the gateway is starting (a client session needs its peer up)."""
     clients: list[GatewayClient] = []
 
-    def _connect(joints: bool = False) -> GatewayClient:
-        c = GatewayClient([endpoint], KEY_PREFIX, truth=True, joints=joints, tau=joints, connect_timeout_s=START_TIMEOUT_S)
+    def _connect(joints: bool = False, zenoh_config: Path | None = None) -> GatewayClient:
+        c = GatewayClient([endpoint], KEY_PREFIX, truth=True, joints=joints, tau=joints, connect_timeout_s=START_TIMEOUT_S, zenoh_config=zenoh_config)
         clients.append(c)
         return c
 
@@ -216,23 +217,53 @@ def test_sim_alone_plays_and_publishes_truth(spawn: Callable[..., Proc], endpoin
     assert "stopped after" in out
 
 
-def test_tare_over_zenoh_and_cli(spawn: Callable[..., Proc], endpoint: str, connect: Callable[..., GatewayClient]) -> None:
-    """`proprio tare` zeroes the estimate at the current pose; `--clear` removes the offset."""
-    gw = spawn("run", "--listen", endpoint)
-    client = connect()
+def test_tare_over_zenoh_and_cli(spawn: Callable[..., Proc], endpoint: str, connect: Callable[..., GatewayClient], tmp_path: Path) -> None:
+    """With `gateway.zenoh.allow_tare: true` on an authenticating gateway (usrpwd), `proprio tare`
+    with the operator's credentials zeroes the estimate at the current pose; `--clear` removes
+    the offset; a client without credentials gets no session at all."""
+    daemon_file = write_usrpwd(tmp_path, {"operator": "operator-secret"})
+    operator = write_client_auth(tmp_path, "operator", "operator-secret")
+    gw = spawn("run", "--listen", endpoint, "--zenoh-config", str(daemon_file), "--set", "gateway.zenoh.allow_tare=true")
+    client = connect(zenoh_config=operator)
     wait_for(lambda: (w := client.latest()) is not None and w.valid, START_TIMEOUT_S, "a valid wrench", gw)
-    t = spawn("tare", "--connect", endpoint)
+    with pytest.raises(NotReachable):  # usrpwd: the handshake refuses a peer without credentials
+        GatewayClient([endpoint], KEY_PREFIX, connect_timeout_s=2.0)
+    t = spawn("tare", "--connect", endpoint, "--zenoh-config", str(operator))
     out, _ = t.p.communicate(timeout=60)
     assert t.p.returncode == 0, out
     reply = __import__("json").loads(out.strip().splitlines()[-1])
     assert reply["ok"] and reply["tared"] and len(reply["tare_wrench"]) == 6
-    w = wait_for(lambda: (s := client.latest()) is not None and s.flags & (1 << 8) and s, 5.0, "the tared flag")
-    assert w.valid  # tared is informational
+    # tared is informational: a tared wrench is valid (not necessarily the first: a stall of this
+    # shared VM while `proprio tare` starts can make a joint stale, and the estimator warm up again)
+    wait_for(lambda: (s := client.latest()) is not None and s.flags & (1 << 8) and s.valid, 5.0, "a valid tared wrench")
     wait_for(lambda: (st := client.status()) is not None and st["estimator"]["tared"] is True, 5.0, "status to report the tare")
     rep = client.tare(clear=True)
     assert rep is not None and rep["ok"] and not rep["tared"] and rep["tare_wrench"] == [0.0] * 6
     wait_for(lambda: (s := client.latest()) is not None and not s.flags & (1 << 8), 5.0, "the tared flag to clear")
-    gw.stop(signal.SIGTERM, timeout_s=10.0)
+    rc, _, out = gw.stop(signal.SIGTERM, timeout_s=10.0)
+    assert rc == 0, out
+
+
+def test_tare_is_off_by_default(spawn: Callable[..., Proc], endpoint: str, connect: Callable[..., GatewayClient]) -> None:
+    """The default daemon declares no tare queryable: a query on P/tare gets no reply, the
+    estimate is not tared, and `proprio tare` fails saying why."""
+    gw = spawn("run", "--listen", endpoint)
+    client = connect()
+    wait_for(lambda: (w := client.latest()) is not None and w.valid, START_TIMEOUT_S, "a valid wrench", gw)
+    assert client.tare(timeout_s=2.0) is None
+    assert client.query(f"{KEY_PREFIX}/tare/clear", timeout_s=1.0) is None
+    assert client.query(f"{KEY_PREFIX}/**", timeout_s=1.0) is not None  # the read-only queryables do answer
+    t = spawn("tare", "--connect", endpoint, "--timeout", "3")
+    out, _ = t.p.communicate(timeout=60)
+    assert t.p.returncode == 1 and "allow_tare" in out, out
+    st = wait_for(client.status, 5.0, "status")
+    assert st["estimator"]["tared"] is False and st["estimator"]["tare_requests"] == 0
+    client.clear()
+    wait_for(lambda: client.wrench_count() >= 200, 10.0, "200 more wrenches", gw)
+    wrenches, _ = client.snapshot()
+    assert not any(s.flags & (1 << 8) for _, s in wrenches), "no wrench may carry the tared flag"
+    rc, _, out = gw.stop(signal.SIGTERM, timeout_s=10.0)
+    assert rc == 0, out
 
 
 @pytest.mark.parametrize("kind", ["direct", "luenberger", "sliding"])

@@ -18,7 +18,7 @@ import pytest
 import yaml
 from mcap.reader import make_reader
 
-from conftest import REPO, Proc, free_port, set_dotted, smooth_plant_overrides, wait_for
+from conftest import REPO, Proc, free_port, set_dotted, smooth_plant_overrides, wait_for, write_client_auth, write_usrpwd
 from gateway.client import GatewayClient
 from gateway.config import load_config, to_plain
 from gateway.wire import WrenchEncoder, decode_wrench
@@ -51,13 +51,18 @@ def smooth_config(dirpath: Path, extra: dict[str, Any] | None = None) -> Path:
 
 
 def record_run(dirpath: Path, seconds_valid: float, extra: dict[str, Any] | None = None, tare: bool = False) -> tuple[Path, Path, tuple[int | None, float, str]]:
-    """`proprio run --record` until ``seconds_valid`` of valid wrenches reached a client, then signal it."""
+    """`proprio run --record` until ``seconds_valid`` of valid wrenches reached a client, then signal it
+    (``tare``: the gateway allows tare, with user-password authentication, and the client tares once)."""
+    auth = None
+    if tare:
+        extra = {**(extra or {}), "gateway.zenoh.config_file": str(write_usrpwd(dirpath, {"operator": "operator-secret"})), "gateway.zenoh.allow_tare": True}
+        auth = write_client_auth(dirpath, "operator", "operator-secret")
     cfg = smooth_config(dirpath, extra)
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     rec_dir = dirpath / "rec"
     proc = Proc(["run", "--config", str(cfg), "--listen", endpoint, "--record", str(rec_dir)])
     try:
-        with GatewayClient([endpoint], KEY_PREFIX, connect_timeout_s=START_TIMEOUT_S) as client:
+        with GatewayClient([endpoint], KEY_PREFIX, connect_timeout_s=START_TIMEOUT_S, zenoh_config=auth) as client:
             wait_until(lambda: (w := client.latest()) is not None and w.valid, START_TIMEOUT_S, "a valid wrench", proc)
             client.clear()
             if tare:  # in free space (the scripted push starts at 1.5 s): replay must reproduce it
@@ -443,6 +448,8 @@ def test_recorded_config_uses_the_attachments_when_the_files_are_gone(recorded: 
     plain = json.loads(head.session["config_json"])
     cfg = recorded_config(files, workdir=tmp_path)
     assert str(cfg.robot.urdf) == plain["robot"]["urdf"]  # present and unchanged: used in place
+    assert plain["gateway"]["zenoh"]["allow_tare"] and plain["gateway"]["zenoh"]["config_file"]  # recorded with tare on, behind usrpwd
+    assert cfg.gateway.zenoh.config_file is None and not cfg.gateway.zenoh.allow_tare  # the daemon's Zenoh file is not replay's
     # a recording moved to a machine without the URDF/DBC: the attached copies are used
     plain["robot"]["urdf"] = str(tmp_path / "gone.urdf")
     plain["can"]["dbc"] = str(tmp_path / "gone.dbc")

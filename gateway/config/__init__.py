@@ -3,7 +3,8 @@
 :func:`load_config` returns a frozen :class:`Config` or raises one
 :class:`~gateway.errors.ConfigError` naming the key path.  Beyond types and
 ranges it checks the cross references: URDF joints and tip frame, DBC messages
-and signals, the sensors each actuator kind needs, the Zenoh endpoints.
+and signals, the sensors each actuator kind needs, the Zenoh endpoints, the
+Zenoh config file and the authentication that ``gateway.zenoh.allow_tare`` needs.
 """
 
 from __future__ import annotations
@@ -53,8 +54,16 @@ def read_yaml(path: Path) -> Any:
     """Parse a YAML file with YAML 1.2 float rules; a syntax error is a ConfigError."""
     try:
         return yaml.load(path.read_text(), Loader=_Yaml12Loader)  # noqa: S506 - a SafeLoader subclass
-    except yaml.YAMLError as e:
+    except Exception as e:  # YAMLError, and PyYAML's constructors' own: ValueError for "2001-13-45", "!!int x", ...
         raise ConfigError("", f"{path}: not valid YAML: {e}") from None
+
+
+def yaml_value(text: str, key: str) -> Any:
+    """One value given on the command line (``--set KEY=VALUE``), parsed as the file is."""
+    try:
+        return yaml.load(text, Loader=_Yaml12Loader)  # noqa: S506 - a SafeLoader subclass
+    except Exception as e:  # as in read_yaml
+        raise ConfigError(key, f"--set value is not valid YAML: {e}") from None
 
 
 def default_config_path() -> Path:
@@ -176,6 +185,10 @@ def _cross_check(cfg: Config) -> None:
         raise ConfigError("gateway.zenoh", "give at least one listen or connect endpoint (scouting is disabled)")
     if not re.fullmatch(r"[A-Za-z0-9_\-]+(/[A-Za-z0-9_\-]+)*", z.key_prefix):
         raise ConfigError("gateway.zenoh.key_prefix", f"expected a plain key like 'proprio/grips6', got {z.key_prefix!r}")
+    if z.config_file is not None or z.allow_tare:  # the Zenoh file is checked as the daemon will open it
+        from gateway.zenoh_io import make_config
+
+        make_config(z.mode, z.listen, z.connect, z.config_file, "gateway.zenoh.config_file", "gateway.zenoh.allow_tare" if z.allow_tare else None)
 
     n = len(cfg.joints)
     std = cfg.estimator.wrench.joint_torque_std_nm

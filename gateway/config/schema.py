@@ -182,6 +182,8 @@ class ZenohConfig:
     listen: tuple[str, ...] = documented(("tcp/127.0.0.1:7447",), "explicit endpoints, e.g. `tcp/127.0.0.1:7447` (scouting is always off)")
     connect: tuple[str, ...] = documented((), "endpoints to connect to (a router, another peer)")
     key_prefix: str = documented("proprio/grips6", "prefix P of every key (P/wrench, P/status, ...)")
+    config_file: Path | None = documented(None, "the daemon's Zenoh config file (JSON5; relative to the config file): TLS, `transport/auth/usrpwd`, `access_control`; mode, scouting and the endpoints above are applied on top (examples: `configs/zenoh/`)")
+    allow_tare: bool = documented(False, "declare the `P/tare` queryables (a network write: it changes the estimate); true needs authentication in `config_file` (usrpwd, or mutual TLS on TLS-only endpoints)")
 
 
 @dataclass(frozen=True)
@@ -190,6 +192,8 @@ class GatewayConfig:
     spin_us: float = num(50.0, ge=0.0, le=5000.0, doc="busy-wait this long before each deadline")
     estimator_in_process: bool = documented(True, "run the estimator in the daemon's cycle (measured faster than `proprio estimate`)")
     status_period_s: float = num(1.0, gt=0.0, le=60.0, doc="status print/publish period")
+    realtime_priority: int = num(0, ge=0, le=99, doc="SCHED_FIFO priority of the cycle thread (needs CAP_SYS_NICE or LimitRTPRIO; 0 = normal scheduling; denied = a warning, not an error)")
+    cpu_affinity: tuple[int, ...] = documented((), "CPUs the daemon may run on (e.g. an isolated core); empty = any")
     zenoh: ZenohConfig = ZenohConfig()
 
 
