@@ -25,18 +25,23 @@ import threading
 from pathlib import Path
 from typing import Any, Callable
 
-import yaml
 
-from gateway.config import default_config_path, load_config
+from gateway.config import default_config_path, load_config, yaml_value
 from gateway.errors import ConfigError, ModelError
 
 EXIT_CONFIG = 2
+ZENOH_CONFIG_HELP = (
+    "Zenoh config file (JSON5) of this command's session: TLS, credentials (transport/auth/usrpwd user and password). "
+    "`run`: replaces gateway.zenoh.config_file; every other command: its own file (a tool's own credentials; default none). "
+    "Mode, scouting and endpoints are proprio's, applied on top"
+)
 
 
 def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--config", "-c", type=Path, default=None, help="installation config YAML (default: the embedded configs/grips6.yaml)")
     p.add_argument("--listen", action="append", default=None, metavar="ENDPOINT", help="Zenoh listen endpoint, e.g. tcp/127.0.0.1:7447 (repeatable; replaces the config's)")
     p.add_argument("--connect", action="append", default=None, metavar="ENDPOINT", help="Zenoh connect endpoint (repeatable; replaces the config's)")
+    p.add_argument("--zenoh-config", type=Path, default=None, metavar="FILE", help=ZENOH_CONFIG_HELP)
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override one config value, e.g. gateway.rate_hz=2000 (VALUE is YAML; repeatable)")
     p.add_argument("--log-level", default="WARNING", choices=["DEBUG", "INFO", "WARNING", "ERROR"])
 
@@ -100,6 +105,7 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--no-publish", action="store_true", help="do not publish on Zenoh")
     p.add_argument("--listen", action="append", default=None, metavar="ENDPOINT", help="Zenoh listen endpoint (default: the config's)")
     p.add_argument("--connect", action="append", default=None, metavar="ENDPOINT", help="Zenoh connect endpoint")
+    p.add_argument("--zenoh-config", type=Path, default=None, metavar="FILE", help=ZENOH_CONFIG_HELP)
     p.add_argument("--verify", action="store_true", help="exit 1 unless the wrench equals the recorded one bit for bit (same config only)")
     p.add_argument("--log-level", default="WARNING", choices=["DEBUG", "INFO", "WARNING", "ERROR"])
     p = sub.add_parser("identify", help="identify the arm's dynamic parameters (excitation, base parameters, weighted LS, validation)")
@@ -124,7 +130,10 @@ def parser() -> argparse.ArgumentParser:
 
 
 def _load(args: argparse.Namespace) -> Any:
-    return load_config(args.config or default_config_path(), _overrides(args))
+    overrides = _overrides(args)
+    if args.cmd == "run" and args.zenoh_config is not None:  # the daemon's file; a command-line path, relative to the working directory
+        overrides["gateway.zenoh.config_file"] = str(args.zenoh_config.expanduser().resolve())
+    return load_config(args.config or default_config_path(), overrides)
 
 
 def _overrides(args: argparse.Namespace) -> dict[str, Any]:
@@ -133,10 +142,7 @@ def _overrides(args: argparse.Namespace) -> dict[str, Any]:
         key, sep, value = item.partition("=")
         if not sep or not key:
             raise ConfigError(key or item, "--set needs KEY=VALUE")
-        try:
-            overrides[key] = yaml.safe_load(value)
-        except yaml.YAMLError as e:
-            raise ConfigError(key, f"--set value is not valid YAML: {e}") from None
+        overrides[key] = yaml_value(value, key)
     return overrides
 
 
@@ -172,16 +178,19 @@ def _excitation(args: argparse.Namespace, cfg: Any) -> Any:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
+    import zenoh
+
     from gateway.daemon import Gateway
 
     cfg = _load(args)
     listen, connect = _endpoints(args, cfg)
     excite = _excitation(args, cfg)
-    gw = Gateway(cfg, listen=listen, connect=connect, embed_sim=False if args.no_sim else None, estimator_in_process=False if args.estimator_process else None, record_dir=args.record, excite=excite)
+    gw = Gateway(cfg, listen=listen, connect=connect, embed_sim=False if args.no_sim else None, estimator_in_process=False if args.estimator_process else None, record_dir=args.record, excite=excite, reload_config=lambda: _load(args))
     _install_stop(gw.request_stop)
+    signal.signal(signal.SIGHUP, lambda signum, frame: gw.request_reload())  # live: estimator.* (README)
     try:
         gw.start()
-    except OSError as e:  # e.g. the recording directory cannot be written
+    except (OSError, zenoh.ZError) as e:  # e.g. the recording directory cannot be written; Zenoh cannot listen or read a certificate
         gw.close()
         print(f"proprio: cannot start: {e}", file=sys.stderr)
         return 1
@@ -210,7 +219,7 @@ def cmd_sim(args: argparse.Namespace) -> int:
     if cfg.can.interface == "virtual":
         print("proprio sim: note: the 'virtual' interface is in-process only; a gateway in another process will not see these frames (use socketcan/vcan)", file=sys.stderr)
     listen, connect = (args.listen or []), (args.connect or list(cfg.gateway.zenoh.listen))
-    session = open_session(cfg.gateway.zenoh.mode, listen, connect)  # a peer: plays even before the gateway is up
+    session = open_session(cfg.gateway.zenoh.mode, listen, connect, args.zenoh_config)  # a peer: plays even before the gateway is up
     bus = open_bus(cfg.can.interface, cfg.can.channel, cfg.can.bitrate)
     runner = SimRunner(cfg, bus, realtime_publisher(session, Keys(cfg.gateway.zenoh.key_prefix).sub(cfg.simulator.truth_key), express=False))
     excite = _excitation(args, cfg)
@@ -236,7 +245,7 @@ def cmd_estimate(args: argparse.Namespace) -> int:
     cfg = _load(args)
     listen = args.listen or []
     connect = args.connect or list(cfg.gateway.zenoh.listen)
-    proc = EstimatorProcess(cfg, listen, connect)
+    proc = EstimatorProcess(cfg, listen, connect, args.zenoh_config)
     _install_stop(proc.stop_event.set)
     proc.start()
     print(f"proprio estimate: {cfg.estimator.kind} on {proc.keys.joint_state} → {proc.keys.wrench}; Ctrl-C to stop", flush=True)
@@ -251,7 +260,7 @@ def cmd_watch(args: argparse.Namespace) -> int:
     from gateway.watch import watch
 
     cfg = _load(args)
-    return watch(_client_endpoints(args, cfg), cfg.gateway.zenoh.key_prefix, once=args.once, timeout_s=args.timeout)
+    return watch(_client_endpoints(args, cfg), cfg.gateway.zenoh.key_prefix, once=args.once, timeout_s=args.timeout, zenoh_config=args.zenoh_config)
 
 
 def cmd_tare(args: argparse.Namespace) -> int:
@@ -261,13 +270,13 @@ def cmd_tare(args: argparse.Namespace) -> int:
     cfg = _load(args)
     endpoints = _client_endpoints(args, cfg)
     try:
-        with GatewayClient(endpoints, cfg.gateway.zenoh.key_prefix, connect_timeout_s=args.timeout) as c:
+        with GatewayClient(endpoints, cfg.gateway.zenoh.key_prefix, connect_timeout_s=args.timeout, zenoh_config=args.zenoh_config) as c:
             reply = c.tare(clear=args.clear, timeout_s=args.timeout)
     except NotReachable as e:
         print(f"proprio tare: {e}", file=sys.stderr)
         return 1
     if reply is None:
-        print(f"proprio tare: no gateway answered on {cfg.gateway.zenoh.key_prefix}/tare", file=sys.stderr)
+        print(f"proprio tare: no gateway answered on {cfg.gateway.zenoh.key_prefix}/tare (the gateway declares it only with gateway.zenoh.allow_tare: true, which needs authentication: connect with --zenoh-config and credentials its access control allows)", file=sys.stderr)
         return 1
     print(json.dumps(reply))
     return 0 if reply.get("ok") else 1
@@ -298,7 +307,7 @@ def cmd_foxglove(args: argparse.Namespace) -> int:
     stop = threading.Event()
     _install_stop(stop.set)
     say = lambda line: print(f"proprio foxglove: {line}", flush=True)  # noqa: E731
-    return run_bridge(_client_endpoints(args, cfg), cfg.gateway.zenoh.key_prefix, list(cfg.joint_names), args.host, args.port, stop, say, args.timeout)
+    return run_bridge(_client_endpoints(args, cfg), cfg.gateway.zenoh.key_prefix, list(cfg.joint_names), args.host, args.port, stop, say, args.timeout, args.zenoh_config)
 
 
 def cmd_plot(args: argparse.Namespace) -> int:
@@ -318,7 +327,7 @@ def cmd_record(args: argparse.Namespace) -> int:
     _install_stop(stop.set)
     directory = args.out or cfg.recording.directory or "recordings"
     say = lambda line: print(f"proprio record: {line}", flush=True)  # noqa: E731
-    return record_command(_client_endpoints(args, cfg), cfg.gateway.zenoh.key_prefix, directory, cfg.recording, to_plain(cfg), args.duration, stop, say, args.timeout)
+    return record_command(_client_endpoints(args, cfg), cfg.gateway.zenoh.key_prefix, directory, cfg.recording, to_plain(cfg), args.duration, stop, say, args.timeout, args.zenoh_config)
 
 
 def cmd_replay(args: argparse.Namespace) -> int:
@@ -339,7 +348,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
     if args.speed <= 0.0:
         raise ConfigError("--speed", f"expected a positive multiple of real time, got {args.speed} (use --fast for as fast as possible)")
     listen = args.listen if args.listen is not None else list(cfg.gateway.zenoh.listen)
-    opts = ReplayOptions(speed=0.0 if args.fast else args.speed, out=args.out, publish=not args.no_publish, listen=listen, connect=list(args.connect or cfg.gateway.zenoh.connect), verify=args.verify)
+    opts = ReplayOptions(speed=0.0 if args.fast else args.speed, out=args.out, publish=not args.no_publish, listen=listen, connect=list(args.connect or cfg.gateway.zenoh.connect), verify=args.verify, zenoh_config=args.zenoh_config)
     stop = threading.Event()
     _install_stop(stop.set)
     same = args.config is None and not overrides

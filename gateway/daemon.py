@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import logging
+import os
 import sys
 import threading
 import time
@@ -21,11 +22,13 @@ import can
 from drivers.bus import interface_is_up, open_bus
 from gateway import build
 from gateway.config import to_plain
+from gateway.errors import ConfigError
 from gateway.config.schema import Config
 from gateway.loop import CycleStats, FixedRateLoop, WallClock
 from gateway.status import Rates, flags_text, status_line, to_json
 from gateway.tare import TareControl
 from gateway.pipeline import Pipeline
+from gateway.systemd import SystemdNotifier
 from estimator.quality import Flags
 from gateway.zenoh_io import Keys, open_session, realtime_publisher
 from recording.session import SessionInfo
@@ -52,7 +55,10 @@ class Gateway:
     :param embed_sim: run the simulator in-process (default: ``simulator.enabled`` and a virtual bus).
     :param status_sink: called with each one-line status (default: print to stdout).
     :param record_dir: record an MCAP session into this directory (default: ``recording.directory``).
-    :param excite: an identification excitation (FourierTrajectory) for the embedded simulator to play."""
+    :param excite: an identification excitation (FourierTrajectory) for the embedded simulator to play.
+    :param reload_config: re-reads the config (SIGHUP, :meth:`request_reload`); only ``estimator.*``
+        is applied live, other changes are reported as needing a restart.
+    :param notifier: systemd notification (default: from the environment; a no-op outside systemd)."""
 
     def __init__(
         self,
@@ -64,6 +70,8 @@ class Gateway:
         status_sink: Callable[[str], None] | None = None,
         record_dir: str | None = None,
         excite: Any = None,
+        reload_config: Callable[[], Config] | None = None,
+        notifier: SystemdNotifier | None = None,
     ) -> None:
         self.cfg = cfg
         z = cfg.gateway.zenoh
@@ -106,6 +114,14 @@ class Gateway:
         self._stop = threading.Event()
         self._status_json = "{}"
         self._rates = Rates()
+        # live reload (SIGHUP): the monitor builds the new stage, the cycle swaps it in
+        self.reload_config = reload_config
+        self._reload_requested = False
+        self._pending: tuple[Any, Config, str] | None = None
+        self.reloads = 0
+        self.last_reload: dict[str, Any] = {}
+        self.notifier = notifier if notifier is not None else SystemdNotifier()
+        self.realtime: dict[str, Any] = {"priority": 0, "affinity": None, "error": None}
 
     @property
     def last_flags(self) -> int:
@@ -115,7 +131,8 @@ class Gateway:
     # ------------------------------------------------------------------ lifecycle
     def start(self) -> None:
         cfg = self.cfg
-        self.session = open_session(cfg.gateway.zenoh.mode, self.listen, self.connect)
+        z = cfg.gateway.zenoh  # allow_tare is checked again here: --listen/--connect may add unauthenticated endpoints
+        self.session = open_session(z.mode, self.listen, self.connect, z.config_file, "gateway.zenoh.config_file", "gateway.zenoh.allow_tare" if z.allow_tare else None)
         s, k = self.session, self.keys
         self.pub_wrench = realtime_publisher(s, k.wrench) if self.in_process else None
         self.pub_tau = realtime_publisher(s, k.tau_ext, express=False) if self.in_process else None
@@ -126,7 +143,7 @@ class Gateway:
         self._status_json = to_json(self.status())  # answer queries before the first monitor period
         self.q_status = s.declare_queryable(k.status, lambda q: q.reply(k.status, self._status_json))
         self.q_config = s.declare_queryable(k.config, lambda q: q.reply(k.config, self._config_json))
-        self.q_tare = self.tare.declare(s, k.tare)
+        self.q_tare = self.tare.declare(s, k.tare) if z.allow_tare else []  # the only network write: off by default
         self.token = s.liveliness().declare_token(k.alive)
         try:
             self.bus = self._open_bus()
@@ -174,7 +191,27 @@ class Gateway:
         """Run the cycle in the calling thread until :meth:`request_stop` (or ``max_cycles``)."""
         if sys.getswitchinterval() > 0.001:
             sys.setswitchinterval(0.001)  # bound how long another thread can hold the GIL from the cycle
+        self._apply_realtime()
         self.loop.run(max_cycles)
+
+    def _apply_realtime(self) -> None:
+        """CPU affinity (the whole process) and SCHED_FIFO for the calling (cycle) thread, if configured.
+        Denied (no CAP_SYS_NICE / LimitRTPRIO) is reported in status and logged, not fatal."""
+        g = self.cfg.gateway
+        try:
+            if g.cpu_affinity:
+                os.sched_setaffinity(0, set(g.cpu_affinity))
+                self.realtime["affinity"] = sorted(os.sched_getaffinity(0))
+            if g.realtime_priority > 0:
+                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(g.realtime_priority))
+                self.realtime["priority"] = g.realtime_priority
+        except (OSError, ValueError) as e:
+            self.realtime["error"] = f"{type(e).__name__}: {e}"
+            log.warning("real-time settings not applied (%s): running with normal scheduling", e)
+
+    def request_reload(self) -> None:
+        """Safe from a signal handler (SIGHUP): the monitor re-reads the config."""
+        self._reload_requested = True
 
     def request_stop(self) -> None:
         """Safe from a signal handler: the cycle ends at its next iteration."""
@@ -182,6 +219,7 @@ class Gateway:
         self.loop.stop()
 
     def close(self) -> None:
+        self.notifier.stopping()
         self._stop.set()
         self.loop.stop()
         if self.sim is not None:
@@ -204,9 +242,12 @@ class Gateway:
                 pass
             self.session.close()
             self.session = None
+        self.notifier.close()
 
     # ------------------------------------------------------------------ the cycle
     def _cycle(self, t_ns: int, dt_s: float, late: bool) -> None:
+        if self._pending is not None:
+            self._swap_stage()
         now_s = time.time()
         bus = self.bus
         bus_fault = bus is None or self.bus_fault
@@ -241,8 +282,25 @@ class Gateway:
         next_t = time.monotonic() + period
         backoff_i = 0
         next_reopen = 0.0
-        while not self._stop.wait(max(0.0, min(next_t - time.monotonic(), 0.05))):
+        ready = False
+        wd = self.notifier.watchdog_s
+        wd_every = wd / 2.0 if wd else None
+        next_wd = 0.0
+        wd_cycles = -1
+        while not self._stop.wait(max(0.0, min(next_t - time.monotonic(), 0.05, wd_every or 0.05))):
             now = time.monotonic()
+            cycles = self.stats.cycles
+            if not ready and cycles > 0:
+                ready = True  # the cycle runs: systemd may consider the service started
+                self.notifier.ready(f"{self.cfg.robot.name}: cycling at {self.cfg.gateway.rate_hz:g} Hz")
+            if wd_every is not None and ready and now >= next_wd:
+                if cycles != wd_cycles:  # keep-alive only while the cycle makes progress
+                    self.notifier.watchdog()
+                    wd_cycles = cycles
+                next_wd = now + wd_every
+            if self._reload_requested:
+                self._reload_requested = False
+                self._reload()
             if not self.bus_fault and interface_is_up(self.cfg.can.interface, self.cfg.can.channel) is False:
                 self.bus_fault = True  # the interface went down (the socket may not report it)
                 self.bus_down_events += 1
@@ -261,9 +319,68 @@ class Gateway:
                 self.pub_status.put(self._status_json)
                 if self.recorder is not None:
                     self.recorder.status(self._status_json, st["time_ns"])
-                self.status_sink(status_line(st))
+                line = status_line(st)
+                self.status_sink(line)
+                self.notifier.status(line)
             except Exception:  # the monitor must never take the daemon down
                 log.exception("status update failed")
+
+    # ------------------------------------------------------------------ live reload (SIGHUP)
+    LIVE_SECTIONS = ("estimator",)
+
+    def _reload(self) -> None:
+        """Re-read the config (monitor thread): apply ``estimator.*`` (a new stage, swapped in by
+        the cycle and restarted with warm-up, tare offset kept); report other changes as needing a
+        restart; on a config error keep running unchanged.  Never raises."""
+        self.notifier.reloading()
+        rep: dict[str, Any] = {"time_ns": time.time_ns(), "applied": [], "needs_restart": [], "error": None}
+        try:
+            if self.reload_config is None:
+                raise ConfigError("-", "no config to reload (started without one)")
+            new = self.reload_config()
+            old_plain, new_plain = _flatten(to_plain(self.cfg)), _flatten(to_plain(new))
+            changed = sorted(k for k in old_plain.keys() | new_plain.keys() if old_plain.get(k) != new_plain.get(k))
+            live = [k for k in changed if k.split(".")[0] in self.LIVE_SECTIONS]
+            rep["needs_restart"] = [k for k in changed if k not in live]
+            if live and self.stage is None:
+                rep["needs_restart"] += live  # the estimator runs in `proprio estimate`: reload that
+                live = []
+            if live:
+                from dataclasses import replace
+
+                cfg2 = replace(self.cfg, estimator=new.estimator)
+                stage = build.build_stage(cfg2, self.robot)
+                self._pending = (stage, cfg2, json.dumps(to_plain(cfg2)))
+                rep["applied"] = live
+        except ConfigError as e:
+            rep["error"] = str(e)
+        except Exception as e:  # a model that fails to build must not take the daemon down
+            rep["error"] = f"{type(e).__name__}: {e}"
+        self.reloads += 1
+        self.last_reload = rep
+        if rep["error"]:
+            log.error("reload failed, configuration unchanged: %s", rep["error"])
+        else:
+            log.warning("reload: applied %s; needs a restart (ignored): %s", rep["applied"] or "nothing", rep["needs_restart"] or "nothing")
+        self.notifier.ready()
+
+    def _swap_stage(self) -> None:
+        """In the cycle: take the stage built by :meth:`_reload`."""
+        pending, self._pending = self._pending, None
+        if pending is None:
+            return
+        stage, cfg2, config_json = pending
+        old = self.stage
+        if old is not None:
+            stage.tare_wrench[:] = old.tare_wrench
+            stage.tared = old.tared
+        self.stage = stage
+        self.cfg = cfg2
+        self._config_json = config_json  # P/config answers the effective config
+        self.pipeline.stage = stage
+        self.pipeline.needs_reset = True  # restart with warm-up on the new gains
+        self.tare.stage = stage
+        self.tare.average_cycles = max(1, int(round(cfg2.estimator.tare_ms * 1e-3 * cfg2.gateway.rate_hz)))
 
     def _try_reopen(self) -> bool:
         c = self.cfg.can
@@ -313,6 +430,9 @@ class Gateway:
             "flags_text": flags_text(p.flags),
             "faulty_joints": [n for i, n in enumerate(self.joint_names) if mask >> i & 1],
         }
+        st["reload"] = {"count": self.reloads, **self.last_reload}
+        st["realtime"] = dict(self.realtime)
+        st["systemd"] = {"notify": self.notifier.enabled, "watchdog_s": self.notifier.watchdog_s, "sent": self.notifier.sent, "errors": self.notifier.errors}
         if self.recorder is not None:
             st["recorder"] = self.recorder.stats()
         if self.stage is not None:
@@ -327,3 +447,12 @@ class Gateway:
         if self.sim is not None:
             st["simulator"] = {"frames_sent": self.sim.frames_sent, "send_errors": self.sim.send_errors, "t_s": self.sim.arm.t_s, "error": repr(self.sim.error) if self.sim.error else None}
         return st
+
+
+def _flatten(d: dict[str, Any], prefix: str = "") -> dict[str, Any]:
+    """{"a": {"b": 1}} → {"a.b": 1}; lists kept whole (a joint list changes as one key)."""
+    out: dict[str, Any] = {}
+    for k, v in d.items():
+        key = f"{prefix}{k}"
+        out.update(_flatten(v, key + ".") if isinstance(v, dict) else {key: v})
+    return out

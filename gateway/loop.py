@@ -73,6 +73,7 @@ class CycleStats:
         self.lateness_us = np.zeros(ring)
         self._i = 0
         self.max_lateness_us = 0.0
+        self.deadline_ns = 0  # the deadline of the cycle now running (on the loop's grid)
 
     def record_lateness(self, late_ns: int) -> None:
         us = late_ns * 1e-3
@@ -113,6 +114,7 @@ class FixedRateLoop:
         while not self.stop_event.is_set() and (max_cycles is None or stats.cycles < max_cycles):
             clock.sleep_until(deadline)
             t = clock.now_ns()
+            stats.deadline_ns = deadline
             stats.record_lateness(t - deadline)
             self.step(t, (t - t_prev) * 1e-9, late_flag)
             t_prev = t

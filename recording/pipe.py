@@ -153,6 +153,7 @@ class PipeRecorder:
                 self._out.clear()
             self._close_pipe()
         if self._proc is not None:
+            self._unnice()
             try:
                 self._proc.wait(timeout_s)
             except subprocess.TimeoutExpired:
@@ -161,6 +162,16 @@ class PipeRecorder:
                 self._proc.wait(5)
             if self._reader is not None:
                 self._reader.join(2.0)
+
+    def _unnice(self) -> None:
+        """The cycle has stopped: let the writer finish at the daemon's own priority.  Niced, it
+        was measured taking 2.5–2.9 s to finalize under a 2-core CPU hog (the stop must take < 1 s).
+        Lowering a niceness needs CAP_SYS_NICE (root, or the systemd unit's ambient capability);
+        without it the writer finishes niced."""
+        try:
+            os.setpriority(os.PRIO_PROCESS, self._proc.pid, os.getpriority(os.PRIO_PROCESS, 0))  # type: ignore[union-attr]
+        except OSError:
+            pass
 
     def _close_pipe(self) -> None:
         if self._fd >= 0:

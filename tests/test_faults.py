@@ -114,6 +114,7 @@ def test_a_silent_joint_is_flagged_within_its_bound_named_and_recovers(cfg: Conf
     detected = first(lambda w: bool(w.flags & int(Flags.STALE_JOINT)), ws, gap.start)
     # the last frame of j3 arrived in cycle gap.start − 1
     assert detected - (gap.start - 1) <= bound_cycles, detected - gap.start
+    print(f"stale_after_ms {stale_after_ms}: detected {detected - (gap.start - 1)} cycles after the last frame")
     for w in ws[detected : gap.stop]:
         assert not w.valid and w.flags & int(Flags.STALE_JOINT) and w.joint_fault_mask == 1 << J, w
     for w in ws[gap.start : detected]:  # not yet stale: still the estimate of fresh-enough data

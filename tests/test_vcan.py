@@ -185,67 +185,109 @@ def _ip(*args: str) -> None:
     subprocess.run(["ip", "link", "set", *args], check=True)
 
 
-def test_interface_down_is_a_bus_fault_and_recovers(cfg: Config, vcan: str) -> None:
-    """The daemon (in this process) reads vcan0 while a thread plays the arm on it;
-    `ip link set vcan0 down` → bus_fault and invalid outputs, the daemon keeps
-    cycling and reporting; `up` → it reopens by itself and is valid again."""
-    from estimator.quality import Flags
-    from gateway.daemon import Gateway
+class DaemonOnVcan:
+    """The daemon (in this process) reading vcan0 while a thread plays the arm on it;
+    ``silent`` frame ids are not sent (a joint that stopped)."""
 
-    ep = f"tcp/127.0.0.1:{free_port()}"
-    lines: list[str] = []
-    gw = Gateway(cfg, listen=[ep], connect=[], embed_sim=False, status_sink=lines.append)
-    gw.start()
-    arm = SimulatedArm(cfg)
-    tx = open_bus("socketcan", vcan)
-    stop = threading.Event()
+    def __init__(self, cfg: Config, vcan: str) -> None:
+        from gateway.daemon import Gateway
 
-    def play() -> None:
-        while not stop.is_set():
-            frames, _ = arm.tick()
+        self.cfg = cfg
+        self.lines: list[str] = []
+        self.gw = Gateway(cfg, listen=[f"tcp/127.0.0.1:{free_port()}"], connect=[], embed_sim=False, status_sink=self.lines.append)
+        self.arm = SimulatedArm(cfg)
+        self.tx = open_bus("socketcan", vcan)
+        self.silent: set[int] = set()
+        self.stop = threading.Event()
+        self.player = threading.Thread(target=self._play, daemon=True)
+        self.runner = threading.Thread(target=self.gw.run, daemon=True)
+
+    def _play(self) -> None:
+        while not self.stop.is_set():
+            frames, _ = self.arm.tick()
             for fid, data in frames:
+                if fid in self.silent:
+                    continue
                 try:
-                    tx.send(can.Message(arbitration_id=fid, is_extended_id=False, data=data))
+                    self.tx.send(can.Message(arbitration_id=fid, is_extended_id=False, data=data))
                 except can.CanError:
                     pass
-            time.sleep(1.0 / cfg.simulator.frame_rate_hz)
+            time.sleep(1.0 / self.cfg.simulator.frame_rate_hz)
 
-    player = threading.Thread(target=play, daemon=True)
-    runner = threading.Thread(target=gw.run, daemon=True)
-    player.start()
-    runner.start()
+    def __enter__(self) -> "DaemonOnVcan":
+        self.gw.start()
+        self.player.start()
+        self.runner.start()
+        return self
 
-    def wait(pred: Callable[[], bool], timeout_s: float, what: str) -> None:
+    def __exit__(self, *exc: object) -> None:
+        self.stop.set()
+        self.gw.request_stop()
+        self.runner.join(10)
+        self.player.join(5)
+        self.tx.shutdown()
+        self.gw.close()
+
+    def wait(self, pred: Callable[[], Any], timeout_s: float, what: str) -> None:
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
             if pred():
                 return
             time.sleep(0.02)
-        raise AssertionError(f"timed out waiting for {what}; flags {gw.last_flags}, status {lines[-1:]}")
+        raise AssertionError(f"timed out waiting for {what}; flags {self.gw.last_flags}, status {self.lines[-1:]}")
+
+
+def test_interface_down_is_a_bus_fault_and_recovers(cfg: Config, vcan: str) -> None:
+    """`ip link set vcan0 down` → bus_fault and invalid outputs, the daemon keeps
+    cycling and reporting; `up` → it reopens by itself and is valid again."""
+    from estimator.quality import Flags
 
     try:
-        wait(lambda: bool(gw.last_flags & Flags.VALID), 60.0, "valid output")
-        _ip(vcan, "down")
-        t_down = time.monotonic()
-        wait(lambda: bool(gw.last_flags & Flags.BUS_FAULT), 5.0, "bus fault")
-        detect_s = time.monotonic() - t_down
-        assert not gw.last_flags & Flags.VALID
-        n_status, cycles = len(lines), gw.stats.cycles
-        time.sleep(1.5)
-        assert gw.stats.cycles > cycles and len(lines) > n_status, "the daemon keeps cycling and reporting"
-        assert gw.bus_fault
-        _ip(vcan, "up")
-        wait(lambda: bool(gw.last_flags & Flags.VALID), 30.0, "recovery")
-        assert gw.bus_reopens >= 1
-        print(f"bus fault detected {detect_s * 1e3:.0f} ms after the interface went down")
+        with DaemonOnVcan(cfg, vcan) as d:
+            gw = d.gw
+            d.wait(lambda: bool(gw.last_flags & Flags.VALID), 60.0, "valid output")
+            _ip(vcan, "down")
+            t_down = time.monotonic()
+            d.wait(lambda: bool(gw.last_flags & Flags.BUS_FAULT), 5.0, "bus fault")
+            detect_s = time.monotonic() - t_down
+            assert not gw.last_flags & Flags.VALID
+            n_status, cycles = len(d.lines), gw.stats.cycles
+            time.sleep(1.5)
+            assert gw.stats.cycles > cycles and len(d.lines) > n_status, "the daemon keeps cycling and reporting"
+            assert gw.bus_fault
+            _ip(vcan, "up")
+            d.wait(lambda: bool(gw.last_flags & Flags.VALID), 30.0, "recovery")
+            assert gw.bus_reopens >= 1
+            print(f"bus fault detected {detect_s * 1e3:.0f} ms after the interface went down")
     finally:
         subprocess.run(["ip", "link", "set", vcan, "up"])
-        stop.set()
-        gw.request_stop()
-        runner.join(10)
-        player.join(5)
-        tx.shutdown()
-        gw.close()
+
+
+def test_bus_off_error_frame_and_a_silent_joint_over_vcan(cfg: Config, vcan: str) -> None:
+    """A bus-off error frame from the kernel bus → bus_fault until a "restarted" error frame;
+    a joint whose frames stop → stale_joint naming it; both recover by themselves."""
+    from drivers.ingest import CAN_ERR_BUSOFF, CAN_ERR_RESTARTED
+    from estimator.quality import Flags
+
+    err_flag = 0x20000000  # CAN_ERR_FLAG in the raw can_id
+
+    def error_frame(cls: int) -> can.Message:
+        return can.Message(arbitration_id=err_flag | cls, is_extended_id=True, is_error_frame=True, data=bytes(8))
+
+    with DaemonOnVcan(cfg, vcan) as d:
+        gw = d.gw
+        d.wait(lambda: bool(gw.last_flags & Flags.VALID), 60.0, "valid output")
+        d.tx.send(error_frame(CAN_ERR_BUSOFF))
+        d.wait(lambda: gw.ingest.bus_off and bool(gw.last_flags & Flags.BUS_FAULT), 5.0, "bus-off")
+        assert gw.ingest.counters.bus_off_events == 1 and not gw.last_flags & Flags.VALID
+        d.tx.send(error_frame(CAN_ERR_RESTARTED))
+        d.wait(lambda: not gw.ingest.bus_off and bool(gw.last_flags & Flags.VALID), 30.0, "recovery after restart")
+        j = 2
+        d.silent.add(gw.ingest.specs[j].codec.frame_id)
+        d.wait(lambda: bool(gw.last_flags & Flags.STALE_JOINT) and gw.pipeline.mask == 1 << j, 5.0, "the silent joint named")
+        assert gw.status()["faulty_joints"] == [cfg.joints[j].name]
+        d.silent.clear()
+        d.wait(lambda: bool(gw.last_flags & Flags.VALID) and gw.pipeline.mask == 0, 30.0, "recovery when it speaks again")
 
 
 def test_daemon_and_simulator_in_separate_processes(cfg: Config, vcan: str, spawn: Callable[..., Proc], write_config: Callable[..., Path]) -> None:
