@@ -189,6 +189,13 @@ def authentication(conf: zenoh.Config, endpoints: Sequence[str]) -> str | None:
     return None
 
 
+def is_loopback(endpoint: str) -> bool:
+    """``tcp/127.0.0.1:7447``, ``tls/localhost:7447``, ``tcp/[::1]:7447``: reachable from this machine only."""
+    addr = endpoint.split("/", 1)[-1].split("#", 1)[0]
+    host = addr.rsplit(":", 1)[0].strip("[]")
+    return host == "localhost" or host == "::1" or host.startswith("127.")
+
+
 def make_config(
     mode: str = "peer",
     listen: Sequence[str] = (),

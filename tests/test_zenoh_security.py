@@ -312,3 +312,18 @@ def test_tls_example_mutual_tls_on_loopback(spawn: Callable[..., Proc], write_co
             c.close()
     rc, _, out = gw.stop(signal.SIGTERM, timeout_s=10.0)
     assert rc == 0, out
+
+
+def test_the_split_wiring_off_this_machine_needs_authentication(write_config: Callable[..., Path], tmp_path: Path) -> None:
+    """`proprio estimate` turns joint state from Zenoh into the wrench: on loopback it runs as
+    before (the tests of the split wiring), on any other endpoint only with an authenticating
+    session; the refusal comes before any session opens (192.0.2.1 is a documentation address)."""
+    from gateway.zenoh_io import is_loopback
+
+    assert all(is_loopback(e) for e in ("tcp/127.0.0.1:7447", "tls/localhost:7447", "tcp/[::1]:7447", "tcp/127.0.0.5:1#iface=lo"))
+    assert not any(is_loopback(e) for e in ("tcp/192.0.2.1:7447", "tcp/0.0.0.0:7447", "tcp/[::]:7447", "tls/gateway.lab:7447"))
+    r = _cli("estimate", "--config", str(write_config()), "--connect", "tcp/192.0.2.1:7447", timeout=30.0)
+    lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
+    assert r.returncode == 2 and len(lines) == 1 and "'gateway.estimator_in_process'" in lines[0] and "192.0.2.1" in lines[0], r.stdout + r.stderr
+    r = _cli("estimate", "--config", str(write_config()), "--listen", "tcp/0.0.0.0:0", timeout=30.0)
+    assert r.returncode == 2 and "'gateway.estimator_in_process'" in r.stderr, r.stdout + r.stderr
