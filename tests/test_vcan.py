@@ -277,9 +277,13 @@ def test_bus_off_error_frame_and_a_silent_joint_over_vcan(cfg: Config, vcan: str
     with DaemonOnVcan(cfg, vcan) as d:
         gw = d.gw
         d.wait(lambda: bool(gw.last_flags & Flags.VALID), 60.0, "valid output")
+        ids = {s.codec.frame_id for s in gw.ingest.specs}
+        d.silent |= ids  # a controller in bus-off receives nothing
+        time.sleep(0.2)
         d.tx.send(error_frame(CAN_ERR_BUSOFF))
         d.wait(lambda: gw.ingest.bus_off and bool(gw.last_flags & Flags.BUS_FAULT), 5.0, "bus-off")
         assert gw.ingest.counters.bus_off_events == 1 and not gw.last_flags & Flags.VALID
+        d.silent -= ids
         d.tx.send(error_frame(CAN_ERR_RESTARTED))
         d.wait(lambda: not gw.ingest.bus_off and bool(gw.last_flags & Flags.VALID), 30.0, "recovery after restart")
         j = 2
