@@ -80,6 +80,9 @@ def parser() -> argparse.ArgumentParser:
     b.add_argument("--plots", type=Path, default=None, metavar="DIR", help="write PNG plots of estimated vs true force per scenario")
     b.add_argument("--estimators", default=None, help="comma-separated subset (default: all)")
     b.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override one config value (VALUE is YAML; repeatable)")
+    b = bsub.add_parser("perf", help="latency, jitter, ingest, control rate and memory, each against a baseline measured in the same run")
+    b.add_argument("--quick", action="store_true", help="short phases, for CI (~1.5 min; figures noisier)")
+    b.add_argument("--json", type=Path, default=None, metavar="FILE", help="write the results as JSON")
     p = sub.add_parser("foxglove", help="live Foxglove WebSocket bridge of the gateway's Zenoh topics (same schemas as recordings)")
     _common(p)
     p.add_argument("--host", default="127.0.0.1", help="address the WebSocket server binds (default 127.0.0.1)")
@@ -283,6 +286,10 @@ def cmd_tare(args: argparse.Namespace) -> int:
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
+    if args.bench == "perf":
+        from bench import perf
+
+        return perf.main(args.quick, args.json, lambda line: print(line, flush=True))
     from bench import accuracy
 
     est = tuple(args.estimators.split(",")) if args.estimators else accuracy.ESTIMATORS

@@ -1,0 +1,490 @@
+"""``proprio bench perf``: latency, jitter, throughput and memory, each next to its baseline.
+
+Everything is measured in one run on this machine, and every figure that depends
+on the machine is shown beside a baseline measured in the same run:
+
+1. **Estimator CPU** per step (µs, p50/p99) for each estimator and reference robot,
+   broken down as the cycle runs it: decode (the cycle's frames through the ingest),
+   actuator model (joint state from positions and pressures/currents), dynamics (the
+   estimator), wrench map, pack (the wire-format messages).
+2. **End-to-end latency**: from a CAN frame's receive timestamp (the newest frame a
+   wrench is computed from: its ``sample_time_ns``) to the wrench received by a Zenoh
+   subscriber in this (another) process, against a bare Zenoh publisher → subscriber
+   hop between two processes with the gateway's session settings and QoS.
+3. **Cycle timing** of the daemon at 1 kHz (lateness p50/p99, overruns) against a bare
+   loop with the same scheduling (:mod:`bench.perf_peer`).
+4. **Ingest**: the highest frame rate the drivers decode with zero loss and without
+   falling behind (python-can ``virtual`` bus, a sender thread, the ingest drained
+   once per 1 ms cycle).
+5. **Control rate**: the highest of 1, 2, 4 kHz the daemon sustains with < 0.1 % overruns.
+6. **Memory**: the daemon's RSS at steady state and its slope.
+
+``--quick`` shortens every phase (CI: no assertions on timings).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import signal
+import struct
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from gateway.config import load_config
+from gateway.config.schema import Config
+
+REPO = Path(__file__).resolve().parents[1]
+ESTIMATORS = ("momentum", "direct", "luenberger", "sliding")
+ROBOTS = ("grips6", "pallet4")
+RATES_HZ = (1000.0, 2000.0, 4000.0)
+INGEST_RATES_FPS = (2000, 4000, 8000, 16000, 32000, 64000)
+Say = Callable[[str], None]
+
+
+def _free_port() -> int:
+    import socket
+
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def _pct(a: list[float] | np.ndarray) -> dict[str, float]:
+    x = np.asarray(a, dtype=float)
+    if x.size == 0:
+        return {"p50": float("nan"), "p99": float("nan"), "max": float("nan"), "n": 0}
+    p50, p99 = np.percentile(x, [50, 99])
+    return {"p50": float(p50), "p99": float(p99), "max": float(x.max()), "n": int(x.size)}
+
+
+# ----------------------------------------------------------------- 1. estimator CPU
+def estimator_cpu(cfg: Config, kind: str, cycles: int) -> dict[str, Any]:
+    """Per-step CPU of the daemon's cycle parts, on a recorded stretch of the simulated arm."""
+    import can
+
+    from dataclasses import replace
+
+    from gateway import build
+    from gateway.pipeline import Pipeline
+    from gateway.tare import TareControl
+    from simulator.arm import SimulatedArm
+
+    cfg = replace(cfg, estimator=replace(cfg.estimator, kind=kind))  # type: ignore[arg-type]
+    arm = SimulatedArm(cfg)
+    warm = 300
+    frames = []
+    for k in range(cycles + warm):
+        fr, _ = arm.tick()
+        t = 1.8e9 + k * 1e-3
+        frames.append([can.Message(arbitration_id=i, data=d, timestamp=t, is_extended_id=False) for i, d in fr])
+    ingest = build.build_ingest(cfg)
+    builder = build.build_joint_state_builder(cfg)
+    stage = build.build_stage(cfg)
+    pipe = Pipeline(ingest, builder, stage, TareControl(stage, 1), cfg.can.stale_after_ms * 1e-3, cfg.can.error_hold_ms * 1e-3)
+    store, est, wm = ingest.store, stage.estimator, stage.wrench_map
+    parts: dict[str, list[float]] = {k: [] for k in ("decode", "actuators", "dynamics", "wrench_map", "pack", "step")}
+    clock = time.perf_counter_ns
+    handle = ingest.handle
+    for k, fr in enumerate(frames):
+        now = 1.8e9 + k * 1e-3 + 3e-4
+        t0 = clock()
+        for m in fr:
+            handle(m)
+        t1 = clock()
+        builder.update(store.position_history, store.p_a_pa, store.p_b_pa, store.current_a)
+        t2 = clock()
+        est.update(builder.q_rad, builder.dq_rad_s, builder.tau_m_nm, 1e-3)
+        t3 = clock()
+        wm.update(builder.q_rad, est.tau_ext_nm)
+        t4 = clock()
+        pipe.step(now, 1e-3, False, False)  # the whole step as the daemon runs it (again: state is idempotent enough for timing)
+        t5 = clock()
+        pipe.pack(int(now * 1e9))
+        t6 = clock()
+        if k >= warm:
+            parts["decode"].append((t1 - t0) / 1e3)
+            parts["actuators"].append((t2 - t1) / 1e3)
+            parts["dynamics"].append((t3 - t2) / 1e3)
+            parts["wrench_map"].append((t4 - t3) / 1e3)
+            parts["step"].append((t5 - t4) / 1e3)
+            parts["pack"].append((t6 - t5) / 1e3)
+    out = {k: _pct(v) for k, v in parts.items()}
+    # the estimator step as the issue counts it: actuator model + dynamics + wrench map
+    est_step = np.array(parts["actuators"]) + np.array(parts["dynamics"]) + np.array(parts["wrench_map"])
+    out["estimator_step"] = _pct(est_step)
+    out["cycle_total"] = _pct(np.array(parts["decode"]) + np.array(parts["step"]) + np.array(parts["pack"]))
+    return out
+
+
+# ----------------------------------------------------------------- daemon and peers as processes
+class Daemon:
+    """``proprio run`` on a free loopback port (embedded simulator, virtual bus)."""
+
+    def __init__(self, config: Path, rate_hz: float, extra: list[str] | None = None) -> None:
+        self.endpoint = f"tcp/127.0.0.1:{_free_port()}"
+        args = [sys.executable, "-m", "gateway.cli", "run", "--config", str(config), "--listen", self.endpoint, "--set", f"gateway.rate_hz={rate_hz:g}", *(extra or [])]
+        self.proc = subprocess.Popen(args, cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+
+    def rss_mb(self) -> float:
+        try:
+            for line in Path(f"/proc/{self.proc.pid}/status").read_text().splitlines():
+                if line.startswith("VmRSS:"):
+                    return int(line.split()[1]) / 1024.0
+        except OSError:
+            pass
+        return float("nan")
+
+    def stop(self) -> int | None:
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGTERM)
+        try:
+            self.proc.wait(15)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            self.proc.wait(5)
+        return self.proc.returncode
+
+
+def _client(endpoint: str, prefix: str) -> Any:
+    from gateway.client import GatewayClient
+
+    return GatewayClient([endpoint], prefix, history=200_000, connect_timeout_s=60.0)
+
+
+def _wait(pred: Callable[[], Any], timeout_s: float, what: str, proc: subprocess.Popen[str] | None = None) -> Any:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        v = pred()
+        if v:
+            return v
+        if proc is not None and proc.poll() is not None:
+            raise RuntimeError(f"process exited ({proc.returncode}) while waiting for {what}: {proc.stderr.read() if proc.stderr else ''}")
+        time.sleep(0.1)
+    raise TimeoutError(f"timed out after {timeout_s:g} s waiting for {what}")
+
+
+def daemon_run(config: Path, cfg: Config, seconds: float, rss_every_s: float, say: Say, embedded_sim: bool = True) -> dict[str, Any]:
+    """One daemon at its configured rate: end-to-end latency, cycle timing, RSS over time.
+
+    ``embedded_sim=False``: the daemon as deployed on a real bus, without the simulator's
+    physics thread in its process (on the host's in-process bus no frames then arrive:
+    every sample is flagged no_data; the cycle, the drain, packing and publishing run)."""
+    d = Daemon(config, cfg.gateway.rate_hz, [] if embedded_sim else ["--no-sim"])
+    rss: list[tuple[float, float]] = []
+    try:
+        with _client(d.endpoint, cfg.gateway.zenoh.key_prefix) as client:
+            if embedded_sim:
+                _wait(lambda: (w := client.latest()) is not None and w.valid, 90.0, "a valid wrench", d.proc)
+            else:
+                _wait(lambda: client.latest() is not None, 90.0, "a wrench", d.proc)
+            st0 = _wait(lambda: client.status(), 10.0, "status", d.proc)
+            client.clear()
+            t0 = time.monotonic()
+            next_rss = t0
+            while time.monotonic() - t0 < seconds:
+                if d.proc.poll() is not None:
+                    raise RuntimeError(f"the daemon exited: {d.proc.stderr.read() if d.proc.stderr else ''}")
+                if time.monotonic() >= next_rss:
+                    rss.append((time.monotonic() - t0, d.rss_mb()))
+                    next_rss += rss_every_s
+                time.sleep(0.05)
+            st1 = _wait(lambda: client.status(), 10.0, "status", d.proc)
+            wrenches, _ = client.snapshot()
+    finally:
+        rc = d.stop()
+    lat = [(t_rx - w.sample_time_ns) / 1e3 for t_rx, w in wrenches if w.valid]
+    pub = [(t_rx - w.publish_time_ns) / 1e3 for t_rx, w in wrenches if w.valid]
+    cycles = st1["cycles"] - st0["cycles"]
+    overruns = st1["overruns"] - st0["overruns"]
+    t = np.array([a for a, _ in rss])
+    m = np.array([b for _, b in rss])
+    half = t >= t[-1] / 2 if len(t) else np.zeros(0, bool)
+    slope = float(np.polyfit(t[half] / 60.0, m[half], 1)[0]) if half.sum() >= 3 else float("nan")
+    out = {
+        "rate_hz": cfg.gateway.rate_hz,
+        "embedded_sim": embedded_sim,
+        "seconds": seconds,
+        "received": len(wrenches),
+        "latency_frame_to_subscriber_us": _pct(lat),
+        "latency_publish_to_subscriber_us": _pct(pub),
+        "lateness_us": st1["lateness_us"],
+        "cycles": cycles,
+        "overruns": overruns,
+        "overrun_pct": 100.0 * overruns / max(cycles, 1),
+        "rss_mb": float(np.median(m[half])) if half.any() else float("nan"),
+        "rss_slope_mb_per_min": slope,
+        "rss_samples": [[float(a), float(b)] for a, b in rss],
+        "exit_code": rc,
+    }
+    say(f"  daemon at {cfg.gateway.rate_hz:g} Hz {'with' if embedded_sim else 'without'} the embedded simulator for {seconds:g} s: frame→subscriber p50 {out['latency_frame_to_subscriber_us']['p50']:.0f} µs, lateness p99 {out['lateness_us']['p99']:.0f} µs, overruns {out['overrun_pct']:.3f} %, RSS {out['rss_mb']:.1f} MB")
+    return out
+
+
+def bare_zenoh(seconds: float, rate_hz: float, say: Say) -> dict[str, Any]:
+    """A bare publisher process → a subscriber here, same session settings and QoS."""
+    import zenoh
+
+    from gateway.zenoh_io import open_leaf_session
+
+    endpoint = f"tcp/127.0.0.1:{_free_port()}"
+    key = "proprio/bench/bare"
+    p = subprocess.Popen([sys.executable, "-m", "bench.perf_peer", "pub", "--listen", endpoint, "--key", key, "--rate", f"{rate_hz:g}", "--seconds", f"{seconds + 30:g}"], cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    lat: list[float] = []
+    stamp = struct.Struct("<q")
+    try:
+        assert p.stdout is not None
+        if p.stdout.readline().strip() != "ready":
+            raise RuntimeError(f"bare publisher failed: {p.stderr.read() if p.stderr else ''}")
+        session = open_leaf_session([endpoint], 30.0)
+        try:
+            collecting = threading.Event()
+
+            def on(sample: zenoh.Sample) -> None:
+                t = time.time_ns()
+                if collecting.is_set():
+                    lat.append((t - stamp.unpack_from(sample.payload.to_bytes(), 0)[0]) / 1e3)
+
+            sub = session.declare_subscriber(key, on)
+            time.sleep(1.0)  # warm-up: connection and first samples
+            collecting.set()
+            time.sleep(seconds)
+            collecting.clear()
+            sub.undeclare()
+        finally:
+            session.close()
+    finally:
+        p.send_signal(signal.SIGTERM)
+        try:
+            p.wait(10)
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.wait(5)
+    out = _pct(lat)
+    say(f"  bare Zenoh hop: p50 {out['p50']:.0f} µs, p99 {out['p99']:.0f} µs ({out['n']} samples)")
+    return out
+
+
+def bare_loop(seconds: float, rate_hz: float, spin_us: float, say: Say) -> dict[str, Any]:
+    r = subprocess.run([sys.executable, "-m", "bench.perf_peer", "loop", "--rate", f"{rate_hz:g}", "--spin-us", f"{spin_us:g}", "--seconds", f"{seconds:g}"], cwd=REPO, capture_output=True, text=True, timeout=seconds + 60)
+    if r.returncode != 0:
+        raise RuntimeError(f"bare loop failed: {r.stderr}")
+    out: dict[str, Any] = json.loads(r.stdout.strip().splitlines()[-1])
+    out["overrun_pct"] = 100.0 * out["overruns"] / max(out["cycles"], 1)
+    say(f"  bare loop at {rate_hz:g} Hz: lateness p50 {out['lateness_us']['p50']:.0f} µs, p99 {out['lateness_us']['p99']:.0f} µs, overruns {out['overrun_pct']:.3f} %")
+    return out
+
+
+# ----------------------------------------------------------------- 4. ingest
+def ingest_rate(cfg: Config, fps: int, seconds: float) -> dict[str, Any]:
+    """A sender thread puts ``fps`` joint frames per second (bursts every 1 ms, rolling counters)
+    on a python-can virtual bus; a 1 kHz loop drains it through the ingest."""
+    import can
+
+    from gateway import build
+    from gateway.loop import CycleStats, FixedRateLoop, WallClock
+    from simulator.arm import SimulatedArm
+
+    channel = f"proprio-bench-{os.getpid()}-{fps}"
+    rx = can.Bus(interface="virtual", channel=channel, receive_own_messages=False)
+    tx = can.Bus(interface="virtual", channel=channel)
+    ingest = build.build_ingest(cfg)
+    arm = SimulatedArm(cfg)
+    templates: list[list[tuple[int, bytes]]] = [arm.tick()[0] for _ in range(16)]  # counters 0..15
+    n_joint = len(templates[0])
+    stop = threading.Event()
+    sent = [0]
+    per_ms = fps / 1000.0
+
+    def send() -> None:
+        k = 0
+        due = 0.0
+        t0 = time.monotonic_ns()
+        while not stop.is_set():
+            due += per_ms
+            while sent[0] < int(due):
+                i = sent[0]
+                fid, data = templates[(i // n_joint) % 16][i % n_joint]
+                tx.send(can.Message(arbitration_id=fid, data=data, is_extended_id=False, timestamp=time.time()))
+                sent[0] += 1
+            k += 1
+            wait = t0 + k * 1_000_000 - time.monotonic_ns()
+            if wait > 0:
+                time.sleep(wait / 1e9)
+
+    stats = CycleStats()
+    backlog: list[int] = []
+
+    def cycle(t: int, dt: float, late: bool) -> None:
+        ingest.drain(rx)
+        backlog.append(sent[0] - ingest.counters.frames_received)  # sent but not yet decoded after this cycle's drain
+
+    loop = FixedRateLoop(1_000_000, WallClock(50_000), cycle, stats)
+    th = threading.Thread(target=send, daemon=True)
+    t0 = time.monotonic()
+    th.start()
+    runner = threading.Thread(target=loop.run, args=(int(seconds * 1000),), daemon=True)
+    runner.start()
+    runner.join(seconds + 30)
+    stop.set()
+    th.join(5)
+    elapsed = time.monotonic() - t0
+    time.sleep(0.05)
+    ingest.drain(rx)
+    rx.shutdown()
+    tx.shutdown()
+    c = ingest.counters
+    tail = backlog[len(backlog) // 2 :]
+    lost = sent[0] - c.frames_decoded
+    return {"fps": fps, "sent": sent[0], "decoded": c.frames_decoded, "lost": lost, "frames_lost": c.frames_lost, "dropped": c.dropped(), "backlog_p99_frames": float(np.percentile(tail, 99)) if tail else 0.0, "achieved_fps": sent[0] / elapsed, "elapsed_s": elapsed, "receiver_overrun_pct": 100.0 * stats.overruns / max(stats.cycles, 1)}
+
+
+def ingest_max(cfg: Config, seconds: float, say: Say) -> tuple[int, list[dict[str, Any]]]:
+    results, best = [], 0
+    for fps in INGEST_RATES_FPS:
+        r = ingest_rate(cfg, fps, seconds)
+        r["zero_loss"] = r["lost"] == 0 and r["frames_lost"] == 0 and r["dropped"] == 0
+        r["keeps_up"] = r["backlog_p99_frames"] <= 2 * fps / 1000.0 and r["receiver_overrun_pct"] < 1.0  # at most 2 cycles' frames behind, the 1 kHz drain on time
+        r["achieved"] = r["achieved_fps"] >= 0.95 * fps
+        results.append(r)
+        say(f"  ingest {fps} frames/s: sent {r['sent']} (achieved {r['achieved_fps']:.0f}/s), decoded {r['decoded']}, lost {r['lost']}, backlog p99 {r['backlog_p99_frames']:.0f} frames, receiver overruns {r['receiver_overrun_pct']:.2f} %")
+        if not (r["zero_loss"] and r["keeps_up"] and r["achieved"]):
+            break
+        best = fps
+    return best, results
+
+
+# ----------------------------------------------------------------- the run
+def machine() -> dict[str, Any]:
+    cpu = "unknown"
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return {"cpu": cpu, "cpus": os.cpu_count(), "python": platform.python_version(), "kernel": platform.release(), "load_avg_at_start": os.getloadavg()}
+
+
+def main(quick: bool, json_path: Path | None, say: Say = print) -> int:
+    t_start = time.monotonic()
+    result: dict[str, Any] = {"machine": machine(), "quick": quick}
+    configs = {r: REPO / "configs" / f"{r}.yaml" for r in ROBOTS}
+    cfgs = {r: load_config(p) for r, p in configs.items()}
+    cycles = 1000 if quick else 5000
+    say(f"proprio bench perf ({'quick' if quick else 'full'}) on {result['machine']['cpu']}, {result['machine']['cpus']} CPUs")
+    say("1. estimator CPU per step (µs), in this process:")
+    cpu: dict[str, Any] = {}
+    breakdown: dict[str, Any] = {}
+    for r in ROBOTS:
+        for kind in ESTIMATORS:
+            b = estimator_cpu(cfgs[r], kind, cycles)
+            name = f"{r}/{kind}"
+            cpu[name] = {"p50": b["estimator_step"]["p50"], "p99": b["estimator_step"]["p99"]}
+            breakdown[name] = b
+            say(f"  {name}: estimator step p50 {b['estimator_step']['p50']:.1f}, p99 {b['estimator_step']['p99']:.1f}; decode {b['decode']['p50']:.1f}, actuators {b['actuators']['p50']:.1f}, dynamics {b['dynamics']['p50']:.1f}, wrench map {b['wrench_map']['p50']:.1f}, pack {b['pack']['p50']:.1f}; whole cycle {b['cycle_total']['p50']:.1f}")
+    result["estimator_cpu_us"] = cpu
+    result["estimator_cpu_breakdown_us"] = breakdown
+
+    g = cfgs["grips6"]
+    run_s = 10.0 if quick else 180.0
+    base_s = 5.0 if quick else 20.0
+    say(f"2.–3., 6. the daemon at {g.gateway.rate_hz:g} Hz ({run_s:g} s), a subscriber in this process; the daemon without its embedded simulator; then the baselines:")
+    d1 = daemon_run(configs["grips6"], g, run_s, 1.0 if quick else 5.0, say)
+    d0 = daemon_run(configs["grips6"], g, base_s, 5.0, say, embedded_sim=False)
+    hop = bare_zenoh(base_s, g.gateway.rate_hz, say)
+    loop = bare_loop(base_s, g.gateway.rate_hz, g.gateway.spin_us, say)
+    gw_lat = d1["latency_frame_to_subscriber_us"]
+    result["latency_us"] = {
+        "gateway": gw_lat,
+        "gateway_publish_to_subscriber": d1["latency_publish_to_subscriber_us"],
+        "bare_zenoh": hop,
+        "ratio_p50": gw_lat["p50"] / hop["p50"],
+        "added_p50_us": gw_lat["p50"] - hop["p50"],
+    }
+    result["jitter"] = {  # the daemon as deployed (no simulator thread in its process)
+        "gateway_p50_us": d0["lateness_us"]["p50"],
+        "gateway_p99_us": d0["lateness_us"]["p99"],
+        "bare_p50_us": loop["lateness_us"]["p50"],
+        "bare_p99_us": loop["lateness_us"]["p99"],
+        "ratio_p99": d0["lateness_us"]["p99"] / max(loop["lateness_us"]["p99"], 1e-9),
+        "gateway_overrun_pct": d0["overrun_pct"],
+        "bare_overrun_pct": loop["overrun_pct"],
+        "with_embedded_sim_p50_us": d1["lateness_us"]["p50"],
+        "with_embedded_sim_p99_us": d1["lateness_us"]["p99"],
+        "with_embedded_sim_ratio_p99": d1["lateness_us"]["p99"] / max(loop["lateness_us"]["p99"], 1e-9),
+        "with_embedded_sim_overrun_pct": d1["overrun_pct"],
+    }
+    result["rss_mb"] = d1["rss_mb"]
+    result["rss_slope_mb_per_min"] = d1["rss_slope_mb_per_min"]
+    result["daemon_1khz"] = d1
+    result["daemon_1khz_without_sim"] = d0
+
+    say("4. ingest on the python-can virtual bus (a sender thread, the ingest drained at 1 kHz):")
+    best, ing = ingest_max(g, 2.0 if quick else 5.0, say)
+    result["ingest_max_fps"] = best
+    result["ingest"] = ing
+
+    say("5. control rates (without and with the embedded simulator):")
+    rates = [
+        {"rate_hz": g.gateway.rate_hz, "embedded_sim": False, "overrun_pct": d0["overrun_pct"], "lateness_us": d0["lateness_us"], "seconds": base_s},
+        {"rate_hz": g.gateway.rate_hz, "embedded_sim": True, "overrun_pct": d1["overrun_pct"], "lateness_us": d1["lateness_us"], "seconds": run_s},
+    ]
+    from dataclasses import replace
+
+    for sim in (False, True):
+        for hz in RATES_HZ:
+            if hz == g.gateway.rate_hz:
+                continue
+            dr = daemon_run(configs["grips6"], replace(g, gateway=replace(g.gateway, rate_hz=hz)), 5.0 if quick else 20.0, 10.0, say, embedded_sim=sim)
+            rates.append({"rate_hz": hz, "embedded_sim": sim, "overrun_pct": dr["overrun_pct"], "lateness_us": dr["lateness_us"], "seconds": dr["seconds"]})
+    rates.sort(key=lambda r: (r["embedded_sim"], r["rate_hz"]))
+    ok = [r["rate_hz"] for r in rates if r["overrun_pct"] < 0.1 and not r["embedded_sim"]]
+    ok_sim = [r["rate_hz"] for r in rates if r["overrun_pct"] < 0.1 and r["embedded_sim"]]
+    result["rates"] = rates
+    result["max_rate_hz"] = max(ok) if ok else 0.0
+    result["max_rate_hz_with_embedded_sim"] = max(ok_sim) if ok_sim else 0.0
+    result["wall_s"] = time.monotonic() - t_start
+
+    say("")
+    say(summary_markdown(result))
+    if json_path is not None:
+        json_path.parent.mkdir(parents=True, exist_ok=True)
+        json_path.write_text(json.dumps(result, indent=2, default=float))
+        say(f"wrote {json_path}")
+    return 0
+
+
+def summary_markdown(r: dict[str, Any]) -> str:
+    lat, jit = r["latency_us"], r["jitter"]
+    lines = [
+        "| measure | gateway | baseline (same run) | ratio / added | target |",
+        "|---|---|---|---|---|",
+        f"| estimator step, grips6 momentum (µs, p50 / p99) | {r['estimator_cpu_us']['grips6/momentum']['p50']:.1f} / {r['estimator_cpu_us']['grips6/momentum']['p99']:.1f} | — | — | ≤ 50 p50 |",
+        f"| frame → subscriber latency (µs, p50 / p99 / max) | {lat['gateway']['p50']:.0f} / {lat['gateway']['p99']:.0f} / {lat['gateway']['max']:.0f} | bare Zenoh hop {lat['bare_zenoh']['p50']:.0f} / {lat['bare_zenoh']['p99']:.0f} / {lat['bare_zenoh']['max']:.0f} | ×{lat['ratio_p50']:.2f}, +{lat['added_p50_us']:.0f} µs p50 | ≤ +100 µs p50 |",
+        f"| publish → subscriber (µs, p50 / p99) | {lat['gateway_publish_to_subscriber']['p50']:.0f} / {lat['gateway_publish_to_subscriber']['p99']:.0f} | bare Zenoh hop {lat['bare_zenoh']['p50']:.0f} / {lat['bare_zenoh']['p99']:.0f} | +{lat['gateway_publish_to_subscriber']['p50'] - lat['bare_zenoh']['p50']:.0f} µs p50 | — |",
+        f"| cycle lateness at 1 kHz, daemon as deployed (µs, p50 / p99) | {jit['gateway_p50_us']:.0f} / {jit['gateway_p99_us']:.0f} | bare loop {jit['bare_p50_us']:.0f} / {jit['bare_p99_us']:.0f} | ×{jit['ratio_p99']:.2f} p99 | ≤ ×1.3 p99 |",
+        f"| cycle lateness at 1 kHz, simulator embedded (µs, p50 / p99) | {jit['with_embedded_sim_p50_us']:.0f} / {jit['with_embedded_sim_p99_us']:.0f} | bare loop {jit['bare_p50_us']:.0f} / {jit['bare_p99_us']:.0f} | ×{jit['with_embedded_sim_ratio_p99']:.2f} p99 | — |",
+        f"| overruns at 1 kHz, as deployed / simulator embedded | {jit['gateway_overrun_pct']:.3f} % / {jit['with_embedded_sim_overrun_pct']:.3f} % | bare loop {jit['bare_overrun_pct']:.3f} % | — | < 0.1 % |",
+        f"| zero-loss ingest (frames/s) | {r['ingest_max_fps']} | — | — | ≥ 8000 |",
+        f"| highest rate with < 0.1 % overruns, as deployed / simulator embedded | {r['max_rate_hz']:g} Hz / {r['max_rate_hz_with_embedded_sim']:g} Hz | — | — | 1 kHz; say what 2 and 4 do |",
+        f"| RSS (MB) / slope (MB/min) | {r['rss_mb']:.1f} / {r['rss_slope_mb_per_min']:+.3f} | — | — | ≤ 200, flat |",
+        "",
+        "| estimator | grips6 p50 / p99 µs | pallet4 p50 / p99 µs |",
+        "|---|---|---|",
+    ]
+    for kind in ESTIMATORS:
+        a, b = r["estimator_cpu_us"][f"grips6/{kind}"], r["estimator_cpu_us"][f"pallet4/{kind}"]
+        lines.append(f"| {kind} | {a['p50']:.1f} / {a['p99']:.1f} | {b['p50']:.1f} / {b['p99']:.1f} |")
+    lines += ["", "| rate | simulator | overruns | lateness p50 / p99 µs |", "|---|---|---|---|"]
+    for x in r["rates"]:
+        lines.append(f"| {x['rate_hz']:g} Hz | {'embedded' if x['embedded_sim'] else 'none (as deployed)'} | {x['overrun_pct']:.3f} % | {x['lateness_us']['p50']:.0f} / {x['lateness_us']['p99']:.0f} |")
+    return "\n".join(lines)

@@ -1,0 +1,47 @@
+"""`proprio bench perf --quick` runs end to end and writes the documented JSON shape.
+
+No assertion on timings (a shared 2-core VM): the figures are the benchmark's output,
+the README's table, not a test's pass criterion.  What is pinned: every phase ran,
+with its baseline in the same run, and the counts that must hold whatever the speed
+(no frame lost at the rates reported as zero-loss, the daemons exited cleanly).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from conftest import REPO
+
+
+@pytest.mark.slow
+def test_bench_perf_quick_writes_the_documented_json(tmp_path: Path) -> None:
+    out = tmp_path / "perf.json"
+    r = subprocess.run([sys.executable, "-m", "gateway.cli", "bench", "perf", "--quick", "--json", str(out)], cwd=REPO, capture_output=True, text=True, timeout=900)
+    assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
+    res = json.loads(out.read_text())
+    for name in ("grips6/momentum", "grips6/direct", "grips6/luenberger", "grips6/sliding", "pallet4/momentum"):
+        cpu = res["estimator_cpu_us"][name]
+        assert 0.0 < cpu["p50"] <= cpu["p99"], (name, cpu)
+        parts = res["estimator_cpu_breakdown_us"][name]
+        assert all(parts[k]["n"] == 1000 for k in ("decode", "actuators", "dynamics", "wrench_map", "pack"))
+    lat = res["latency_us"]
+    for k in ("gateway", "bare_zenoh"):
+        assert lat[k]["n"] > 1000 and 0.0 < lat[k]["p50"] <= lat[k]["p99"] <= lat[k]["max"], (k, lat[k])
+    assert math.isclose(lat["ratio_p50"], lat["gateway"]["p50"] / lat["bare_zenoh"]["p50"])
+    jit = res["jitter"]
+    assert jit["gateway_p99_us"] > 0.0 and jit["bare_p99_us"] > 0.0 and math.isclose(jit["ratio_p99"], jit["gateway_p99_us"] / jit["bare_p99_us"])
+    assert res["ingest_max_fps"] >= 2000, res["ingest"]  # the lowest rate tried: a failure here is a decoding bug, not speed
+    for row in res["ingest"]:
+        if row["zero_loss"]:
+            assert row["decoded"] == row["sent"] and row["lost"] == 0
+    assert {(x["rate_hz"], x["embedded_sim"]) for x in res["rates"]} == {(hz, sim) for hz in (1000.0, 2000.0, 4000.0) for sim in (False, True)}
+    assert res["max_rate_hz"] in (0.0, 1000.0, 2000.0, 4000.0)
+    assert 50.0 < res["rss_mb"] < 1000.0 and math.isfinite(res["rss_slope_mb_per_min"])
+    assert res["daemon_1khz"]["exit_code"] == 0 and res["daemon_1khz_without_sim"]["exit_code"] == 0
+    assert "| measure | gateway | baseline (same run) |" in r.stdout
