@@ -283,19 +283,25 @@ def bare_loop(seconds: float, rate_hz: float, spin_us: float, say: Say) -> dict[
 
 
 # ----------------------------------------------------------------- 4. ingest
-def ingest_rate(cfg: Config, fps: int, seconds: float) -> dict[str, Any]:
+def ingest_rate(cfg: Config, fps: int, seconds: float, interface: str = "virtual", channel: str | None = None, drain_hz: float = 1000.0) -> dict[str, Any]:
     """A sender thread puts ``fps`` joint frames per second (bursts every 1 ms, rolling counters)
-    on a python-can virtual bus; a 1 kHz loop drains it through the ingest."""
+    on a python-can bus (``virtual``; or ``socketcan`` on ``channel``, e.g. vcan0, kernel
+    filters as the daemon sets them); a ``drain_hz`` loop (the daemon's cycle) drains it through the ingest."""
     import can
 
+    from drivers.bus import open_bus
     from gateway import build
     from gateway.loop import CycleStats, FixedRateLoop, WallClock
     from simulator.arm import SimulatedArm
 
-    channel = f"proprio-bench-{os.getpid()}-{fps}"
-    rx = can.Bus(interface="virtual", channel=channel, receive_own_messages=False)
-    tx = can.Bus(interface="virtual", channel=channel)
     ingest = build.build_ingest(cfg)
+    if interface == "virtual":
+        channel = f"proprio-bench-{os.getpid()}-{fps}"
+        rx = can.Bus(interface="virtual", channel=channel, receive_own_messages=False)
+        tx = can.Bus(interface="virtual", channel=channel)
+    else:
+        rx = open_bus(interface, channel or cfg.can.channel, None, ingest.can_filters())
+        tx = open_bus(interface, channel or cfg.can.channel)
     arm = SimulatedArm(cfg)
     templates: list[list[tuple[int, bytes]]] = [arm.tick()[0] for _ in range(16)]  # counters 0..15
     n_joint = len(templates[0])
@@ -326,11 +332,11 @@ def ingest_rate(cfg: Config, fps: int, seconds: float) -> dict[str, Any]:
         ingest.drain(rx)
         backlog.append(sent[0] - ingest.counters.frames_received)  # sent but not yet decoded after this cycle's drain
 
-    loop = FixedRateLoop(1_000_000, WallClock(50_000), cycle, stats)
+    loop = FixedRateLoop(int(1e9 / drain_hz), WallClock(50_000), cycle, stats)
     th = threading.Thread(target=send, daemon=True)
     t0 = time.monotonic()
     th.start()
-    runner = threading.Thread(target=loop.run, args=(int(seconds * 1000),), daemon=True)
+    runner = threading.Thread(target=loop.run, args=(int(seconds * drain_hz),), daemon=True)
     runner.start()
     runner.join(seconds + 30)
     stop.set()
@@ -343,15 +349,16 @@ def ingest_rate(cfg: Config, fps: int, seconds: float) -> dict[str, Any]:
     c = ingest.counters
     tail = backlog[len(backlog) // 2 :]
     lost = sent[0] - c.frames_decoded
-    return {"fps": fps, "sent": sent[0], "decoded": c.frames_decoded, "lost": lost, "frames_lost": c.frames_lost, "dropped": c.dropped(), "backlog_p99_frames": float(np.percentile(tail, 99)) if tail else 0.0, "achieved_fps": sent[0] / elapsed, "elapsed_s": elapsed, "receiver_overrun_pct": 100.0 * stats.overruns / max(stats.cycles, 1)}
+    return {"fps": fps, "drain_hz": drain_hz, "sent": sent[0], "decoded": c.frames_decoded, "lost": lost, "frames_lost": c.frames_lost, "dropped": c.dropped(), "backlog_p99_frames": float(np.percentile(tail, 99)) if tail else 0.0, "achieved_fps": sent[0] / elapsed, "elapsed_s": elapsed, "receiver_overrun_pct": 100.0 * stats.overruns / max(stats.cycles, 1)}
 
 
-def ingest_max(cfg: Config, seconds: float, say: Say) -> tuple[int, list[dict[str, Any]]]:
+def ingest_max(cfg: Config, seconds: float, say: Say, interface: str = "virtual", channel: str | None = None, rates: tuple[int, ...] = INGEST_RATES_FPS, drain_hz: float = 1000.0) -> tuple[int, list[dict[str, Any]]]:
+    """The highest of ``rates`` decoded with zero loss and without falling behind (stops at the first failure)."""
     results, best = [], 0
-    for fps in INGEST_RATES_FPS:
-        r = ingest_rate(cfg, fps, seconds)
+    for fps in rates:
+        r = ingest_rate(cfg, fps, seconds, interface, channel, drain_hz)
         r["zero_loss"] = r["lost"] == 0 and r["frames_lost"] == 0 and r["dropped"] == 0
-        r["keeps_up"] = r["backlog_p99_frames"] <= 2 * fps / 1000.0 and r["receiver_overrun_pct"] < 1.0  # at most 2 cycles' frames behind, the 1 kHz drain on time
+        r["keeps_up"] = r["backlog_p99_frames"] <= 2 * fps / drain_hz and r["receiver_overrun_pct"] < 1.0  # at most 2 cycles' frames behind, the drain on time
         r["achieved"] = r["achieved_fps"] >= 0.95 * fps
         results.append(r)
         say(f"  ingest {fps} frames/s: sent {r['sent']} (achieved {r['achieved_fps']:.0f}/s), decoded {r['decoded']}, lost {r['lost']}, backlog p99 {r['backlog_p99_frames']:.0f} frames, receiver overruns {r['receiver_overrun_pct']:.2f} %")

@@ -339,3 +339,21 @@ def test_short_soak_over_vcan(vcan: str, tmp_path: Path) -> None:
     res = __import__("json").loads((tmp_path / "soak.json").read_text())
     assert res["ok"] and res["exceptions"] == 0
     assert res["frames"]["frames_decoded"] > 500 and res["frames"]["unknown_id"] == 0
+
+
+def test_ingest_rate_over_vcan_is_reported(cfg: Config, vcan: str) -> None:
+    """`proprio bench perf`'s ingest phase on the kernel bus (reported separately from the host's
+    virtual bus): a sender thread and the drain at the guest daemon's 100 Hz, kernel filters on.  In the emulated guest
+    the figure says little about a real PC (Python runs ~25x slower), so only correctness is
+    asserted: the lowest rate decodes every frame with no loss; every rate's figures are
+    printed (the CI log) for the README."""
+    import json
+
+    from bench.perf import ingest_rate
+
+    rows = [ingest_rate(cfg, fps, 2.0, "socketcan", vcan, drain_hz=cfg.gateway.rate_hz) for fps in (250, 1000, 4000)]  # the guest's daemon rate (100 Hz)
+    for r in rows:
+        r["zero_loss"] = r["lost"] == 0 and r["frames_lost"] == 0 and r["dropped"] == 0
+    print("vcan ingest (guest): " + json.dumps(rows))
+    first = rows[0]
+    assert first["sent"] > 0 and first["decoded"] == first["sent"] and first["frames_lost"] == 0 and first["dropped"] == 0, first
