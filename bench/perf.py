@@ -105,7 +105,7 @@ def estimator_cpu(cfg: Config, kind: str, cycles: int) -> dict[str, Any]:
         t3 = clock()
         wm.update(builder.q_rad, est.tau_ext_nm)
         t4 = clock()
-        pipe.step(now, 1e-3, False, False)  # the whole step as the daemon runs it (again: state is idempotent enough for timing)
+        pipe.step(now, 1e-3, False, False)  # the whole step as the daemon runs it; the parts above were extra calls on the same state, for the breakdown only (the estimate itself is not used)
         t5 = clock()
         pipe.pack(int(now * 1e9))
         t6 = clock()
@@ -143,14 +143,19 @@ class Daemon:
         return float("nan")
 
     def stop(self) -> int | None:
-        if self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGTERM)
-        try:
-            self.proc.wait(15)
-        except subprocess.TimeoutExpired:
-            self.proc.kill()
-            self.proc.wait(5)
-        return self.proc.returncode
+        return stop_process(self.proc, 15.0)
+
+
+def stop_process(p: subprocess.Popen[str], timeout_s: float = 10.0) -> int | None:
+    """SIGTERM a process this benchmark started, SIGKILL it if it does not exit in time; its exit code."""
+    if p.poll() is None:
+        p.send_signal(signal.SIGTERM)
+    try:
+        p.wait(timeout_s)
+    except subprocess.TimeoutExpired:
+        p.kill()
+        p.wait(5)
+    return p.returncode
 
 
 def _client(endpoint: str, prefix: str) -> Any:
@@ -261,12 +266,7 @@ def bare_zenoh(seconds: float, rate_hz: float, say: Say) -> dict[str, Any]:
         finally:
             session.close()
     finally:
-        p.send_signal(signal.SIGTERM)
-        try:
-            p.wait(10)
-        except subprocess.TimeoutExpired:
-            p.kill()
-            p.wait(5)
+        stop_process(p)
     out = _pct(lat)
     say(f"  bare Zenoh hop: p50 {out['p50']:.0f} µs, p99 {out['p99']:.0f} µs ({out['n']} samples)")
     return out

@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import zenoh
 
 from estimator.quality import Flags, finalize
 from gateway import build
@@ -24,7 +25,7 @@ from gateway.errors import ConfigError, WireFormatError
 from gateway.status import to_json
 from gateway.tare import TareControl
 from gateway.wire import JointEncoder, WrenchEncoder, decode_joint
-from gateway.zenoh_io import Keys, authentication, is_loopback, make_config, open_session, realtime_publisher
+from gateway.zenoh_io import Keys, authentication, is_loopback, make_config, realtime_publisher
 
 log = logging.getLogger(__name__)
 
@@ -57,13 +58,13 @@ class EstimatorProcess:
         # a peer (not a client): it opens without the gateway and connects when it comes up
         tare = self.cfg.gateway.zenoh.allow_tare  # it declares the tare queryables itself in the split wiring
         endpoints = [*self.listen, *self.connect]
-        if not all(is_loopback(e) for e in endpoints):
+        z = self.cfg.gateway.zenoh
+        conf = make_config(z.mode, self.listen, self.connect, self.zenoh_config, "--zenoh-config", "gateway.zenoh.allow_tare" if tare else None)
+        if not all(is_loopback(e) for e in endpoints) and authentication(conf, endpoints) is None:
             # the joint state it estimates from arrives over the network: whoever can publish it
             # changes the wrench, so off this machine the session must authenticate its peers
-            conf = make_config(self.cfg.gateway.zenoh.mode, self.listen, self.connect, self.zenoh_config)
-            if authentication(conf, endpoints) is None:
-                raise ConfigError("gateway.estimator_in_process", f"false (the split wiring): `proprio estimate` takes its joint state from Zenoh, and on non-loopback endpoints {[e for e in endpoints if not is_loopback(e)]} that needs an authenticating --zenoh-config (usrpwd or mutual TLS; README: Network surface and security)")
-        self.session = open_session(self.cfg.gateway.zenoh.mode, self.listen, self.connect, self.zenoh_config, "--zenoh-config", "gateway.zenoh.allow_tare" if tare else None)
+            raise ConfigError("gateway.estimator_in_process", f"false (the split wiring): `proprio estimate` takes its joint state from Zenoh, and on non-loopback endpoints {[e for e in endpoints if not is_loopback(e)]} that needs an authenticating --zenoh-config (usrpwd or mutual TLS; README: Network surface and security)")
+        self.session = zenoh.open(conf)
         self.pub_wrench = realtime_publisher(self.session, self.keys.wrench)
         self.pub_tau = realtime_publisher(self.session, self.keys.tau_ext, express=False)
         self.pub_status = self.session.declare_publisher(self.keys.estimator_status)

@@ -10,8 +10,8 @@ inequalities).  Armature and friction are bounded ≥ 0.  Nonlinear least square
 
     min ‖(T·θ(x) − β) / σβ‖² + λ²·‖(θ(x) − θ₀) / s‖²
 
-σβ: the standard deviations of β (the data's confidence), s: the prior's scale (as
-in ``nearest_full``), λ small: the data decide what they see, the prior the rest.
+σβ: the standard deviations of β (the data's confidence), s: the prior's scale
+(:func:`prior_scale`, as ``nearest_full`` uses), λ small: the data decide what they see, the prior the rest.
 """
 
 from __future__ import annotations
@@ -43,6 +43,17 @@ def log_cholesky_of(pi: NDArray[np.float64]) -> NDArray[np.float64]:
     return np.array([np.log(U[3, 3]), np.log(u[0, 0]), np.log(u[1, 1]), np.log(u[2, 2]), u[0, 1], u[1, 2], u[0, 2], u[0, 3], u[1, 3], u[2, 3]])
 
 
+def prior_scale(idm: IdentificationModel, theta_prior: NDArray[np.float64]) -> NDArray[np.float64]:
+    """The scale of each parameter in a relative distance to the prior: |θ₀|, floored per body at
+    1 % of its largest value (so small parameters stay small) and at 1e-3 for the joints'."""
+    s = np.abs(theta_prior).astype(float)
+    for i in range(idm.nb):
+        blk = slice(10 * i, 10 * i + 10)
+        s[blk] = np.maximum(s[blk], 0.01 * max(float(s[blk].max()), 1e-6))
+    s[10 * idm.nb :] = np.maximum(s[10 * idm.nb :], 1e-3)
+    return s
+
+
 @dataclass
 class ConsistentFit:
     theta: NDArray[np.float64]
@@ -57,11 +68,7 @@ def consistent_full(idm: IdentificationModel, base: BaseParameters, beta: NDArra
     nb, p = idm.nb, idm.p
     T = base.matrix(p)
     sig = np.maximum(np.asarray(beta_std, dtype=float), 1e-6 * np.maximum(np.abs(beta), 1e-9))
-    s = np.abs(theta_prior).astype(float)
-    for i in range(nb):
-        blk = slice(10 * i, 10 * i + 10)
-        s[blk] = np.maximum(s[blk], 0.01 * max(float(s[blk].max()), 1e-6))
-    s[10 * nb :] = np.maximum(s[10 * nb :], 1e-3)
+    s = prior_scale(idm, theta_prior)
     rest0 = np.maximum(theta_prior[10 * nb :], 0.0)
     x0 = np.concatenate([*(log_cholesky_of(idm.body(theta_prior, i)) for i in range(nb)), rest0])
     # α and d are logarithms: bounded to keep exp() finite while the solver explores

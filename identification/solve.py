@@ -33,7 +33,7 @@ import pinocchio as pin
 from numpy.typing import NDArray
 
 from identification.base import BaseParameters
-from identification.consistent import consistent_full
+from identification.consistent import consistent_full, prior_scale
 from identification.data import Prepared
 from identification.model import IdentificationModel
 
@@ -111,11 +111,7 @@ def nearest_full(idm: IdentificationModel, base: BaseParameters, beta: NDArray[n
     """The full θ with T·θ = β nearest to the prior in relative terms:
     min Σ((θ−θ₀)/s)², s = |θ₀| (floored per body at 1 % of its largest value), so
     parameters the data cannot see keep their prior values and small ones stay small."""
-    s = np.abs(theta_prior).astype(float)
-    for i in range(idm.nb):
-        blk = slice(10 * i, 10 * i + 10)
-        s[blk] = np.maximum(s[blk], 0.01 * max(float(s[blk].max()), 1e-6))
-    s[10 * idm.nb :] = np.maximum(s[10 * idm.nb :], 1e-3)
+    s = prior_scale(idm, theta_prior)
     T = base.matrix(idm.p)
     S2 = s**2
     A = (T * S2) @ T.T

@@ -506,6 +506,20 @@ def test_fuzz_drain_random_frames() -> None:
     last_pos_raw: list[int | None] = [None] * 6
     bus_off = False
     items: list[can.Message | Exception] = []
+
+    def expect_valid(j: int, c: int, d: bytes, bus_off: bool) -> bool:
+        """What the ingest must do with a well-formed frame of joint j with counter c; the new bus_off."""
+        if last_ctr[j] >= 0 and (c - last_ctr[j]) % 16 == 0:
+            expect["duplicate"] += 1
+            return bus_off
+        if last_ctr[j] >= 0 and (c - last_ctr[j]) % 16 != 1:
+            expect["counter_jumps"] += 1
+            expect["frames_lost"] += (c - last_ctr[j]) % 16 - 1
+        last_ctr[j] = c
+        last_pos_raw[j] = int.from_bytes(d[:3], "little", signed=True)
+        expect["frames_decoded"] += 1
+        return False  # decoded data clears bus-off
+
     t_build = time.perf_counter()
     for i in range(FUZZ_FRAMES):
         k, j, t = int(kinds[i]), int(joint[i]), float(ts[i])
@@ -515,16 +529,7 @@ def test_fuzz_drain_random_frames() -> None:
             sent_ctr[j] = c
             d = d[:7] + bytes([(d[7] & 0xF0) | c])
             msg = can.Message(timestamp=t, arbitration_id=ids[j], is_extended_id=False, data=d)
-            if last_ctr[j] >= 0 and (c - last_ctr[j]) % 16 == 0:
-                expect["duplicate"] += 1
-            else:
-                if last_ctr[j] >= 0 and (c - last_ctr[j]) % 16 != 1:
-                    expect["counter_jumps"] += 1
-                    expect["frames_lost"] += (c - last_ctr[j]) % 16 - 1
-                last_ctr[j] = c
-                last_pos_raw[j] = int.from_bytes(d[:3], "little", signed=True)
-                expect["frames_decoded"] += 1
-                bus_off = False
+            bus_off = expect_valid(j, c, d, bus_off)
         elif k == 1:  # FD-length payload on a valid id
             msg = can.Message(timestamp=t, arbitration_id=ids[j], is_extended_id=False, data=d * 8, is_fd=True)
             expect["wrong_length"] += 1
@@ -557,16 +562,7 @@ def test_fuzz_drain_random_frames() -> None:
             msg = can.Message(timestamp=t, arbitration_id=ids[j], is_extended_id=False, data=d)
             c = d[7] & 0x0F
             sent_ctr[j] = c
-            if last_ctr[j] >= 0 and (c - last_ctr[j]) % 16 == 0:
-                expect["duplicate"] += 1
-            else:
-                if last_ctr[j] >= 0 and (c - last_ctr[j]) % 16 != 1:
-                    expect["counter_jumps"] += 1
-                    expect["frames_lost"] += (c - last_ctr[j]) % 16 - 1
-                last_ctr[j] = c
-                last_pos_raw[j] = int.from_bytes(d[:3], "little", signed=True)
-                expect["frames_decoded"] += 1
-                bus_off = False
+            bus_off = expect_valid(j, c, d, bus_off)
         items.append(msg)
         if i % 50_000 == 49_999:
             items.append(OSError("interface went down"))

@@ -15,7 +15,6 @@ from __future__ import annotations
 import argparse
 import json
 import platform
-import signal
 import socket
 import subprocess
 import sys
@@ -27,6 +26,7 @@ import numpy as np
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
+from bench.perf import stop_process  # noqa: E402
 from gateway.client import GatewayClient  # noqa: E402
 
 KEY_PREFIX = "proprio/grips6"
@@ -43,13 +43,7 @@ def spawn(*args: str) -> subprocess.Popen[str]:
 
 
 def stop(p: subprocess.Popen[str]) -> None:
-    if p.poll() is None:
-        p.send_signal(signal.SIGTERM)
-    try:
-        p.wait(10)
-    except subprocess.TimeoutExpired:
-        p.kill()
-        p.wait(5)
+    stop_process(p)
 
 
 def measure(split: bool, seconds: float) -> dict[str, float]:
