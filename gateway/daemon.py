@@ -421,6 +421,7 @@ class Gateway:
             "overruns": self.stats.overruns,
             "missed_cycles": self.stats.missed_cycles,
             "lateness_us": {"p50": p50, "p99": p99, "max": self.stats.max_lateness_us},
+            "work_us_max": self.stats.max_work_us,
             "frames": {**counters, "dropped": c.dropped()},
             "frames_decoded_per_s": rates["frames_decoded"],
             "published": self.published,

@@ -73,6 +73,7 @@ class CycleStats:
         self.lateness_us = np.zeros(ring)
         self._i = 0
         self.max_lateness_us = 0.0
+        self.max_work_us = 0.0  # the longest a cycle's step took (µs): where an overrun shows
         self.deadline_ns = 0  # the deadline of the cycle now running (on the loop's grid)
 
     def record_lateness(self, late_ns: int) -> None:
@@ -121,6 +122,9 @@ class FixedRateLoop:
             stats.cycles += 1
             deadline += period
             end = clock.now_ns()
+            work_us = (end - t) * 1e-3
+            if work_us > stats.max_work_us:
+                stats.max_work_us = work_us
             late_flag = end > deadline
             if late_flag:
                 missed = (end - deadline) // period + 1

@@ -321,4 +321,7 @@ def test_a_starved_cycle_counts_overruns_and_keeps_its_grid() -> None:
     steps = np.diff(d) // period
     assert steps.min() >= 1, "never two cycles on one deadline (no burst to catch up)"
     assert (steps[500:] > 1).sum() >= stalls, "the periods missed in a stall are skipped"
-    assert st["overruns"] == gw.stats.overruns and st["missed_cycles"] == gw.stats.missed_cycles and st["lateness_us"]["max"] > 2000.0
+    assert st["overruns"] == gw.stats.overruns and st["missed_cycles"] == gw.stats.missed_cycles
+    # the stall shows as the longest step, not as wake-up lateness: the loop wakes on the next
+    # grid point after an overrun, so lateness stays the scheduler's jitter
+    assert st["work_us_max"] >= 3500.0, st["work_us_max"]
