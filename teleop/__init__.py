@@ -1,0 +1,1 @@
+"""Closed-loop teleoperation: the master-to-slave mapping, the simulated loop (PP vs FP)."""
