@@ -10,7 +10,11 @@ on the machine is shown beside a baseline measured in the same run:
 2. **End-to-end latency**: from a CAN frame's receive timestamp (the newest frame a
    wrench is computed from: its ``sample_time_ns``) to the wrench received by a Zenoh
    subscriber in this (another) process, against a bare Zenoh publisher → subscriber
-   hop between two processes with the gateway's session settings and QoS.
+   hop between two processes with the gateway's session settings and QoS.  Measured
+   on the daemon as deployed (no simulator thread in its process; a sensor thread
+   replays frames on its own clock, 100 ppm off the host's like a real one), with the
+   cycle's grid free-running and with ``gateway.phase_lock``; and with the simulator
+   embedded (``make run``).
 3. **Cycle timing** of the daemon at 1 kHz (lateness p50/p99, overruns) against a bare
    loop with the same scheduling (:mod:`bench.perf_peer`).
 4. **Ingest**: the highest frame rate the drivers decode with zero loss and without
@@ -176,13 +180,14 @@ def _wait(pred: Callable[[], Any], timeout_s: float, what: str, proc: subprocess
     raise TimeoutError(f"timed out after {timeout_s:g} s waiting for {what}")
 
 
-def daemon_run(config: Path, cfg: Config, seconds: float, rss_every_s: float, say: Say, embedded_sim: bool = True) -> dict[str, Any]:
+def daemon_run(config: Path, cfg: Config, seconds: float, rss_every_s: float, say: Say, embedded_sim: bool = True, phase_lock: bool = False) -> dict[str, Any]:
     """One daemon at its configured rate: end-to-end latency, cycle timing, RSS over time.
 
     ``embedded_sim=False``: the daemon as deployed on a real bus, without the simulator's
     physics thread in its process (on the host's in-process bus no frames then arrive:
     every sample is flagged no_data; the cycle, the drain, packing and publishing run)."""
-    d = Daemon(config, cfg.gateway.rate_hz, [] if embedded_sim else ["--no-sim"])
+    extra = ([] if embedded_sim else ["--no-sim"]) + (["--set", "gateway.phase_lock.enabled=true"] if phase_lock else [])
+    d = Daemon(config, cfg.gateway.rate_hz, extra)
     rss: list[tuple[float, float]] = []
     try:
         with _client(d.endpoint, cfg.gateway.zenoh.key_prefix) as client:
@@ -216,6 +221,7 @@ def daemon_run(config: Path, cfg: Config, seconds: float, rss_every_s: float, sa
     out = {
         "rate_hz": cfg.gateway.rate_hz,
         "embedded_sim": embedded_sim,
+        "phase_lock": st1.get("phase_lock", {"enabled": False}),
         "seconds": seconds,
         "received": len(wrenches),
         "latency_frame_to_subscriber_us": _pct(lat),
@@ -230,6 +236,40 @@ def daemon_run(config: Path, cfg: Config, seconds: float, rss_every_s: float, sa
         "exit_code": rc,
     }
     say(f"  daemon at {cfg.gateway.rate_hz:g} Hz {'with' if embedded_sim else 'without'} the embedded simulator for {seconds:g} s: frame→subscriber p50 {out['latency_frame_to_subscriber_us']['p50']:.0f} µs, lateness p99 {out['lateness_us']['p99']:.0f} µs, overruns {out['overrun_pct']:.3f} %, RSS {out['rss_mb']:.1f} MB")
+    return out
+
+
+def deployed_latency(config: Path, cfg: Config, seconds: float, say: Say, phase_lock: bool, sensor_ppm: float = 100.0) -> dict[str, Any]:
+    """Frame → subscriber latency of the daemon as deployed (no simulator thread in its
+    process; a sensor thread replays frames on its own drifting clock), with or without the
+    phase lock; the subscriber is this process."""
+    endpoint = f"tcp/127.0.0.1:{_free_port()}"
+    args = [sys.executable, "-m", "bench.perf_peer", "gateway", "--config", str(config), "--listen", endpoint, "--seconds", f"{seconds + 60:g}", "--sensor-ppm", f"{sensor_ppm:g}"] + (["--phase-lock"] if phase_lock else [])
+    p = subprocess.Popen(args, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        assert p.stdout is not None
+        if p.stdout.readline().strip() != "ready":
+            raise RuntimeError(f"the gateway peer failed: {p.stderr.read() if p.stderr else ''}")
+        with _client(endpoint, cfg.gateway.zenoh.key_prefix) as client:
+            _wait(lambda: (w := client.latest()) is not None and w.valid, 90.0, "a valid wrench", p)
+            time.sleep(1.0)  # the lock settles (~20 cycles at gain 0.05; 1 s is plenty)
+            client.clear()
+            t0 = time.monotonic()
+            while time.monotonic() - t0 < seconds:
+                if p.poll() is not None:
+                    raise RuntimeError(f"the gateway peer exited: {p.stderr.read() if p.stderr else ''}")
+                time.sleep(0.05)
+            st = _wait(lambda: client.status(), 10.0, "status", p)
+            wrenches, _ = client.snapshot()
+    finally:
+        rc = stop_process(p)
+    lat = [(t_rx - w.sample_time_ns) / 1e3 for t_rx, w in wrenches if w.valid]
+    pub = [(t_rx - w.publish_time_ns) / 1e3 for t_rx, w in wrenches if w.valid]
+    wait = [(w.publish_time_ns - w.sample_time_ns) / 1e3 for _, w in wrenches if w.valid]
+    out = {"phase_lock": st.get("phase_lock", {}), "sensor_ppm": sensor_ppm, "seconds": seconds, "received": len(wrenches), "valid": len(lat),
+           "latency_frame_to_subscriber_us": _pct(lat), "latency_publish_to_subscriber_us": _pct(pub), "frame_to_publish_us": _pct(wait),
+           "overrun_pct": 100.0 * st["overruns"] / max(st["cycles"], 1), "exit_code": rc}
+    say(f"  daemon as deployed (sensor thread, {sensor_ppm:g} ppm), phase lock {'on' if phase_lock else 'off'}: frame→subscriber p50 {out['latency_frame_to_subscriber_us']['p50']:.0f} µs, p99 {out['latency_frame_to_subscriber_us']['p99']:.0f} µs; frame→publish p50 {out['frame_to_publish_us']['p50']:.0f} µs; publish→subscriber p50 {out['latency_publish_to_subscriber_us']['p50']:.0f} µs")
     return out
 
 
@@ -409,14 +449,23 @@ def main(quick: bool, json_path: Path | None, say: Say = print) -> int:
     d0 = daemon_run(configs["grips6"], g, base_s, 5.0, say, embedded_sim=False)
     hop = bare_zenoh(base_s, g.gateway.rate_hz, say)
     loop = bare_loop(base_s, g.gateway.rate_hz, g.gateway.spin_us, say)
-    gw_lat = d1["latency_frame_to_subscriber_us"]
+    say("2. latency of the daemon as deployed: frames from a sensor thread on its own (drifting) clock, the cycle free-running, then phase-locked:")
+    free = deployed_latency(configs["grips6"], g, base_s, say, phase_lock=False)
+    locked = deployed_latency(configs["grips6"], g, base_s, say, phase_lock=True)
+    gw_lat = locked["latency_frame_to_subscriber_us"]
     result["latency_us"] = {
-        "gateway": gw_lat,
-        "gateway_publish_to_subscriber": d1["latency_publish_to_subscriber_us"],
+        "gateway": gw_lat,  # as deployed with gateway.phase_lock on
+        "gateway_publish_to_subscriber": locked["latency_publish_to_subscriber_us"],
+        "gateway_frame_to_publish": locked["frame_to_publish_us"],
+        "gateway_free_running": free["latency_frame_to_subscriber_us"],
+        "gateway_free_running_frame_to_publish": free["frame_to_publish_us"],
+        "gateway_embedded_sim": d1["latency_frame_to_subscriber_us"],
         "bare_zenoh": hop,
         "ratio_p50": gw_lat["p50"] / hop["p50"],
         "added_p50_us": gw_lat["p50"] - hop["p50"],
+        "added_p50_us_free_running": free["latency_frame_to_subscriber_us"]["p50"] - hop["p50"],
     }
+    result["deployed_latency_runs"] = {"free_running": free, "phase_locked": locked}
     result["jitter"] = {  # the daemon as deployed (no simulator thread in its process)
         "gateway_p50_us": d0["lateness_us"]["p50"],
         "gateway_p99_us": d0["lateness_us"]["p99"],
@@ -476,8 +525,11 @@ def summary_markdown(r: dict[str, Any]) -> str:
         "| measure | gateway | baseline (same run) | ratio / added | target |",
         "|---|---|---|---|---|",
         f"| estimator step, grips6 momentum (µs, p50 / p99) | {r['estimator_cpu_us']['grips6/momentum']['p50']:.1f} / {r['estimator_cpu_us']['grips6/momentum']['p99']:.1f} | — | — | ≤ 50 p50 |",
-        f"| frame → subscriber latency (µs, p50 / p99 / max) | {lat['gateway']['p50']:.0f} / {lat['gateway']['p99']:.0f} / {lat['gateway']['max']:.0f} | bare Zenoh hop {lat['bare_zenoh']['p50']:.0f} / {lat['bare_zenoh']['p99']:.0f} / {lat['bare_zenoh']['max']:.0f} | ×{lat['ratio_p50']:.2f}, +{lat['added_p50_us']:.0f} µs p50 | ≤ +100 µs p50 |",
-        f"| publish → subscriber (µs, p50 / p99) | {lat['gateway_publish_to_subscriber']['p50']:.0f} / {lat['gateway_publish_to_subscriber']['p99']:.0f} | bare Zenoh hop {lat['bare_zenoh']['p50']:.0f} / {lat['bare_zenoh']['p99']:.0f} | +{lat['gateway_publish_to_subscriber']['p50'] - lat['bare_zenoh']['p50']:.0f} µs p50 | — |",
+        f"| frame → subscriber, as deployed, phase-locked (µs, p50 / p99 / max) | {lat['gateway']['p50']:.0f} / {lat['gateway']['p99']:.0f} / {lat['gateway']['max']:.0f} | bare Zenoh hop {lat['bare_zenoh']['p50']:.0f} / {lat['bare_zenoh']['p99']:.0f} / {lat['bare_zenoh']['max']:.0f} | ×{lat['ratio_p50']:.2f}, +{lat['added_p50_us']:.0f} µs p50 | ≤ +100 µs p50 |",
+        f"| frame → subscriber, as deployed, free-running grid (µs, p50 / p99) | {lat['gateway_free_running']['p50']:.0f} / {lat['gateway_free_running']['p99']:.0f} | bare Zenoh hop {lat['bare_zenoh']['p50']:.0f} / {lat['bare_zenoh']['p99']:.0f} | +{lat['added_p50_us_free_running']:.0f} µs p50 | — |",
+        f"| frame → publish, phase-locked / free-running (µs, p50) | {lat['gateway_frame_to_publish']['p50']:.0f} / {lat['gateway_free_running_frame_to_publish']['p50']:.0f} | — | — | — |",
+        f"| publish → subscriber, phase-locked (µs, p50 / p99) | {lat['gateway_publish_to_subscriber']['p50']:.0f} / {lat['gateway_publish_to_subscriber']['p99']:.0f} | bare Zenoh hop {lat['bare_zenoh']['p50']:.0f} / {lat['bare_zenoh']['p99']:.0f} | +{lat['gateway_publish_to_subscriber']['p50'] - lat['bare_zenoh']['p50']:.0f} µs p50 | — |",
+        f"| frame → subscriber, simulator embedded (µs, p50 / p99) | {lat['gateway_embedded_sim']['p50']:.0f} / {lat['gateway_embedded_sim']['p99']:.0f} | — | — | — |",
         f"| cycle lateness at 1 kHz, daemon as deployed (µs, p50 / p99) | {jit['gateway_p50_us']:.0f} / {jit['gateway_p99_us']:.0f} | bare loop {jit['bare_p50_us']:.0f} / {jit['bare_p99_us']:.0f} | ×{jit['ratio_p99']:.2f} p99 | ≤ ×1.3 p99 |",
         f"| cycle lateness at 1 kHz, simulator embedded (µs, p50 / p99) | {jit['with_embedded_sim_p50_us']:.0f} / {jit['with_embedded_sim_p99_us']:.0f} | bare loop {jit['bare_p50_us']:.0f} / {jit['bare_p99_us']:.0f} | ×{jit['with_embedded_sim_ratio_p99']:.2f} p99 | — |",
         f"| overruns at 1 kHz, as deployed / simulator embedded | {jit['gateway_overrun_pct']:.3f} % / {jit['with_embedded_sim_overrun_pct']:.3f} % | bare loop {jit['bare_overrun_pct']:.3f} % | — | < 0.1 % |",

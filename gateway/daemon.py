@@ -25,6 +25,7 @@ from gateway.config import to_plain
 from gateway.errors import ConfigError
 from gateway.config.schema import Config
 from gateway.loop import CycleStats, FixedRateLoop, WallClock
+from gateway.phase_lock import PhaseLock
 from gateway.status import Rates, flags_text, status_line, to_json
 from gateway.tare import TareControl
 from gateway.pipeline import Pipeline
@@ -92,6 +93,9 @@ class Gateway:
         self.period_ns = int(round(1e9 / cfg.gateway.rate_hz))
         self.stats = CycleStats()
         self.loop = FixedRateLoop(self.period_ns, WallClock(int(cfg.gateway.spin_us * 1000)), self._cycle, self.stats)
+        pl = cfg.gateway.phase_lock
+        self.phase_lock = PhaseLock(self.period_ns, int(pl.margin_us * 1e3), int(pl.max_step_us * 1e3)) if pl.enabled else None
+        self.loop.max_phase_step_ns = int(pl.max_step_us * 1e3)
         self.tare = TareControl(self.stage, int(round(cfg.estimator.tare_ms * 1e-3 * cfg.gateway.rate_hz)))
         self.pipeline = Pipeline(self.ingest, self.builder, self.stage, self.tare, cfg.can.stale_after_ms * 1e-3, cfg.can.error_hold_ms * 1e-3)
         self.record_dir = cfg.recording.directory if record_dir is None else record_dir
@@ -254,15 +258,18 @@ class Gateway:
         if not bus_fault and self.ingest.drain(bus) < 0:  # type: ignore[arg-type]
             self.bus_fault = bus_fault = True
         p = self.pipeline
+        pl = self.phase_lock
+        if pl is not None and not bus_fault:
+            self.loop.phase_adjust_ns = pl.update(now_s, float(self.ingest.store.rx_time_s.max()))
         p.step(now_s, dt_s, late, bus_fault)
         pub_ns = time.time_ns()
         joint, wrench, tau = p.pack(pub_ns)
         rec = self.recorder
-        if joint is not None:
-            self.pub_joint.put(joint)
-        if wrench is not None and self.pub_wrench is not None:
+        if wrench is not None and self.pub_wrench is not None:  # the wrench first: the haptic loop waits for it
             self.pub_wrench.put(wrench)
             self.pub_tau.put(tau)
+        if joint is not None:
+            self.pub_joint.put(joint)
             if rec is not None:
                 rec.wrench(wrench)
                 rec.tau_ext(tau)
@@ -433,6 +440,7 @@ class Gateway:
         }
         st["reload"] = {"count": self.reloads, **self.last_reload}
         st["realtime"] = dict(self.realtime)
+        st["phase_lock"] = {"enabled": False} if self.phase_lock is None else {"enabled": True, **self.phase_lock.status()}
         st["systemd"] = {"notify": self.notifier.enabled, "watchdog_s": self.notifier.watchdog_s, "sent": self.notifier.sent, "errors": self.notifier.errors}
         if self.recorder is not None:
             st["recorder"] = self.recorder.stats()

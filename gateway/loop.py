@@ -9,7 +9,9 @@ and tests run the same loop deterministically.
 
 When a cycle's work runs past the next deadline it is an overrun: it is counted,
 the missed periods are skipped (the schedule stays on its original grid, it
-neither drifts nor bursts to catch up).
+neither drifts nor bursts to catch up).  The step may ask for the next deadline to be
+moved by ``phase_adjust_ns`` (clamped to ``max_phase_step_ns``, applied once): how
+:mod:`gateway.phase_lock` slides the grid slowly onto the sensor's frames.
 """
 
 from __future__ import annotations
@@ -106,6 +108,10 @@ class FixedRateLoop:
         self.step = step
         self.stats = stats or CycleStats()
         self.stop_event = threading.Event()
+        # a phase correction the step may request for the next deadline (ns, bounded by
+        # max_phase_step_ns, applied once): how a phase lock slides the grid slowly
+        self.phase_adjust_ns = 0
+        self.max_phase_step_ns = 0
 
     def run(self, max_cycles: int | None = None) -> None:
         clock, period, stats = self.clock, self.period_ns, self.stats
@@ -120,7 +126,12 @@ class FixedRateLoop:
             self.step(t, (t - t_prev) * 1e-9, late_flag)
             t_prev = t
             stats.cycles += 1
-            deadline += period
+            adj = self.phase_adjust_ns
+            if adj:
+                lim = self.max_phase_step_ns
+                adj = lim if adj > lim else -lim if adj < -lim else adj
+                self.phase_adjust_ns = 0
+            deadline += period + adj
             end = clock.now_ns()
             work_us = (end - t) * 1e-3
             if work_us > stats.max_work_us:

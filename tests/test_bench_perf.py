@@ -34,6 +34,11 @@ def test_bench_perf_quick_writes_the_documented_json(tmp_path: Path) -> None:
     for k in ("gateway", "bare_zenoh"):
         assert lat[k]["n"] > 1000 and 0.0 < lat[k]["p50"] <= lat[k]["p99"] <= lat[k]["max"], (k, lat[k])
     assert math.isclose(lat["ratio_p50"], lat["gateway"]["p50"] / lat["bare_zenoh"]["p50"])
+    runs = res["deployed_latency_runs"]
+    assert runs["phase_locked"]["phase_lock"]["enabled"] is True and runs["phase_locked"]["phase_lock"]["updates"] > 1000, runs["phase_locked"]["phase_lock"]
+    assert runs["free_running"]["phase_lock"] == {"enabled": False}
+    for run in runs.values():
+        assert run["exit_code"] == 0 and run["valid"] > 1000 and run["valid"] >= 0.99 * run["received"], run
     jit = res["jitter"]
     assert jit["gateway_p99_us"] > 0.0 and jit["bare_p99_us"] > 0.0 and math.isclose(jit["ratio_p99"], jit["gateway_p99_us"] / jit["bare_p99_us"])
     assert res["ingest_max_fps"] >= 2000, res["ingest"]  # the lowest rate tried: a failure here is a decoding bug, not speed

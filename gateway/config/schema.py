@@ -187,6 +187,13 @@ class ZenohConfig:
 
 
 @dataclass(frozen=True)
+class PhaseLockConfig:
+    enabled: bool = documented(False, "slide the cycle's deadline grid, at most `max_step_us` per cycle, so the newest sensor frame lands `margin_us` before a deadline (cuts frame → wrench latency when the sensor and the cycle share a rate; off: a fixed grid)")
+    margin_us: float = num(100.0, ge=0.0, le=5000.0, doc="how long before the deadline the newest frame should arrive: above the frames' arrival jitter, or a late frame waits a whole period")
+    max_step_us: float = num(20.0, gt=0.0, le=500.0, doc="the largest shift of one deadline")
+
+
+@dataclass(frozen=True)
 class GatewayConfig:
     rate_hz: float = num(1000.0, ge=100.0, le=4000.0, doc="control cycle rate: one wrench per cycle")
     spin_us: float = num(50.0, ge=0.0, le=5000.0, doc="busy-wait this long before each deadline")
@@ -194,6 +201,7 @@ class GatewayConfig:
     status_period_s: float = num(1.0, gt=0.0, le=60.0, doc="status print/publish period")
     realtime_priority: int = num(0, ge=0, le=99, doc="SCHED_FIFO priority of the cycle thread (needs CAP_SYS_NICE or LimitRTPRIO; 0 = normal scheduling; denied = a warning, not an error)")
     cpu_affinity: tuple[int, ...] = documented((), "CPUs the daemon may run on (e.g. an isolated core); empty = any")
+    phase_lock: PhaseLockConfig = PhaseLockConfig()
     zenoh: ZenohConfig = ZenohConfig()
 
 
