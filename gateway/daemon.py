@@ -18,6 +18,7 @@ import time
 from typing import Any, Callable
 
 import can
+import numpy as np
 
 from drivers.bus import interface_is_up, open_bus
 from gateway import build
@@ -96,6 +97,9 @@ class Gateway:
         pl = cfg.gateway.phase_lock
         self.phase_lock = PhaseLock(self.period_ns, int(pl.margin_us * 1e3), int(pl.max_step_us * 1e3)) if pl.enabled else None
         self.loop.max_phase_step_ns = int(pl.max_step_us * 1e3)
+        self._frames_at_cycle = np.zeros(len(cfg.joints), dtype=np.int64)  # store.frames when the last cycle ran
+        if pl.enabled:
+            self.loop.ready = self._input_ready  # locked: start as soon as every joint's new frame is in
         self.tare = TareControl(self.stage, int(round(cfg.estimator.tare_ms * 1e-3 * cfg.gateway.rate_hz)))
         self.pipeline = Pipeline(self.ingest, self.builder, self.stage, self.tare, cfg.can.stale_after_ms * 1e-3, cfg.can.error_hold_ms * 1e-3)
         self.record_dir = cfg.recording.directory if record_dir is None else record_dir
@@ -259,8 +263,12 @@ class Gateway:
             self.bus_fault = bus_fault = True
         p = self.pipeline
         pl = self.phase_lock
-        if pl is not None and not bus_fault:
-            self.loop.phase_adjust_ns = pl.update(now_s, float(self.ingest.store.rx_time_s.max()))
+        if pl is not None:
+            store = self.ingest.store
+            self._frames_at_cycle[:] = store.frames
+            if not bus_fault:  # the phase is measured against the deadline (the cycle may have started early)
+                deadline_s = now_s - (t_ns - self.stats.deadline_ns) * 1e-9
+                self.loop.phase_adjust_ns = pl.update(deadline_s, float(store.rx_time_s.max()))
         p.step(now_s, dt_s, late, bus_fault)
         pub_ns = time.time_ns()
         joint, wrench, tau = p.pack(pub_ns)
@@ -282,6 +290,18 @@ class Gateway:
             rec.cycle(self.stats.cycles, now_s, dt_s, late, bus_fault, p.tare_applied, pub_ns, drained)
             rec.flush()
         self.published += 1
+
+    def _input_ready(self) -> bool:
+        """Polled while the cycle spins before its deadline (phase lock on): drain the bus; true
+        once every joint has a frame newer than the last cycle's (or the bus fails: the cycle
+        reports it)."""
+        bus = self.bus
+        if bus is None or self.bus_fault:
+            return False
+        if self.ingest.drain(bus) < 0:  # type: ignore[arg-type]
+            self.bus_fault = True
+            return True
+        return bool((self.ingest.store.frames > self._frames_at_cycle).all())
 
     # ------------------------------------------------------------------ monitor (off the RT path)
     def _monitor_loop(self) -> None:

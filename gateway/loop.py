@@ -11,7 +11,9 @@ When a cycle's work runs past the next deadline it is an overrun: it is counted,
 the missed periods are skipped (the schedule stays on its original grid, it
 neither drifts nor bursts to catch up).  The step may ask for the next deadline to be
 moved by ``phase_adjust_ns`` (clamped to ``max_phase_step_ns``, applied once): how
-:mod:`gateway.phase_lock` slides the grid slowly onto the sensor's frames.
+:mod:`gateway.phase_lock` slides the grid slowly onto the sensor's frames; and a
+``ready()`` callable lets a cycle start inside the spin window, before its deadline,
+as soon as its input is complete (the next deadline stays on the grid).
 """
 
 from __future__ import annotations
@@ -26,7 +28,7 @@ import numpy as np
 class Clock(Protocol):
     def now_ns(self) -> int: ...
 
-    def sleep_until(self, deadline_ns: int) -> None: ...
+    def sleep_until(self, deadline_ns: int, ready: Callable[[], bool] | None = None) -> None: ...
 
 
 class WallClock:
@@ -38,12 +40,19 @@ class WallClock:
     def now_ns(self) -> int:
         return time.monotonic_ns()
 
-    def sleep_until(self, deadline_ns: int) -> None:
+    def sleep_until(self, deadline_ns: int, ready: Callable[[], bool] | None = None) -> None:
+        """Wait for the deadline; while spinning, return early as soon as ``ready()`` is true
+        (the cycle's input is complete: no reason to wait for the grid)."""
         remaining = deadline_ns - time.monotonic_ns()
         if remaining > self.spin_ns:
             time.sleep((remaining - self.spin_ns) * 1e-9)
+        if ready is None:
+            while time.monotonic_ns() < deadline_ns:
+                pass
+            return
         while time.monotonic_ns() < deadline_ns:
-            pass
+            if ready():
+                return
 
 
 class SimulatedClock:
@@ -56,7 +65,7 @@ class SimulatedClock:
     def now_ns(self) -> int:
         return self.t_ns
 
-    def sleep_until(self, deadline_ns: int) -> None:
+    def sleep_until(self, deadline_ns: int, ready: Callable[[], bool] | None = None) -> None:
         if deadline_ns > self.t_ns:
             self.t_ns = deadline_ns
 
@@ -76,6 +85,7 @@ class CycleStats:
         self._i = 0
         self.max_lateness_us = 0.0
         self.max_work_us = 0.0  # the longest a cycle's step took (µs): where an overrun shows
+        self.early_starts = 0  # cycles started before their deadline because their input was complete
         self.deadline_ns = 0  # the deadline of the cycle now running (on the loop's grid)
 
     def record_lateness(self, late_ns: int) -> None:
@@ -112,6 +122,8 @@ class FixedRateLoop:
         # max_phase_step_ns, applied once): how a phase lock slides the grid slowly
         self.phase_adjust_ns = 0
         self.max_phase_step_ns = 0
+        # polled while spinning before a deadline: true = start the cycle now (see WallClock)
+        self.ready: Callable[[], bool] | None = None
 
     def run(self, max_cycles: int | None = None) -> None:
         clock, period, stats = self.clock, self.period_ns, self.stats
@@ -119,10 +131,14 @@ class FixedRateLoop:
         t_prev = deadline - period
         late_flag = False
         while not self.stop_event.is_set() and (max_cycles is None or stats.cycles < max_cycles):
-            clock.sleep_until(deadline)
+            clock.sleep_until(deadline, self.ready)
             t = clock.now_ns()
             stats.deadline_ns = deadline
-            stats.record_lateness(t - deadline)
+            if t >= deadline:
+                stats.record_lateness(t - deadline)
+            else:  # started early (its input was complete): on time
+                stats.record_lateness(0)
+                stats.early_starts += 1
             self.step(t, (t - t_prev) * 1e-9, late_flag)
             t_prev = t
             stats.cycles += 1

@@ -4,17 +4,20 @@ On a free-running grid a frame waits for the next deadline: uniformly up to one 
 when the sensor's clock and the cycle's are not locked (measured: the main share of
 frame → subscriber latency).  When the sensor and the cycle share a rate, sliding the
 deadlines so the newest frame of a period arrives ``margin`` before a deadline removes
-that wait.  Each cycle measures the newest frame's age at its start,
+most of that wait, and the daemon then also starts a cycle inside its spin window
+(``gateway.spin_us``) as soon as every joint's new frame is in, rather than at the
+deadline — the rest of the wait (keep ``margin`` below ``spin_us``).  Each cycle
+measures the newest frame's age at its deadline,
 
     e = wrap(age − margin)   (wrapped into [−P/2, P/2): a frame that just missed a
                               deadline looks a whole period old, and means "later")
 
 and asks the loop to move the next deadline by −gain·e, at most ``max_step`` (the
-loop clamps it too).  A frame that arrives after a cycle starts but before its drain
-is caught by it and has a negative age: it also means "later".  Cycles without a new
-frame leave the phase alone (a silent bus does not drag the grid).  The result is a
-slow first-order lock (gain 0.05: ~20 cycles' averaging of the arrival jitter), with
-the schedule's other rules unchanged: no burst, overruns skip whole periods.
+loop clamps it too).  A frame that arrives after the deadline but before the drain
+is caught by that cycle and has a negative age: it also means "later".  Cycles without
+a new frame leave the phase alone (a silent bus does not drag the grid).  The result
+is a slow first-order lock (gain 0.05: ~20 cycles' averaging of the arrival jitter),
+with the schedule's other rules unchanged: no burst, overruns skip whole periods.
 """
 
 from __future__ import annotations
@@ -22,7 +25,7 @@ from __future__ import annotations
 
 class PhaseLock:
     """:param period_ns: the cycle period; :param margin_ns: target age of the newest frame at
-    a cycle's start; :param max_step_ns: largest correction per cycle; :param gain: fraction
+    a cycle's deadline; :param max_step_ns: largest correction per cycle; :param gain: fraction
     of the phase error corrected per cycle (0 < gain ≤ 1)."""
 
     def __init__(self, period_ns: int, margin_ns: int, max_step_ns: int, gain: float = 0.05) -> None:
@@ -36,14 +39,14 @@ class PhaseLock:
         self.updates = 0
         self._last_rx_s = 0.0
 
-    def update(self, cycle_start_s: float, newest_rx_s: float) -> int:
+    def update(self, deadline_s: float, newest_rx_s: float) -> int:
         """The deadline shift (ns) to request for the next cycle, from the newest frame's
-        receive time and this cycle's start (both wall-clock seconds); 0 without a new frame."""
+        receive time and this cycle's deadline (both wall-clock seconds); 0 without a new frame."""
         if newest_rx_s == self._last_rx_s or not newest_rx_s > 0.0:  # no new frame (or no time yet)
             return 0
         self._last_rx_s = newest_rx_s
         p = self.period_ns
-        age_ns = (cycle_start_s - newest_rx_s) * 1e9
+        age_ns = (deadline_s - newest_rx_s) * 1e9
         if not -p < age_ns < 2 * p:  # an old or broken timestamp says nothing about the phase
             return 0
         half = p // 2

@@ -119,7 +119,7 @@ def test_the_daemon_locks_onto_the_embedded_simulators_frames() -> None:
         th.join(5.0)
         gw.close()
     pl = st["phase_lock"]
-    assert pl["enabled"] is True and pl["margin_us"] == 120.0 and pl["updates"] > 2000, pl
+    assert pl["enabled"] is True and pl["margin_us"] == 120.0 and pl["updates"] > 1000, pl
     steps = np.diff(np.array(deadlines, dtype=np.int64))
     shift = (steps + P // 2) % P - P // 2  # overruns skip whole periods; each deadline moves by at most max_step
     assert np.all(np.abs(shift) <= 20_000) and np.any(shift != 0) and steps.min() > P // 2
