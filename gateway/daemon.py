@@ -460,7 +460,7 @@ class Gateway:
         }
         st["reload"] = {"count": self.reloads, **self.last_reload}
         st["realtime"] = dict(self.realtime)
-        st["phase_lock"] = {"enabled": False} if self.phase_lock is None else {"enabled": True, **self.phase_lock.status()}
+        st["phase_lock"] = {"enabled": False} if self.phase_lock is None else {"enabled": True, **self.phase_lock.status(), "early_starts": self.stats.early_starts}
         st["systemd"] = {"notify": self.notifier.enabled, "watchdog_s": self.notifier.watchdog_s, "sent": self.notifier.sent, "errors": self.notifier.errors}
         if self.recorder is not None:
             st["recorder"] = self.recorder.stats()
