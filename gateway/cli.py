@@ -9,6 +9,7 @@
     proprio plot           PNGs of wrench and joint torques from a recording
     proprio foxglove       live Foxglove WebSocket bridge of the Zenoh topics
     proprio identify       identify the arm's dynamic parameters
+    proprio teleop         closed-loop teleoperation simulation: position-position vs force-position
     proprio check-config   validate a config file
 
 Exit codes: 0 ok, 1 runtime failure, 2 configuration error (one line naming the key).
@@ -127,6 +128,18 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--min-speed", type=float, default=0.1, metavar="RAD_S", help="leave out rows of joints slower than this (sticking: friction unmodelled there); 0 keeps every sample (default 0.1 rad/s)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--no-sweeps", action="store_true", help="--simulate: skip the friction sweeps")
+    p = sub.add_parser("teleop", help="closed-loop teleoperation simulation: position-position vs model-based force-position, against ground truth")
+    p.add_argument("--config", "-c", type=Path, default=None, help="the slave's config (default: the embedded configs/grips6.yaml)")
+    p.add_argument("--duration", type=float, default=10.0, metavar="S", help="simulated seconds per scheme (default 10; the operator's script is stretched by S/10)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the sensor noise (and of the perturbed model)")
+    p.add_argument("--estimator", default=None, help="FP's estimator (momentum, direct, luenberger, sliding; default: the config's)")
+    p.add_argument("--model", default="config", choices=["config", "exact", "perturbed"], help="the estimator's model: as the gateway builds it from the config, or `bench accuracy`'s exact / perturbed (default config)")
+    p.add_argument("--no-tare", action="store_true", help="FP: do not zero the estimate at rest before moving")
+    p.add_argument("--rendered-stiffness", type=float, default=500.0, metavar="N_PER_M", help="the slave's controller stiffness as felt at the master (sets the force scale and PP's K; default 500)")
+    p.add_argument("--pp-damping", type=float, default=10.0, metavar="N_S_PER_M", help="PP's master damping B (default 10)")
+    p.add_argument("--json", type=Path, default=None, metavar="FILE", help="write the metrics as JSON")
+    p.add_argument("--plot", type=Path, default=None, metavar="PNG", help="write the talk's plot: reaction torque on joint 2 in PP and FP vs the environmental torque")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override one config value (VALUE is YAML; repeatable)")
     p = sub.add_parser("check-config", help="validate a config file and exit")
     p.add_argument("file", type=Path)
     return ap
@@ -382,6 +395,25 @@ def cmd_identify(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_teleop(args: argparse.Namespace) -> int:
+    from bench.accuracy import ESTIMATORS
+    from teleop.loop import TeleopOptions
+    from teleop.report import main as teleop_main
+
+    if args.estimator is not None and args.estimator not in ESTIMATORS:
+        raise ConfigError("--estimator", f"unknown estimator {args.estimator!r} (known: {list(ESTIMATORS)})")
+    if not args.duration > 0.0:
+        raise ConfigError("--duration", f"expected a positive number of seconds, got {args.duration}")
+    if not (args.rendered_stiffness > 0.0 and args.pp_damping >= 0.0):
+        raise ConfigError("--rendered-stiffness", "expected a positive stiffness and a non-negative --pp-damping")
+    opts = TeleopOptions(rendered_stiffness_n_per_m=args.rendered_stiffness, pp_damping_n_s_per_m=args.pp_damping, estimator=args.estimator, model=args.model, tare=not args.no_tare, time_scale=args.duration / 10.0)
+    try:
+        return teleop_main(args.config or default_config_path(), args.duration, args.seed, opts, args.json, args.plot, _overrides(args))
+    except ValueError as e:
+        print(f"proprio teleop: {e}", file=sys.stderr)
+        return 1
+
+
 def cmd_check_config(args: argparse.Namespace) -> int:
     cfg = load_config(args.file)
     from gateway.build import build_ingest, build_robot
@@ -392,7 +424,7 @@ def cmd_check_config(args: argparse.Namespace) -> int:
     return 0
 
 
-COMMANDS = {"identify": cmd_identify, "foxglove": cmd_foxglove, "plot": cmd_plot, "record": cmd_record, "replay": cmd_replay, "tare": cmd_tare, "bench": cmd_bench, "run": cmd_run, "sim": cmd_sim, "estimate": cmd_estimate, "watch": cmd_watch, "check-config": cmd_check_config}
+COMMANDS = {"identify": cmd_identify, "foxglove": cmd_foxglove, "plot": cmd_plot, "record": cmd_record, "replay": cmd_replay, "tare": cmd_tare, "bench": cmd_bench, "run": cmd_run, "sim": cmd_sim, "estimate": cmd_estimate, "watch": cmd_watch, "teleop": cmd_teleop, "check-config": cmd_check_config}
 
 
 def main(argv: list[str] | None = None) -> int:
