@@ -50,7 +50,7 @@ def run_teleop(config: Path, duration_s: float = DEFAULT_DURATION_S, seed: int =
     runs: dict[str, TeleopRun] = {}
     result: dict[str, Any] = {
         "robot": sim.cfg.robot.name,
-        "config": str(config),
+        "config": Path(config).name,
         "seed": seed,
         "duration_s": duration_s,
         "estimator": o.estimator or sim.cfg.estimator.kind,
@@ -97,7 +97,7 @@ ROWS = [
     ("hold: true push at the slave (N)", "hold_true_slave_n", ".0f"),
     ("true peak at the slave (N)", "true_peak_slave_n", ".0f"),
     ("settling after contact onset (s, ±10 %)", "settle_time_s", ".3f"),
-    ("passivity observer min (J; ≥ −0.01 passive)", "passivity_min_energy_j", ".4f"),
+    ("passivity observer min (mJ; ≥ −10 passive)", "passivity_min_energy_mj", ".2f"),
     ("hold: felt force std (N)", "hold_felt_std_n", ".4f"),
     ("max master speed (m/s)", "max_speed_m_s", ".3f"),
     ("motor saturated (fraction of samples)", "saturated_fraction", ".3f"),
@@ -117,6 +117,10 @@ def markdown(result: dict[str, Any]) -> str:
         "|---|---|---|",
     ]
     for label, key, spec in ROWS:
+        if key == "passivity_min_energy_mj":
+            mj = [round(1e3 * s[k]["passivity_min_energy_j"], 2) + 0.0 for k in ("pp", "fp")]  # + 0.0: no "-0.00"
+            lines.append(f"| {label} | {_fmt(mj[0], spec)} | {_fmt(mj[1], spec)} |")
+            continue
         lines.append(f"| {label} | {_fmt(s['pp'].get(key), spec)} | {_fmt(s['fp'].get(key), spec)} |")
     fl = s["fp"].get("hold_floor_pct")
     lines.append(f"| hold: model-error floor % (FP's estimator) | – | {_fmt(fl, '.1f')} |")
