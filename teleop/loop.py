@@ -21,6 +21,7 @@ recorded, never fed back.  Deterministic for a seed (sensor noise, perturbation)
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -106,6 +107,7 @@ class TeleopRun:
     dq_true: NDArray[np.float64]
     tau_friction_true: NDArray[np.float64]
     tare_index: int | None
+    estimator_model: EstimatorModel | None = None  # the FP estimator's model (for the floor)
     wall_clock_s: float = 0.0
 
 
@@ -149,8 +151,7 @@ class TeleopSim:
         return scripted_operator(self.mapping, self.hover_m, self.wall_point_m, self.wall_normal, self.opts.hand, depth_m, self.phases)
 
     def run(self, scheme: str, duration_s: float) -> TeleopRun:
-        import time
-
+        """One scheme over ``duration_s`` of simulated time (s), from rest at the hover point."""
         cfg, o, mapping = self.cfg, self.opts, self.mapping
         if scheme == "pp":
             law: PositionPosition | ForcePosition = PositionPosition(mapping, self.pp_gains)
@@ -252,7 +253,7 @@ class TeleopSim:
             x_d_prev[:] = target.x_d
             arm.advance()
         out.wall_clock_s = time.perf_counter() - t_wall
-        self.stage_model = model
+        out.estimator_model = model
         return out
 
 

@@ -27,9 +27,9 @@ def hold_floor_pct(sim: TeleopSim, run: TeleopRun) -> float | None:
     hold force; minus its value over the tare window when the estimate was tared."""
     ph = run.phases
     hold = (run.t_s >= 0.5 * (ph.press_s + ph.hold_s)) & (run.t_s < ph.hold_s)
-    if not hold.any():
+    if not hold.any() or run.estimator_model is None:
         return None
-    floor_f = floor_wrench(sim.cfg, run, _plant(sim), sim.stage_model)  # type: ignore[arg-type]  # duck-typed recording
+    floor_f = floor_wrench(sim.cfg, run, _plant(sim), run.estimator_model)  # type: ignore[arg-type]  # duck-typed recording
     f = floor_f[hold].mean(axis=0)
     if run.tare_index is not None:
         tare_cycles = max(1, int(round(sim.cfg.estimator.tare_ms * 1e-3 / run.dt_s)))
