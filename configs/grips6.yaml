@@ -11,6 +11,7 @@ joints:
   - name: j1_azimuth
     frame: J1_State
     signals: {position: J1_Position, pressure_a: J1_PressureA, pressure_b: J1_PressureB, counter: J1_Counter, status: J1_Status}
+    setpoint: {frame: J12_Setpoint, position: J1_SetPosition, counter: J12_SetCounter}
     actuator: {kind: rotary_vane, displacement_m3_per_rad: 4.0e-5}
     friction: {coulomb_nm: 8.0, viscous_nm_s_per_rad: 20.0, smooth_velocity_rad_s: 0.01}
     armature_kgm2: 0.2
@@ -18,6 +19,7 @@ joints:
   - name: j2_shoulder
     frame: J2_State
     signals: {position: J2_Position, pressure_a: J2_PressureA, pressure_b: J2_PressureB, counter: J2_Counter, status: J2_Status}
+    setpoint: {frame: J12_Setpoint, position: J2_SetPosition, counter: J12_SetCounter}
     actuator:
       kind: linear_cylinder
       area_a_m2: 1.963e-3        # 50 mm bore
@@ -31,6 +33,7 @@ joints:
   - name: j3_elbow
     frame: J3_State
     signals: {position: J3_Position, pressure_a: J3_PressureA, pressure_b: J3_PressureB, counter: J3_Counter, status: J3_Status}
+    setpoint: {frame: J34_Setpoint, position: J3_SetPosition, counter: J34_SetCounter}
     actuator:
       kind: linear_cylinder
       area_a_m2: 1.257e-3        # 40 mm bore
@@ -43,18 +46,21 @@ joints:
   - name: j4_wrist_pitch
     frame: J4_State
     signals: {position: J4_Position, pressure_a: J4_PressureA, pressure_b: J4_PressureB, counter: J4_Counter, status: J4_Status}
+    setpoint: {frame: J34_Setpoint, position: J4_SetPosition, counter: J34_SetCounter}
     actuator: {kind: rotary_vane, displacement_m3_per_rad: 1.5e-5}
     friction: {coulomb_nm: 2.0, viscous_nm_s_per_rad: 3.0, smooth_velocity_rad_s: 0.01}
     armature_kgm2: 0.05
   - name: j5_wrist_yaw
     frame: J5_State
     signals: {position: J5_Position, pressure_a: J5_PressureA, pressure_b: J5_PressureB, counter: J5_Counter, status: J5_Status}
+    setpoint: {frame: J56_Setpoint, position: J5_SetPosition, counter: J56_SetCounter}
     actuator: {kind: rotary_vane, displacement_m3_per_rad: 1.0e-5}
     friction: {coulomb_nm: 1.5, viscous_nm_s_per_rad: 2.0, smooth_velocity_rad_s: 0.01}
     armature_kgm2: 0.05
   - name: j6_wrist_roll
     frame: J6_State
     signals: {position: J6_Position, pressure_a: J6_PressureA, pressure_b: J6_PressureB, counter: J6_Counter, status: J6_Status}
+    setpoint: {frame: J56_Setpoint, position: J6_SetPosition, counter: J56_SetCounter}
     actuator: {kind: rotary_vane, displacement_m3_per_rad: 5.0e-6}
     friction: {coulomb_nm: 0.8, viscous_nm_s_per_rad: 1.0, smooth_velocity_rad_s: 0.01}
     armature_kgm2: 0.05
@@ -91,6 +97,25 @@ gateway:
     key_prefix: proprio/grips6
     config_file: null          # e.g. zenoh/acl.json5 (usrpwd + access control) or zenoh/tls.json5 (mutual TLS; listen on tls/...)
     allow_tare: false          # P/tare changes the estimate: true needs authentication in config_file
+  command:                     # a haptic master's set points on P/command (README "Command path")
+    enabled: false             # moves the arm: true needs authentication in zenoh.config_file, as allow_tare
+    key: command
+    mode: pose                 # pose (tool position through the mapping and the IK) | joint (rad)
+    mapping:                   # slave tip = offset_m + scale * R(rpy) * master position
+      scale: 4.0               # a desktop master's +-10 cm cover +-40 cm of the slave
+      offset_m: [0.80, 0.00, -0.05]
+      rotation_rpy_rad: [0.0, 0.0, 0.0]
+      force_scale: 0.02        # 150 N on the slave's tool felt as 3 N
+    limits:
+      workspace_min_m: [0.30, -0.50, -0.20]   # the table top is z = -0.15: at most 5 cm "into" it
+      workspace_max_m: [1.20, 0.50, 0.60]
+      max_speed_m_s: 0.25
+      max_joint_speed_rad_s: 1.0
+      max_step_m: 0.05
+      max_joint_step_rad: 0.2
+      joint_limit_margin_rad: 0.02
+      timeout_ms: 100.0
+    ik: {damping: 0.02, orientation_weight: 0.3, max_iterations: 30, max_residual_m: 0.002}
 
 simulator:
   enabled: true                # `proprio run` embeds the simulated arm on the same virtual bus

@@ -24,24 +24,28 @@ joints:
   - name: j1_base
     frame: J1_State
     signals: {position: J1_Position, current: J1_Current, counter: J1_Counter, status: J1_Status}
+    setpoint: {frame: J12_Setpoint, position: J1_SetPosition, counter: J12_SetCounter}
     actuator: {kind: electric, torque_constant_nm_per_a: 1.2, gear_ratio: 160.0, efficiency: 0.85}
     friction: {coulomb_nm: 80.0, viscous_nm_s_per_rad: 300.0, smooth_velocity_rad_s: 0.01}
     armature_kgm2: 25.0
   - name: j2_shoulder
     frame: J2_State
     signals: {position: J2_Position, current: J2_Current, counter: J2_Counter, status: J2_Status}
+    setpoint: {frame: J12_Setpoint, position: J2_SetPosition, counter: J12_SetCounter}
     actuator: {kind: electric, torque_constant_nm_per_a: 1.2, gear_ratio: 200.0, efficiency: 0.85}
     friction: {coulomb_nm: 150.0, viscous_nm_s_per_rad: 400.0, smooth_velocity_rad_s: 0.01}
     armature_kgm2: 40.0
   - name: j3_drive
     frame: J3_State
     signals: {position: J3_Position, current: J3_Current, counter: J3_Counter, status: J3_Status}
+    setpoint: {frame: J34_Setpoint, position: J3_SetPosition, counter: J34_SetCounter}
     actuator: {kind: electric, torque_constant_nm_per_a: 1.2, gear_ratio: 200.0, efficiency: 0.85}
     friction: {coulomb_nm: 150.0, viscous_nm_s_per_rad: 400.0, smooth_velocity_rad_s: 0.01}
     armature_kgm2: 40.0
   - name: j4_flange
     frame: J4_State
     signals: {position: J4_Position, current: J4_Current, counter: J4_Counter, status: J4_Status}
+    setpoint: {frame: J34_Setpoint, position: J4_SetPosition, counter: J34_SetCounter}
     actuator: {kind: electric, torque_constant_nm_per_a: 0.8, gear_ratio: 100.0, efficiency: 0.85}
     friction: {coulomb_nm: 20.0, viscous_nm_s_per_rad: 40.0, smooth_velocity_rad_s: 0.01}
     armature_kgm2: 4.0
@@ -74,6 +78,12 @@ gateway:
     listen: [tcp/127.0.0.1:7448]
     connect: []
     key_prefix: proprio/pallet4
+  command:                     # README "Command path"; off: true needs authentication (zenoh.config_file)
+    enabled: false
+    mode: pose
+    mapping: {scale: 4.0, offset_m: [1.60, 0.00, 0.75], rotation_rpy_rad: [0.0, 0.0, 0.0], force_scale: 0.02}
+    limits: {workspace_min_m: [0.8, -0.8, 0.55], workspace_max_m: [2.2, 0.8, 1.6], max_speed_m_s: 0.25, timeout_ms: 100.0}
+    ik: {damping: 0.02, max_residual_m: 0.002}   # 4 joints: position only
 
 simulator:
   enabled: true

@@ -4,7 +4,8 @@
 :class:`~gateway.errors.ConfigError` naming the key path.  Beyond types and
 ranges it checks the cross references: URDF joints and tip frame, DBC messages
 and signals, the sensors each actuator kind needs, the Zenoh endpoints, the
-Zenoh config file and the authentication that ``gateway.zenoh.allow_tare`` needs.
+Zenoh config file and the authentication that ``gateway.zenoh.allow_tare`` and
+``gateway.command.enabled`` need, the set point frames and the command limits.
 """
 
 from __future__ import annotations
@@ -26,7 +27,7 @@ from gateway.config.schema import (
 from gateway.config.typed import Loader, to_plain
 from gateway.errors import ConfigError
 
-__all__ = ["Config", "load_config", "parse_config", "to_plain", "default_config_path", "ConfigError"]
+__all__ = ["Config", "load_config", "parse_config", "to_plain", "default_config_path", "ConfigError", "network_write_key"]
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
 _ENDPOINT = re.compile(r"^(tcp|udp|tls|quic)/(\[[0-9a-fA-F:]+\]|[A-Za-z0-9.\-]+):(\d{1,5})$")
@@ -185,10 +186,12 @@ def _cross_check(cfg: Config) -> None:
         raise ConfigError("gateway.zenoh", "give at least one listen or connect endpoint (scouting is disabled)")
     if not re.fullmatch(r"[A-Za-z0-9_\-]+(/[A-Za-z0-9_\-]+)*", z.key_prefix):
         raise ConfigError("gateway.zenoh.key_prefix", f"expected a plain key like 'proprio/grips6', got {z.key_prefix!r}")
-    if z.config_file is not None or z.allow_tare:  # the Zenoh file is checked as the daemon will open it
+    write_key = network_write_key(cfg)
+    if z.config_file is not None or write_key is not None:  # the Zenoh file is checked as the daemon will open it
         from gateway.zenoh_io import make_config
 
-        make_config(z.mode, z.listen, z.connect, z.config_file, "gateway.zenoh.config_file", "gateway.zenoh.allow_tare" if z.allow_tare else None)
+        make_config(z.mode, z.listen, z.connect, z.config_file, "gateway.zenoh.config_file", write_key)
+    _check_setpoints(cfg, db)
 
     n = len(cfg.joints)
     std = cfg.estimator.wrench.joint_torque_std_nm
@@ -227,6 +230,64 @@ def _cross_check(cfg: Config) -> None:
                 raise ConfigError("simulator.trajectory.waypoints", f"a looping trajectory must end where waypoint {sim.trajectory.loop_from_index} is ({list(a)}), got {list(b)}")
     if sum(x * x for x in sim.wall.normal) < 1e-12:
         raise ConfigError("simulator.wall.normal", "must be a non-zero vector")
+
+
+def network_write_key(cfg: Config) -> str | None:
+    """The config key of a network write that is switched on (and so needs an authenticating
+    Zenoh session), or None: ``gateway.zenoh.allow_tare``, ``gateway.command.enabled``."""
+    if cfg.gateway.zenoh.allow_tare:
+        return "gateway.zenoh.allow_tare"
+    if cfg.gateway.command.enabled:
+        return "gateway.command.enabled"
+    return None
+
+
+def _check_setpoints(cfg: Config, db: Any) -> None:
+    """Set point signals in the DBC (frames sent to the arm), and the command section."""
+    cmd = cfg.gateway.command
+    state_frames = {j.frame for j in cfg.joints}
+    counters: dict[str, tuple[int, str | None]] = {}
+    for i, j in enumerate(cfg.joints):
+        sp = j.setpoint
+        if sp is None:
+            if cmd.enabled:
+                raise ConfigError(f"joints[{i}].setpoint", "required by gateway.command.enabled: the DBC frame and signals of the joint's set point")
+            continue
+        if sp.frame in state_frames:
+            raise ConfigError(f"joints[{i}].setpoint.frame", f"{sp.frame!r} is a sensor frame (joints[].frame); set points need their own frame")
+        try:
+            msg = db.get_message_by_name(sp.frame)
+        except KeyError:
+            raise ConfigError(f"joints[{i}].setpoint.frame", f"message {sp.frame!r} is not in the DBC") from None
+        have = {s.name for s in msg.signals}
+        for role in ("position", "counter"):
+            name = getattr(sp, role)
+            if name is not None and name not in have:
+                raise ConfigError(f"joints[{i}].setpoint.{role}", f"signal {name!r} is not in message {sp.frame!r} (it has {sorted(have)})")
+        if any(s.is_float for s in msg.signals) or msg.is_multiplexed():
+            raise ConfigError(f"joints[{i}].setpoint.frame", f"message {sp.frame!r}: set point frames must have integer signals and no multiplexing")
+        first = counters.setdefault(sp.frame, (i, sp.counter))
+        if first[1] != sp.counter:
+            raise ConfigError(f"joints[{i}].setpoint.counter", f"joints[{first[0]}] names counter {first[1]!r} for the same frame {sp.frame!r}")
+    if not re.fullmatch(r"[A-Za-z0-9_\-]+(/[A-Za-z0-9_\-]+)*", cmd.key):
+        raise ConfigError("gateway.command.key", f"expected a plain key like 'command', got {cmd.key!r}")
+    lim = cmd.limits
+    for a, (lo, hi) in enumerate(zip(lim.workspace_min_m, lim.workspace_max_m)):
+        if not lo < hi:
+            raise ConfigError("gateway.command.limits.workspace_min_m", f"must be below gateway.command.limits.workspace_max_m on every axis (axis {'xyz'[a]}: {lo} >= {hi})")
+    try:
+        from teleop.mapping import WorkspaceMapping
+
+        WorkspaceMapping(cmd.mapping.scale, cmd.mapping.offset_m, _rpy(cmd.mapping.rotation_rpy_rad), cmd.mapping.force_scale)
+    except ValueError as e:  # unreachable through the schema's ranges; kept so the mapping's own checks name the key
+        raise ConfigError("gateway.command.mapping", str(e)) from None
+
+
+def _rpy(rpy: tuple[float, float, float]) -> Any:
+    import pinocchio as pin
+    import numpy as np
+
+    return pin.rpy.rpyToMatrix(np.array(rpy, dtype=float))
 
 
 def _load_dbc(path: Path) -> Any:

@@ -47,6 +47,16 @@ class JointSignals:
 
 
 @dataclass(frozen=True)
+class SetpointSignals:
+    """DBC signals of one joint's position set point, in a frame the gateway sends to the arm
+    (``gateway.command``); joints may share a frame (then they share its counter)."""
+
+    frame: str = documented(doc="DBC message carrying the set point (sender GATEWAY)")
+    position: str = documented(doc="set point position signal (rad after DBC scaling; `position_offset_rad` and `position_scale` apply as for the state frame)")
+    counter: str | None = documented(None, "the frame's rolling counter signal (+1 per frame sent)")
+
+
+@dataclass(frozen=True)
 class RotaryVaneActuator:
     """Rotary hydraulic actuator: tau = (pA - pB) * D."""
 
@@ -100,6 +110,7 @@ class JointConfig:
     position_offset_rad: float = documented(0.0, "added to the scaled position (encoder zero)")
     position_scale: float = num(1.0, doc="multiplies the decoded position (use -1 to flip an encoder)")
     armature_kgm2: float = num(0.0, ge=0.0, doc="reflected actuator inertia added to the model's diagonal")
+    setpoint: SetpointSignals | None = documented(None, "the joint's set point signals (needed by `gateway.command`)")
 
 
 # --------------------------------------------------------------------- CAN
@@ -187,6 +198,50 @@ class ZenohConfig:
 
 
 @dataclass(frozen=True)
+class CommandMappingConfig:
+    """Master → slave: slave tip target = offset_m + scale · R(rotation_rpy_rad) · master position."""
+
+    scale: float = num(1.0, gt=0.0, doc="slave metres per master metre")
+    offset_m: tuple[float, float, float] = documented((0.0, 0.0, 0.0), "slave tip position (world) for the master at its origin")
+    rotation_rpy_rad: tuple[float, float, float] = documented((0.0, 0.0, 0.0), "roll, pitch, yaw of the master's base axes in the slave's world axes")
+    force_scale: float = num(1.0, gt=0.0, doc="master newtons per slave newton, for the client that renders the wrench (the gateway publishes slave newtons)")
+
+
+@dataclass(frozen=True)
+class CommandLimitsConfig:
+    workspace_min_m: tuple[float, float, float] = documented((-5.0, -5.0, -5.0), "lower corner of the box (world) the slave tip target must stay in")
+    workspace_max_m: tuple[float, float, float] = documented((5.0, 5.0, 5.0), "upper corner of that box")
+    max_speed_m_s: float = num(0.25, gt=0.0, doc="pose mode: the set point slews toward the target at most this fast (tip)")
+    max_joint_speed_rad_s: float = num(1.0, gt=0.0, doc="the set point slews at most this fast per joint (both modes)")
+    max_step_m: float = num(0.05, gt=0.0, doc="pose mode: a target further than this from the previous one (or from the held set point) is rejected")
+    max_joint_step_rad: float = num(0.2, gt=0.0, doc="joint mode: the same bound per joint")
+    joint_limit_margin_rad: float = num(0.0, ge=0.0, doc="targets must stay this far inside the URDF joint limits")
+    timeout_ms: float = num(100.0, gt=0.0, le=10000.0, doc="no accepted command for this long: hold the set point where it is (status `command.state: holding`)")
+
+
+@dataclass(frozen=True)
+class CommandIkConfig:
+    """Damped least squares IK (teleop.mapping.DampedLeastSquaresIK), solved when a pose command arrives."""
+
+    damping: float = num(0.02, gt=0.0, doc="lambda of the damped least squares step (m)")
+    orientation_weight: float = num(0.3, ge=0.0, doc="m/rad of the orientation error against the position error (the tool keeps its orientation at engagement unless the command carries one); 0 = position only; arms with fewer than 6 joints solve position only")
+    max_iterations: int = num(30, ge=1, le=1000, doc="iterations per solve (seeded with the last solution)")
+    max_residual_m: float = num(0.002, gt=0.0, doc="a target the IK leaves further than this (weighted error) is unreachable: rejected")
+
+
+@dataclass(frozen=True)
+class CommandConfig:
+    """The command path: a haptic master's set points in over Zenoh, validated, out on CAN (README "Command path")."""
+
+    enabled: bool = documented(False, "subscribe to `P/<key>` and send set point frames on CAN (a network write that moves the arm: true needs authentication in `gateway.zenoh.config_file`, as `allow_tare`)")
+    key: str = documented("command", "key under the prefix P")
+    mode: Literal["pose", "joint"] = documented("pose", "`pose`: tool position (optionally orientation) in master axes, through the mapping and the IK; `joint`: joint positions (rad)")
+    mapping: CommandMappingConfig = CommandMappingConfig()
+    limits: CommandLimitsConfig = CommandLimitsConfig()
+    ik: CommandIkConfig = CommandIkConfig()
+
+
+@dataclass(frozen=True)
 class GatewayConfig:
     rate_hz: float = num(1000.0, ge=100.0, le=4000.0, doc="control cycle rate: one wrench per cycle")
     spin_us: float = num(50.0, ge=0.0, le=5000.0, doc="busy-wait this long before each deadline")
@@ -195,6 +250,7 @@ class GatewayConfig:
     realtime_priority: int = num(0, ge=0, le=99, doc="SCHED_FIFO priority of the cycle thread (needs CAP_SYS_NICE or LimitRTPRIO; 0 = normal scheduling; denied = a warning, not an error)")
     cpu_affinity: tuple[int, ...] = documented((), "CPUs the daemon may run on (e.g. an isolated core); empty = any")
     zenoh: ZenohConfig = ZenohConfig()
+    command: CommandConfig = CommandConfig()
 
 
 @dataclass(frozen=True)
