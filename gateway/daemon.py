@@ -1,4 +1,5 @@
-"""The gateway daemon: drain the bus → joint state → estimator → wrench → Zenoh, at a fixed rate.
+"""The gateway daemon: drain the bus → joint state → estimator → wrench → Zenoh, at a fixed rate;
+with ``gateway.command`` also the master's set points → CAN (gateway.command).
 
 Threads: the main thread runs the control cycle (and receives signals); a monitor
 thread assembles status once per status period, prints it, publishes it and reopens
@@ -21,7 +22,8 @@ import can
 
 from drivers.bus import interface_is_up, open_bus
 from gateway import build
-from gateway.config import to_plain
+from gateway.command import CommandPath
+from gateway.config import network_write_key, to_plain
 from gateway.errors import ConfigError
 from gateway.config.schema import Config
 from gateway.loop import CycleStats, FixedRateLoop, WallClock
@@ -37,6 +39,7 @@ from recording.pipe import PipeRecorder
 log = logging.getLogger(__name__)
 
 BUS_REOPEN_BACKOFF_S = (0.1, 0.2, 0.5, 1.0, 2.0)
+_Q_INVALID = int(Flags.NO_DATA | Flags.STALE_JOINT | Flags.SENSOR_FAULT | Flags.BUS_FAULT)  # measured q not to engage from
 
 
 class _Tee:
@@ -98,6 +101,9 @@ class Gateway:
         self.recorder: PipeRecorder | None = None
         self.excite = excite
         self._cycle_frames: list[can.Message] | None = None  # frames drained this cycle, when recording them
+        # the command path (off by default): IK on Zenoh's thread, set point frames from the cycle
+        self.command = CommandPath(cfg, self.robot, self.period_ns * 1e-9) if cfg.gateway.command.enabled else None
+        self.q_cmd = None
 
         # state shared with the monitor (plain values, written by the cycle)
         self.bus_fault = False
@@ -131,8 +137,8 @@ class Gateway:
     # ------------------------------------------------------------------ lifecycle
     def start(self) -> None:
         cfg = self.cfg
-        z = cfg.gateway.zenoh  # allow_tare is checked again here: --listen/--connect may add unauthenticated endpoints
-        self.session = open_session(z.mode, self.listen, self.connect, z.config_file, "gateway.zenoh.config_file", "gateway.zenoh.allow_tare" if z.allow_tare else None)
+        z = cfg.gateway.zenoh  # allow_tare and command are checked again here: --listen/--connect may add unauthenticated endpoints
+        self.session = open_session(z.mode, self.listen, self.connect, z.config_file, "gateway.zenoh.config_file", network_write_key(cfg))
         s, k = self.session, self.keys
         self.pub_wrench = realtime_publisher(s, k.wrench) if self.in_process else None
         self.pub_tau = realtime_publisher(s, k.tau_ext, express=False) if self.in_process else None
@@ -143,7 +149,9 @@ class Gateway:
         self._status_json = to_json(self.status())  # answer queries before the first monitor period
         self.q_status = s.declare_queryable(k.status, lambda q: q.reply(k.status, self._status_json))
         self.q_config = s.declare_queryable(k.config, lambda q: q.reply(k.config, self._config_json))
-        self.q_tare = self.tare.declare(s, k.tare) if z.allow_tare else []  # the only network write: off by default
+        self.q_tare = self.tare.declare(s, k.tare) if z.allow_tare else []  # a network write: off by default
+        if self.command is not None:  # the second network write: moves the arm (needs authentication, checked above)
+            self.q_cmd = s.declare_subscriber(k.sub(cfg.gateway.command.key), self.command.on_sample)
         self.token = s.liveliness().declare_token(k.alive)
         try:
             self.bus = self._open_bus()
@@ -160,7 +168,8 @@ class Gateway:
             truth_pub: Any = realtime_publisher(s, k.sub(cfg.simulator.truth_key), express=False)
             if self.recorder is not None:
                 truth_pub = _Tee(truth_pub, self.recorder.truth)  # simulated sessions record their ground truth
-            self.sim = SimRunner(cfg, self._sim_bus, truth_pub)
+            truth_joint = realtime_publisher(s, k.sub("truth/joint_state"), express=False) if self.command is not None else None
+            self.sim = SimRunner(cfg, self._sim_bus, truth_pub, truth_joint_publisher=truth_joint)
             if self.excite is not None:
                 from identification.simulate import excite
 
@@ -255,6 +264,9 @@ class Gateway:
             self.bus_fault = bus_fault = True
         p = self.pipeline
         p.step(now_s, dt_s, late, bus_fault)
+        cmd = self.command
+        if cmd is not None:
+            cmd.cycle(t_ns, dt_s, p.builder.q_rad, not p.flags & _Q_INVALID, None if bus_fault else bus)
         pub_ns = time.time_ns()
         joint, wrench, tau = p.pack(pub_ns)
         rec = self.recorder
@@ -445,8 +457,9 @@ class Gateway:
                 "flags": p.flags,
                 "flags_text": flags_text(p.flags),
             }
+        st["command"] = self.command.status() if self.command is not None else {"enabled": False}
         if self.sim is not None:
-            st["simulator"] = {"frames_sent": self.sim.frames_sent, "send_errors": self.sim.send_errors, "t_s": self.sim.arm.t_s, "error": repr(self.sim.error) if self.sim.error else None}
+            st["simulator"] = {"frames_sent": self.sim.frames_sent, "send_errors": self.sim.send_errors, "t_s": self.sim.arm.t_s, "error": repr(self.sim.error) if self.sim.error else None, "following_setpoints": self.sim.arm.following, "setpoint_frames": self.sim.setpoint_frames}
         return st
 
 

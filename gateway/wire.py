@@ -21,6 +21,16 @@ Joint state (40 + 24n bytes): header, f64 cycle dt (s), then q (rad), q̇ (rad/s
 measured τm (N·m), each n × f64.
 
 Joint torques (40 + 8n bytes): header, f64 cycle dt (s), then τ̂ext (N·m), n × f64.
+
+Command (master → gateway, ``P/command``; gateway.command), its own 32-byte header:
+
+    0  u8 version (= 1) · 1 u8 mode (1 = pose, 2 = joint) · 2 u16 flags (bit 0: pose carries
+    an orientation) · 4 u32 count of f64 values that follow · 8 u64 seq (must increase) ·
+    16 i64 sample time (ns since the Unix epoch: when the master measured it) · 24 i64 publish time
+
+then pose (count 7, 88 bytes): x y z (m, master base axes), qx qy qz qw (unit quaternion of
+the master tool in master base axes, read only with flag bit 0); joint (count n, 32 + 8n
+bytes): q (rad), n × f64, in config order.
 """
 
 from __future__ import annotations
@@ -40,6 +50,13 @@ DT = struct.Struct("<d")
 FRAME_WORLD_ALIGNED = 0
 FRAME_NAMES = {FRAME_WORLD_ALIGNED: "tip (world-aligned axes)"}
 assert HEADER.size == 32 and WRENCH.size == 88
+
+CMD_HEADER = struct.Struct("<BBHIQqq")
+CMD_POSE = 1
+CMD_JOINT = 2
+CMD_HAS_ORIENTATION = 1
+CMD_POSE_COUNT = 7
+CMD_MAX_COUNT = 64
 
 
 @dataclass(frozen=True)
@@ -131,3 +148,55 @@ def decode_joint(payload: bytes | bytearray | memoryview, n_arrays: int) -> Join
     flat = np.frombuffer(bytes(payload), dtype="<f8", offset=HEADER.size + DT.size)
     arrays = tuple(flat[k * n : (k + 1) * n].copy() for k in range(n_arrays))
     return JointSample(seq=seq, sample_time_ns=sample, publish_time_ns=publish, flags=flags, joint_fault_mask=mask, dt_s=dt, arrays=arrays)
+
+
+@dataclass(frozen=True)
+class CommandSample:
+    """A decoded command.  Pose: ``values`` = x y z (m, master axes), qx qy qz qw; joint: q (rad)."""
+
+    mode: int
+    flags: int
+    seq: int
+    sample_time_ns: int
+    publish_time_ns: int
+    values: tuple[float, ...]
+
+    @property
+    def has_orientation(self) -> bool:
+        return bool(self.flags & CMD_HAS_ORIENTATION)
+
+
+class CommandEncoder:
+    """Packs commands (the master's side) into one buffer per layout; ``seq`` +1 per message."""
+
+    def __init__(self, mode: int, n_joints: int = 0) -> None:
+        if mode not in (CMD_POSE, CMD_JOINT):
+            raise ValueError(f"unknown command mode {mode}")
+        self.mode = mode
+        self.count = CMD_POSE_COUNT if mode == CMD_POSE else int(n_joints)
+        self.body = struct.Struct(f"<{self.count}d")
+        self.buf = bytearray(CMD_HEADER.size + self.body.size)
+        self.seq = 0
+
+    def pack(self, values: "NDArray[np.float64] | tuple[float, ...] | list[float]", sample_ns: int, publish_ns: int, flags: int = 0) -> bytes:
+        """:param values: pose: x y z (m) [+ qx qy qz qw, with ``flags`` bit 0]; joint: q (rad)."""
+        v = list(values)
+        if self.mode == CMD_POSE and len(v) == 3:
+            v += [0.0, 0.0, 0.0, 1.0]
+        CMD_HEADER.pack_into(self.buf, 0, VERSION, self.mode, flags, self.count, self.seq, sample_ns, publish_ns)
+        self.body.pack_into(self.buf, CMD_HEADER.size, *v)
+        self.seq += 1
+        return bytes(self.buf)
+
+
+def decode_command(payload: bytes | bytearray | memoryview) -> CommandSample:
+    """Raises WireFormatError (its message starts with the reason: ``malformed``, ``version``)."""
+    if len(payload) < CMD_HEADER.size:
+        raise WireFormatError(f"malformed: command payload of {len(payload)} bytes is shorter than its {CMD_HEADER.size}-byte header")
+    version, mode, flags, count, seq, sample, publish = CMD_HEADER.unpack_from(payload, 0)
+    if version != VERSION:
+        raise WireFormatError(f"version: unsupported command layout version {version} (this gateway reads {VERSION})")
+    if count > CMD_MAX_COUNT or len(payload) != CMD_HEADER.size + 8 * count:
+        raise WireFormatError(f"malformed: a command with {count} values must be {CMD_HEADER.size + 8 * min(count, CMD_MAX_COUNT)} bytes, got {len(payload)}")
+    values = struct.unpack_from(f"<{count}d", payload, CMD_HEADER.size)
+    return CommandSample(mode=mode, flags=flags, seq=seq, sample_time_ns=sample, publish_time_ns=publish, values=values)
