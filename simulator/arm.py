@@ -114,6 +114,34 @@ class SimulatedArm:
         # joint-space reference (identification runs): t → (q_d, q̇_d, q̈_d); replaces the Cartesian trajectory
         self.joint_reference: JointReference | None = None
         self.joint_controller = JointTrackingController(self.robot)
+        # joint set points received from the gateway (gateway.command): once every joint has one,
+        # the impedance controller's target is FK(set point) instead of the scripted trajectory
+        self.setpoint_q_rad = np.zeros(n)
+        self._setpoint_seen = np.zeros(n, dtype=bool)
+        self.following = False
+        self.setpoint_updates = 0
+        self._sp_data = self.robot.new_data()
+        self._x_set = start.translation.copy()
+        self._zero3 = np.zeros(3)
+
+    def set_setpoint(self, joint_index: int, q_rad: float) -> None:
+        """A joint's position set point (rad), as decoded from a set point frame."""
+        self.setpoint_q_rad[joint_index] = q_rad
+        self._setpoint_seen[joint_index] = True
+
+    def apply_setpoints(self) -> None:
+        """After the frames of one period are in: the controller's target follows FK(set point).
+        Until every joint has a set point, the scripted trajectory goes on; when the set points
+        stop, the last target holds."""
+        if not self.following:
+            if not self._setpoint_seen.all():
+                return
+            self.following = True
+        self.robot.forward_kinematics(self._sp_data, self.setpoint_q_rad)
+        m = self._sp_data.oMf[self.robot.tip_frame_id]
+        self._x_set[:] = m.translation
+        self.controller.rotation_target = m.rotation.copy()
+        self.setpoint_updates += 1
 
     def set_state(self, q_rad: NDArray[np.float64], dq_rad_s: NDArray[np.float64]) -> None:
         """Put the plant at (q, q̇) (e.g. the start of an excitation trajectory), friction at rest."""
@@ -160,6 +188,8 @@ class SimulatedArm:
         if self.joint_reference is not None:
             q_d, dq_d, ddq_d = self.joint_reference(self.t_s + self.frame_period_s)
             self.tau_act_nm = self.joint_controller.torque(p.q, p.v, q_d, dq_d, ddq_d)
+        elif self.following:
+            self.tau_act_nm = self.controller.torque(p.q, p.v, self._x_set, self._zero3)
         else:
             x_d, xd_d = self.trajectory.sample(self.t_s)
             self.tau_act_nm = self.controller.torque(p.q, p.v, x_d, xd_d)

@@ -1,8 +1,11 @@
 """Plays the simulated arm on a CAN bus in real time (the HIL plant).
 
-Each sensor period it sends one frame per joint on the bus and publishes the
-true tip wrench on Zenoh (``P/truth/wrench``, the wrench wire format, sample time
-= the frames' send time) so accuracy can be checked against ground truth.
+Each sensor period it reads the set point frames waiting on its bus (gateway.command;
+the arm's controller then follows them, see SimulatedArm.apply_setpoints), sends one
+frame per joint on the bus and publishes the true tip wrench on Zenoh
+(``P/truth/wrench``, the wrench wire format, sample time = the frames' send time) so
+accuracy can be checked against ground truth, and optionally the true joint state
+(``P/truth/joint_state``, the joint-state layout: q, q̇, actuator torque).
 Used in its own thread by ``proprio run`` (embedded) and alone by ``proprio sim``.
 """
 
@@ -17,7 +20,8 @@ import can
 
 from gateway.config.schema import Config
 from gateway.loop import CycleStats, FixedRateLoop, WallClock
-from gateway.wire import WrenchEncoder
+from drivers.dbc import MessageCodec, load_dbc
+from gateway.wire import JointEncoder, WrenchEncoder
 from simulator.arm import SimulatedArm
 
 log = logging.getLogger(__name__)
@@ -30,7 +34,7 @@ class SimRunner:
         multiplied the embedded daemon's overruns), and the plant's send jitter is
         harmless (frames carry their own timestamps)."""
 
-    def __init__(self, cfg: Config, bus: can.BusABC, truth_publisher: Any | None = None, spin_us: float = 0.0) -> None:
+    def __init__(self, cfg: Config, bus: can.BusABC, truth_publisher: Any | None = None, spin_us: float = 0.0, truth_joint_publisher: Any | None = None) -> None:
         self.cfg = cfg
         self.arm = SimulatedArm(cfg)
         self.bus = bus
@@ -45,8 +49,45 @@ class SimRunner:
         self._msgs = [can.Message(arbitration_id=c.frame_id, is_extended_id=c.is_extended, data=bytes(c.length)) for c in self.arm.codecs]
         self.thread: threading.Thread | None = None
         self.error: BaseException | None = None
+        self.truth_joint_pub = truth_joint_publisher
+        self.joint_encoder = JointEncoder(len(cfg.joints), 3)
+        # set point frames (sender GATEWAY): frame id → [(joint index, decoder of the signal)]
+        self._setpoint_codecs = _setpoint_decoders(cfg)
+        self.setpoint_frames = 0
+        self.setpoint_errors = 0
+
+    def _receive_setpoints(self) -> None:
+        """Drain the bus (non-blocking): decode set point frames, ignore anything else."""
+        codecs = self._setpoint_codecs
+        arm = self.arm
+        got = False
+        for _ in range(256):  # bounded: a flood cannot hold the plant
+            try:
+                msg = self.bus.recv(0.0)
+            except (can.CanError, OSError):
+                self.setpoint_errors += 1
+                return
+            if msg is None:
+                break
+            entry = codecs.get(msg.arbitration_id) if not msg.is_error_frame else None
+            if entry is None:
+                continue
+            codec, joints = entry
+            try:
+                values = codec.decode(msg.data)
+            except Exception:  # a malformed frame (wrong length): counted, ignored
+                self.setpoint_errors += 1
+                continue
+            for (idx, offset_rad, scale), v in zip(joints, values):
+                arm.set_setpoint(idx, v * scale + offset_rad)
+            self.setpoint_frames += 1
+            got = True
+        if got:
+            arm.apply_setpoints()
 
     def _step(self, t_ns: int, dt_s: float, late: bool) -> None:
+        if self._setpoint_codecs:
+            self._receive_setpoints()
         frames, truth = self.arm.tick()
         send_ns = time.time_ns()
         for i, (msg, (_fid, data)) in enumerate(zip(self._msgs, frames)):
@@ -62,6 +103,8 @@ class SimRunner:
         if self.truth_pub is not None:
             payload = self.encoder.pack(1, 0, send_ns, time.time_ns(), truth.wrench_env, 0.0, 0.0)
             self.truth_pub.put(bytes(payload))
+        if self.truth_joint_pub is not None:
+            self.truth_joint_pub.put(bytes(self.joint_encoder.pack(1, 0, send_ns, time.time_ns(), self.arm.frame_period_s, truth.q_rad, truth.dq_rad_s, truth.tau_act_nm)))
 
     def _run(self) -> None:
         try:
@@ -78,3 +121,19 @@ class SimRunner:
         self.loop.stop()
         if self.thread is not None:
             self.thread.join(timeout_s)
+
+
+def _setpoint_decoders(cfg: Config) -> dict[int, tuple[MessageCodec, list[tuple[int, float, float]]]]:
+    """frame id → (codec of its position signals, [(joint index, position_offset_rad, position_scale)])."""
+    groups: dict[str, list[tuple[int, str, float, float]]] = {}
+    for i, j in enumerate(cfg.joints):
+        if j.setpoint is not None:
+            groups.setdefault(j.setpoint.frame, []).append((i, j.setpoint.position, j.position_offset_rad, j.position_scale))
+    if len(groups) == 0 or sum(len(v) for v in groups.values()) != len(cfg.joints):
+        return {}  # the arm follows set points only when every joint has its signals
+    db = load_dbc(cfg.can.dbc)
+    out = {}
+    for frame, js in groups.items():
+        codec = MessageCodec(db.get_message_by_name(frame), [name for _, name, _, _ in js])
+        out[codec.frame_id] = (codec, [(i, off, sc) for i, _, off, sc in js])
+    return out
