@@ -1,0 +1,306 @@
+"""The command path (gateway.command): the command wire format, the validator (every rejection
+reason counted, NaN never passes, stale → hold), the set point frames (DBC round trip), the
+simulator following them, the config checks, and end to end over the virtual bus with the
+example haptic master (tools/haptic_master.py) against an authenticated daemon."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import signal
+import struct
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any, Callable
+
+import can
+import numpy as np
+import pytest
+
+from conftest import REPO, Proc, free_port, smooth_plant_overrides, wait_for, write_client_auth, write_usrpwd
+from gateway.build import build_plant_robot
+from gateway.command import HOLDING, IDLE, REASONS, TRACKING, CommandPath, build_setpoint_frames
+from gateway.config import load_config
+from gateway.errors import ConfigError, WireFormatError
+from gateway.wire import CMD_JOINT, CMD_POSE, CommandEncoder, decode_command
+
+CONFIGS = REPO / "configs"
+PERIOD_NS = 1_000_000
+
+
+@pytest.fixture(scope="module")
+def grips6() -> Any:
+    return load_config(CONFIGS / "grips6.yaml")
+
+
+@pytest.fixture(scope="module")
+def robot(grips6: Any) -> Any:
+    return build_plant_robot(grips6)
+
+
+def _with_command(cfg: Any, **changes: Any) -> Any:
+    """The config with gateway.command fields replaced (``limits=..``, ``mode=..``)."""
+    cmd = dataclasses.replace(cfg.gateway.command, **changes)
+    return dataclasses.replace(cfg, gateway=dataclasses.replace(cfg.gateway, command=cmd))
+
+
+class Rig:
+    """A CommandPath driven by hand: simulated monotonic and wall clocks, cycles without a bus."""
+
+    def __init__(self, cfg: Any, robot: Any) -> None:
+        self.cp = CommandPath(cfg, robot, PERIOD_NS * 1e-9)
+        self.q0 = np.array(cfg.simulator.initial_q_rad)
+        self.t_ns = 1_000_000_000
+        self.wall_ns = time.time_ns()
+        self.enc = CommandEncoder(self.cp.mode, self.cp.n)
+        self.x0 = self.cp._tip(self.q0)[0]
+
+    def cycle(self, n: int = 1, q_valid: bool = True) -> None:
+        for _ in range(n):
+            self.t_ns += PERIOD_NS
+            self.wall_ns += PERIOD_NS
+            self.cp.cycle(self.t_ns, PERIOD_NS * 1e-9, self.q0, q_valid, None)
+
+    def pose(self, slave_x: np.ndarray, **kw: Any) -> str | None:
+        """Command the slave tip position ``slave_x`` (through the inverse mapping)."""
+        return self.send(self.cp.mapping.master_position_m(slave_x), **kw)
+
+    def send(self, values: Any, sample_ns: int | None = None, payload: bytes | None = None) -> str | None:
+        s = self.wall_ns if sample_ns is None else sample_ns
+        return self.cp.submit(self.enc.pack(values, s, s) if payload is None else payload, self.t_ns, self.wall_ns)
+
+
+def test_command_wire_format_round_trip_and_layout() -> None:
+    enc = CommandEncoder(CMD_POSE)
+    b = enc.pack([0.01, -0.02, 0.03], 123, 456)
+    assert len(b) == 88 and b[0] == 1 and b[1] == CMD_POSE
+    c = decode_command(b)
+    assert c.seq == 0 and c.sample_time_ns == 123 and c.publish_time_ns == 456 and not c.has_orientation
+    assert c.values == (0.01, -0.02, 0.03, 0.0, 0.0, 0.0, 1.0)
+    assert struct.unpack_from("<I", b, 4)[0] == 7 and struct.unpack_from("<3d", b, 32) == (0.01, -0.02, 0.03)
+    j = CommandEncoder(CMD_JOINT, 6)
+    b = j.pack(np.arange(6) * 0.1, 1, 2)
+    assert len(b) == 32 + 48 and decode_command(b).values == tuple(np.arange(6) * 0.1)
+    assert j.seq == 1
+    for bad in (b[:20], b[:-1], b + b"\0"):
+        with pytest.raises(WireFormatError, match="^malformed"):
+            decode_command(bad)
+    with pytest.raises(WireFormatError, match="^version"):
+        decode_command(bytes([2]) + b[1:])
+
+
+def test_each_rejection_reason_is_counted(grips6: Any, robot: Any) -> None:
+    r = Rig(grips6, robot)
+    cp = r.cp
+    assert r.pose(r.x0) == "not_ready", "nothing to engage from before a valid joint state"
+    r.cycle()
+    here = r.x0 + np.array([0.0, 0.0, -0.01])
+    good = r.enc.pack(cp.mapping.master_position_m(here), r.wall_ns, r.wall_ns)
+    assert r.send(None, payload=good) is None and cp.accepted == 1
+    cases: list[tuple[str, Callable[[], str | None]]] = [
+        ("malformed", lambda: r.send(None, payload=good[:40])),
+        ("version", lambda: r.send(None, payload=bytes([9]) + good[1:])),
+        ("mode", lambda: r.send(None, payload=CommandEncoder(CMD_JOINT, 6).pack(r.q0, r.wall_ns, r.wall_ns))),
+        ("non_finite", lambda: r.pose(here + np.array([math.nan, 0.0, 0.0]))),
+        ("seq", lambda: r.send(None, payload=good)),  # a replay of an accepted command
+        ("timestamp", lambda: r.pose(here, sample_ns=r.wall_ns - 10**9)),
+        ("workspace", lambda: r.pose(np.array([0.1, 0.0, 0.0]))),
+        ("step", lambda: r.pose(here + np.array([0.0, 0.08, 0.0]))),
+    ]
+    for reason, fn in cases:
+        before = dict(cp.rejected)
+        assert fn() == reason
+        assert cp.rejected[reason] == before[reason] + 1
+        assert sum(cp.rejected.values()) == sum(before.values()) + 1, reason
+    # unreachable: a wide box and step so that only the IK can refuse it
+    wide = _with_command(grips6, limits=dataclasses.replace(grips6.gateway.command.limits, workspace_min_m=(-9.0, -9.0, -9.0), workspace_max_m=(9.0, 9.0, 9.0), max_step_m=20.0))
+    w = Rig(wide, robot)
+    w.cycle()
+    assert w.pose(np.array([3.0, 0.0, 0.0])) == "unreachable" and w.cp.rejected["unreachable"] == 1
+    # joint mode: limits and step
+    jm = Rig(_with_command(grips6, mode="joint"), robot)
+    jm.cycle()
+    lo, hi, _ = robot.limits()
+    assert jm.send(jm.q0 + 0.05) is None
+    assert jm.send(np.where(np.arange(6) == 1, hi[1] + 0.01, jm.q0)) == "joint_limits"
+    assert jm.send(jm.q0 + np.array([0.5, 0, 0, 0, 0, 0])) == "step"
+    assert jm.cp.rejected["joint_limits"] == 1 and jm.cp.rejected["step"] == 1 and jm.cp.accepted == 1
+    st = jm.cp.status()
+    assert set(st["rejected"]) == set(REASONS) and st["rejected_total"] == 2
+    json.dumps(cp.status())  # status is plain JSON
+
+
+def test_nan_or_garbage_never_passes(grips6: Any, robot: Any) -> None:
+    """NaN/inf in any position of a pose or a joint command, and random bytes, are rejected;
+    the set point stays finite; nothing raises."""
+    rng = np.random.default_rng(4)
+    for mode in ("pose", "joint"):
+        r = Rig(_with_command(grips6, mode=mode), robot)
+        r.cycle()
+        base = list(r.cp.mapping.master_position_m(r.x0)) + [0.0, 0.0, 0.0, 1.0] if mode == "pose" else list(r.q0)
+        flags = 1 if mode == "pose" else 0
+        for i in range(len(base)):
+            for bad in (math.nan, math.inf, -math.inf):
+                v = list(base)
+                v[i] = bad
+                assert r.cp.submit(r.enc.pack(v, r.wall_ns, r.wall_ns, flags), r.t_ns, r.wall_ns) == "non_finite"
+        for _ in range(300):
+            n = int(rng.integers(0, 120))
+            assert r.cp.submit(bytes(rng.integers(0, 256, n, dtype=np.uint8)), r.t_ns, r.wall_ns) is not None
+        # a NaN sneaking in as a perfectly framed payload with random header bits
+        assert r.cp.accepted == 0 and r.cp.state == IDLE and r.cp.rejected["internal"] == 0
+        r.cycle(5)
+        assert np.isfinite(r.cp.q_set_rad).all()
+
+
+def test_slew_is_bounded_and_stale_commands_hold(grips6: Any, robot: Any) -> None:
+    r = Rig(grips6, robot)
+    cp = r.cp
+    r.cycle()
+    target = r.x0 + np.array([0.0, 0.0, -0.04])
+    assert r.pose(target) is None
+    tips = []
+    for _ in range(60):  # 60 ms, commands refreshed every cycle (same target, new seq)
+        r.cycle()
+        tips.append(cp._tip(cp.q_set_rad)[0])
+        assert r.pose(target) is None
+    speed = np.linalg.norm(np.diff(np.array(tips), axis=0), axis=1) / 1e-3
+    vmax = grips6.gateway.command.limits.max_speed_m_s
+    assert speed.max() <= 1.1 * vmax and speed.max() > 0.5 * vmax, speed.max()
+    assert cp.state == TRACKING
+    # no command for longer than timeout_ms: hold where the set point is, counted
+    q_before = cp.q_set_rad.copy()
+    r.cycle(int(grips6.gateway.command.limits.timeout_ms) + 2)
+    assert cp.state == HOLDING and cp.holds == 1
+    held = cp.q_set_rad.copy()
+    assert np.abs(held - q_before).max() <= 1.0 * 0.101  # it moved at most until the timeout
+    r.cycle(200)
+    assert np.array_equal(cp.q_set_rad, held), "holding: the set point must not move"
+    # a fresh command is measured from the held set point: the old target (4 cm below) is a jump now
+    x_held = cp._tip(held)[0]
+    assert r.pose(x_held + np.array([0.0, 0.0, -0.06])) == "step"
+    assert r.pose(x_held + np.array([0.0, 0.0, -0.005])) is None
+    r.cycle()
+    assert cp.state == TRACKING and cp.status()["timeouts"] == 1
+
+
+def test_setpoint_frames_round_trip_through_the_dbc(grips6: Any) -> None:
+    """The gateway's packed set point frames decode (cantools, and the simulator's decoder) to
+    the set point within one quantum; the counter counts."""
+    from drivers.dbc import load_dbc
+    from simulator.runner import _setpoint_decoders
+
+    for cfg in (grips6, load_config(CONFIGS / "pallet4.yaml")):
+        frames = build_setpoint_frames(cfg)
+        db = load_dbc(cfg.can.dbc)
+        sim = _setpoint_decoders(cfg)
+        n = len(cfg.joints)
+        assert len(frames) == (n + 1) // 2 and set(sim) == {f.msg.arbitration_id for f in frames}
+        rng = np.random.default_rng(1)
+        for k in range(40):
+            q = rng.uniform(-3.0, 3.0, n)
+            got = np.full(n, np.nan)
+            for f in frames:
+                f.pack(q)
+                msg = db.get_message_by_frame_id(f.msg.arbitration_id)
+                assert msg.senders == ["GATEWAY"] and len(f.msg.data) == msg.length
+                ref = msg.decode(bytes(f.msg.data), decode_choices=False)
+                counter = [s.name for s in msg.signals if s.name.endswith("SetCounter")][0]
+                assert ref[counter] == k % 16
+                codec, joints = sim[f.msg.arbitration_id]
+                for (i, off, sc), v in zip(joints, codec.decode(f.msg.data)):
+                    got[i] = v * sc + off
+                    assert float(ref[cfg.joints[i].setpoint.position]) == pytest.approx(v, abs=1e-12)
+            quantum = db.get_message_by_name(cfg.joints[0].setpoint.frame).signals[0].scale
+            assert np.abs(got - q).max() <= 0.5 * quantum + 1e-12
+
+
+def test_the_simulator_follows_setpoint_frames_and_holds(grips6: Any, robot: Any) -> None:
+    """Over a virtual bus: without set points the arm plays its script; with them it follows
+    FK(set point) (a set point 2 cm under the table gives ≈ Kp·depth); when they stop it holds."""
+    from simulator.runner import SimRunner
+
+    cfg = load_config(CONFIGS / "grips6.yaml", smooth_plant_overrides())
+    chan = f"cmd-test-{free_port()}"
+    gw_bus, sim_bus = can.Bus(interface="virtual", channel=chan), can.Bus(interface="virtual", channel=chan)
+    try:
+        sim = SimRunner(cfg, sim_bus)
+        arm = sim.arm
+        for _ in range(200):
+            sim._step(0, 1e-3, False)
+        assert not arm.following and arm.setpoint_updates == 0
+        frames = build_setpoint_frames(cfg)
+        cp = CommandPath(cfg, robot, 1e-3)
+        ik = cp.ik
+        q_now = arm.plant.q.copy()
+        x_now, r_now = ik.tip_pose(q_now).translation.copy(), ik.tip_pose(q_now).rotation.copy()
+        wall_z = cfg.simulator.wall.point_m[2]
+        waypoints = [np.array([0.80, 0.0, -0.08]), np.array([0.80, 0.0, wall_z - 0.02])]
+        q_set = q_now
+        truth: Any = None
+        for target, steps in ((waypoints[0], 1500), (waypoints[1], 1500)):
+            q_set = ik.solve(q_set, target, r_now)
+            assert ik.residual_m < 1e-4
+            for _ in range(steps):
+                for f in frames:
+                    f.pack(q_set)
+                    gw_bus.send(f.msg)
+                sim._step(0, 1e-3, False)
+            assert arm.following
+            if target is waypoints[0]:
+                _, truth = arm.sense()
+                assert np.linalg.norm(ik.tip_pose(truth.q_rad).translation - target) < 0.005
+        _, truth = arm.sense()
+        kp, kw = cfg.simulator.controller.stiffness_n_per_m, cfg.simulator.wall.stiffness_n_per_m
+        expected = kp * kw / (kp + kw) * 0.02
+        assert truth.in_contact and truth.wrench_env[2] == pytest.approx(expected, rel=0.15), (truth.wrench_env, expected)
+        # the set points stop: the arm holds the last one
+        x_hold = ik.tip_pose(truth.q_rad).translation.copy()
+        for _ in range(500):
+            sim._step(0, 1e-3, False)
+        _, truth = arm.sense()
+        assert np.linalg.norm(ik.tip_pose(truth.q_rad).translation - x_hold) < 0.002
+        assert sim.setpoint_frames == 3 * 3000 and sim.setpoint_errors == 0
+        assert x_now is not None
+    finally:
+        gw_bus.shutdown()
+        sim_bus.shutdown()
+
+
+# --------------------------------------------------------------------- config
+CONFIG_CASES: list[tuple[str, dict[str, Any], str, str]] = [
+    ("enabled without authentication", {"gateway.command.enabled": True}, "gateway.command.enabled", "needs authentication"),
+    ("unknown mode", {"gateway.command.mode": "torque"}, "gateway.command.mode", "expected one of"),
+    ("empty workspace", {"gateway.command.limits.workspace_min_m": [0.3, 0.6, -0.2]}, "gateway.command.limits.workspace_min_m", "axis y"),
+    ("bad key", {"gateway.command.key": "a b"}, "gateway.command.key", "plain key"),
+    ("non-positive scale", {"gateway.command.mapping.scale": 0.0}, "gateway.command.mapping.scale", "> 0"),
+    ("unknown limit", {"gateway.command.limits.max_accel": 1.0}, "gateway.command.limits.max_accel", "unknown key"),
+    ("timeout out of range", {"gateway.command.limits.timeout_ms": 0.0}, "gateway.command.limits.timeout_ms", "> 0"),
+    ("setpoint frame not in DBC", {"joints.2.setpoint.frame": "J9_Setpoint"}, "joints[2].setpoint.frame", "not in the DBC"),
+    ("setpoint signal not in frame", {"joints.2.setpoint.position": "J9_SetPosition"}, "joints[2].setpoint.position", "not in message"),
+    ("setpoint on a sensor frame", {"joints.0.setpoint.frame": "J1_State"}, "joints[0].setpoint.frame", "sensor frame"),
+    ("counters differ in one frame", {"joints.1.setpoint.counter": None}, "joints[1].setpoint.counter", "same frame"),
+]
+
+
+@pytest.mark.parametrize("name,changes,key,text", CONFIG_CASES, ids=[c[0] for c in CONFIG_CASES])
+def test_command_config_errors_name_the_key(write_config: Callable[..., Path], name: str, changes: dict[str, Any], key: str, text: str) -> None:
+    with pytest.raises(ConfigError) as ei:
+        load_config(write_config(changes))
+    assert ei.value.key == key and text in ei.value.message, str(ei.value)
+
+
+def test_enabling_needs_setpoint_signals_and_authentication(write_config: Callable[..., Path], tmp_path: Path) -> None:
+    auth = write_usrpwd(tmp_path, {"haptic": "pw"})
+    cfg = load_config(write_config({"gateway.command.enabled": True, "gateway.zenoh.config_file": str(auth)}))
+    assert cfg.gateway.command.enabled
+    with pytest.raises(ConfigError) as ei:
+        load_config(write_config({"gateway.command.enabled": True, "gateway.zenoh.config_file": str(auth), "joints.3.setpoint": None}))
+    assert ei.value.key == "joints[3].setpoint" and "gateway.command.enabled" in ei.value.message
+    # the CLI: exit 2, one line naming the key, nothing started (and --listen cannot sneak past it)
+    r = subprocess.run([sys.executable, "-m", "gateway.cli", "run", "--config", str(write_config()), "--listen", f"tcp/127.0.0.1:{free_port()}", "--set", "gateway.command.enabled=true"], cwd=REPO, capture_output=True, text=True, timeout=60)
+    lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
+    assert r.returncode == 2 and len(lines) == 1 and "'gateway.command.enabled'" in lines[0] and "needs authentication" in lines[0], r.stdout + r.stderr
