@@ -304,3 +304,132 @@ def test_enabling_needs_setpoint_signals_and_authentication(write_config: Callab
     r = subprocess.run([sys.executable, "-m", "gateway.cli", "run", "--config", str(write_config()), "--listen", f"tcp/127.0.0.1:{free_port()}", "--set", "gateway.command.enabled=true"], cwd=REPO, capture_output=True, text=True, timeout=60)
     lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
     assert r.returncode == 2 and len(lines) == 1 and "'gateway.command.enabled'" in lines[0] and "needs authentication" in lines[0], r.stdout + r.stderr
+
+
+# --------------------------------------------------------------------- end to end
+KEY_PREFIX = "proprio/grips6"
+START_TIMEOUT_S = 30.0
+
+
+def _tips(robot: Any, samples: list[tuple[int, Any]], t0_ns: int, t1_ns: int) -> np.ndarray:
+    """True tip positions (FK of the simulator's true q) sampled between two wall-clock times."""
+    data = robot.new_data()
+    out = []
+    for _, s in samples:
+        if t0_ns <= s.sample_time_ns <= t1_ns:
+            robot.forward_kinematics(data, s.arrays[0])
+            out.append(data.oMf[robot.tip_frame_id].translation.copy())
+    return np.array(out)
+
+
+def test_end_to_end_the_master_drives_the_slave_into_the_table(spawn: Callable[..., Proc], write_config: Callable[..., Path], tmp_path: Path) -> None:
+    """A daemon with the embedded simulator and the command path on (usrpwd); the example client
+    tools/haptic_master.py drives it down onto the table, pushes and lifts.  The simulator's truth
+    (tip from its true q, its true wall force) shows the slave tracked the commands and the force
+    rendered to the master is the true one within the e2e accuracy tolerance; afterwards the
+    stale command is held, and invalid commands are rejected (counted) while the slave holds."""
+    import collections
+    import zenoh
+
+    from gateway.client import GatewayClient
+    from gateway.wire import decode_joint
+
+    daemon_file = write_usrpwd(tmp_path, {"haptic": "haptic-secret", "tester": "tester-secret"})
+    haptic = write_client_auth(tmp_path, "haptic", "haptic-secret")
+    tester = write_client_auth(tmp_path, "tester", "tester-secret")
+    cfg_path = write_config({**smooth_plant_overrides(), "gateway.command.enabled": True, "gateway.zenoh.config_file": str(daemon_file)})
+    cfg = load_config(cfg_path)
+    robot = build_plant_robot(cfg)
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    gw = spawn("run", "--config", str(cfg_path), "--listen", endpoint)
+    client = GatewayClient([endpoint], KEY_PREFIX, truth=True, connect_timeout_s=START_TIMEOUT_S, zenoh_config=tester)
+    truth_q: collections.deque[tuple[int, Any]] = collections.deque(maxlen=60000)
+    sub = client.session.declare_subscriber(f"{KEY_PREFIX}/truth/joint_state", lambda s: truth_q.append((time.time_ns(), decode_joint(s.payload.to_bytes(), 3))))
+    master: subprocess.Popen[str] | None = None
+    try:
+        wait_for(lambda: (w := client.latest()) is not None and w.valid, START_TIMEOUT_S, "a valid wrench", gw)
+        st = wait_for(lambda: (x := client.status()) is not None and "simulator" in x and x, 5.0, "a status from the monitor")
+        assert st["command"]["enabled"] and st["command"]["state"] == "idle" and not st["simulator"]["following_setpoints"]
+        client.clear()
+        t_run = time.monotonic()
+        master = subprocess.Popen([sys.executable, str(REPO / "tools" / "haptic_master.py"), "--config", str(cfg_path), "--connect", endpoint, "--zenoh-config", str(haptic), "--duration", "8", "--json"], cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        out, _ = master.communicate(timeout=90)
+        run_s = time.monotonic() - t_run
+        assert master.returncode == 0, out
+        report = json.loads(out.strip().splitlines()[-1])
+        assert "felt F" in out
+        phases = {p["phase"]: p for p in report["phases"]}
+        assert {"approach", "hover", "press", "push", "lift", "hover_end"} <= set(phases), out
+        # every command arrived (status is the monitor's, up to a status period old: wait for it)
+        st = wait_for(lambda: (x := client.status()) is not None and x["command"]["accepted"] + x["command"]["rejected_total"] >= 0.98 * report["sent"] and x, 5.0, "the commands counted", gw)
+        cs = st["command"]
+        assert cs["rejected_total"] <= 0.01 * report["sent"], cs  # none expected
+        # (1) the slave tracked: hovering above the table, then on the table under the push
+        samples = list(truth_q)
+        hov = phases["hover"]
+        tips = _tips(robot, samples, hov["end_ns"] - 200_000_000, hov["end_ns"])
+        assert len(tips) > 100 and np.linalg.norm(tips - np.array(hov["slave_target_m"]), axis=1).max() < 0.01, tips[-1]
+        push = phases["push"]
+        t_a, t_b = push["start_ns"] + 1_000_000_000, push["end_ns"]
+        tips = _tips(robot, samples, t_a, t_b)
+        target = np.array(push["slave_target_m"])
+        wall_z = cfg.simulator.wall.point_m[2]
+        assert len(tips) > 500
+        assert np.abs(tips[:, :2] - target[:2]).max() < 0.01 and np.abs(tips[:, 2] - wall_z).max() < 0.005, (tips.mean(axis=0), target)
+        # (2) the wall force: ≈ Kp·depth (in series with the wall's stiffness), and rendered within tolerance
+        wrenches, truths = client.snapshot()
+        f_true = np.array([s.force_n for _, s in truths if t_a <= s.sample_time_ns <= t_b])
+        kp, kw = cfg.simulator.controller.stiffness_n_per_m, cfg.simulator.wall.stiffness_n_per_m
+        depth = wall_z - target[2]
+        assert np.median(f_true[:, 2]) == pytest.approx(kp * kw / (kp + kw) * depth, rel=0.15)
+        from test_e2e import match_truth
+
+        in_push = [(t, w) for t, w in wrenches if t_a <= w.sample_time_ns <= t_b and w.valid]
+        f_est, f_tr = match_truth(in_push, truths)
+        rel = np.linalg.norm(f_est - f_tr, axis=1) / np.linalg.norm(f_tr, axis=1)
+        assert len(rel) > 500 and np.median(rel) < 0.10, np.median(rel)
+        felt = np.array(report["felt_push_mean_n"])
+        assert felt[2] == pytest.approx(cfg.gateway.command.mapping.force_scale * np.median(f_true[:, 2]), rel=0.10)
+        # (3) the master stopped: the command goes stale, the set point is held, the slave holds
+        st = wait_for(lambda: (x := client.status()) is not None and x["command"]["state"] == "holding" and x, 5.0, "the stale hold")
+        assert st["command"]["timeouts"] >= 1 and st["simulator"]["following_setpoints"]
+        held_q = np.array(st["command"]["q_set_rad"])
+        # (4) invalid commands are rejected and counted; the slave stays where it is
+        before = st["command"]["rejected"]
+        last_seq = st["command"]["last_seq"]
+        pub = client.session.declare_publisher(f"{KEY_PREFIX}/command")
+        enc = CommandEncoder(CMD_POSE)
+        mapping = __import__("gateway.command", fromlist=["mapping_from_config"]).mapping_from_config(cfg)
+        x_held = np.array(st["command"]["setpoint_tip_m"])
+        now = time.time_ns()
+        enc.seq = last_seq + 1
+        bad = {
+            "non_finite": enc.pack([math.nan, 0.0, 0.0], now, now),
+            "step": enc.pack(mapping.master_position_m(x_held + np.array([0.0, 0.2, 0.0])), now, now),
+            "workspace": enc.pack(mapping.master_position_m(np.array([0.8, 0.0, -0.4])), now, now),
+            "malformed": b"\x01\x01" + bytes(10),
+            "version": bytes([7]) + enc.pack(mapping.master_position_m(x_held), now, now)[1:],
+        }
+        enc.seq = 0
+        bad["seq"] = enc.pack(mapping.master_position_m(x_held), now, now)
+        tips_before = _tips(robot, list(truth_q), now - 300_000_000, now)
+        for payload in bad.values():
+            pub.put(payload)
+        st = wait_for(lambda: (x := client.status()) is not None and all(x["command"]["rejected"][r] > before[r] for r in bad) and x, 5.0, "every invalid command counted")
+        assert all(st["command"]["rejected"][r] == before[r] + 1 for r in bad), (st["command"]["rejected"], before)
+        assert st["command"]["state"] == "holding" and np.array_equal(np.array(st["command"]["q_set_rad"]), held_q)
+        t_after = time.time_ns()
+        wait_for(lambda: truth_q and truth_q[-1][1].sample_time_ns > t_after + 300_000_000, 5.0, "0.3 s more of truth")
+        tips_after = _tips(robot, list(truth_q), t_after, t_after + 300_000_000)
+        assert np.linalg.norm(tips_after - tips_before.mean(axis=0), axis=1).max() < 0.002
+        assert st["command"]["cycle_us"]["mean"] > 0.0
+        print(f"\ncommand path: client ran {run_s:.1f} s; cycle cost {st['command']['cycle_us']}; IK {st['command']['ik_us']}; push error median {np.median(rel):.3f}")
+        pub.undeclare()
+    finally:
+        if master is not None and master.poll() is None:
+            master.kill()
+            master.communicate(timeout=5)
+        sub.undeclare()
+        client.close()
+    rc, _, out = gw.stop(signal.SIGTERM, timeout_s=10.0)
+    assert rc == 0, out
