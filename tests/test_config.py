@@ -49,6 +49,7 @@ CASES: list[tuple[str, dict[str, Any], str, str]] = [
     ("unknown estimator section key", {"estimator.sliding.k5": 1.0}, "estimator.sliding.k5", "unknown key"),
     ("non-finite number", {"estimator.momentum.gain_per_s": float("nan")}, "estimator.momentum.gain_per_s", "finite"),
     ("tare without authentication", {"gateway.zenoh.allow_tare": True}, "gateway.zenoh.allow_tare", "needs authentication"),
+    ("command without authentication", {"gateway.command.enabled": True}, "gateway.command.enabled", "needs authentication"),
     ("missing Zenoh config file", {"gateway.zenoh.config_file": "/nonexistent/zenoh.json5"}, "gateway.zenoh.config_file", "file not found"),
 ]
 

@@ -190,7 +190,8 @@ def _refused(endpoint: str, zenoh_config: Path | None) -> bool:
 
 def test_acl_example_only_the_haptic_client_subscribes(spawn: Callable[..., Proc], write_config: Callable[..., Path], tmp_path: Path) -> None:
     """configs/zenoh/acl.json5 as shipped (beside a users.txt made here), with tare switched on
-    to show that the access control still keeps it from the haptic client."""
+    to show that the access control still keeps it from the haptic client, and the command path
+    on to show that only the haptic user's commands reach it."""
     shutil.copy(EXAMPLES / "acl.json5", tmp_path / "acl.json5")
     shutil.copy(EXAMPLES / "haptic-client.json5", tmp_path / "haptic-client.json5")
     (tmp_path / "users.txt").write_text(f"haptic:{HAPTIC_PASSWORD}\nother:other-secret\n")
@@ -199,7 +200,7 @@ def test_acl_example_only_the_haptic_client_subscribes(spawn: Callable[..., Proc
     wrong = tmp_path / "wrong.json5"
     wrong.write_text('{ transport: { auth: { usrpwd: { user: "haptic", password: "guessed" } } } }')
     endpoint = f"tcp/127.0.0.1:{free_port()}"
-    cfg = write_config({"gateway.zenoh.config_file": str(tmp_path / "acl.json5"), "gateway.zenoh.allow_tare": True})
+    cfg = write_config({"gateway.zenoh.config_file": str(tmp_path / "acl.json5"), "gateway.zenoh.allow_tare": True, "gateway.command.enabled": True})
     gw = spawn("run", "--config", str(cfg), "--listen", endpoint)
     clients: list[GatewayClient] = []
     try:
@@ -242,6 +243,22 @@ def test_acl_example_only_the_haptic_client_subscribes(spawn: Callable[..., Proc
         assert haptic.malformed == 0, "an injected sample reached the haptic client"
         st = wait_for(haptic.status, 5.0, "the status query")
         assert st["estimator"]["tared"] is False and st["estimator"]["tare_requests"] == 0
+        # (e) P/command: the stranger's commands (malformed ones) are denied before the gateway sees
+        # them; the haptic user's (of an unknown layout version) reach it and are counted as rejected
+        for f, payload in ((other, b"\x01\x01"), (tmp_path / "haptic-client.json5", bytes([9]) + bytes(87))):
+            sess = _session(endpoint, f)
+            try:
+                pub = sess.declare_publisher(f"{KEY_PREFIX}/command")
+                if f == other:
+                    for _ in range(100):
+                        pub.put(payload)
+                        time.sleep(0.002)
+                else:
+                    wait_for(lambda: (pub.put(payload), (x := haptic.status(timeout_s=0.5)) is not None and x["command"]["rejected"]["version"] > 0)[1], 10.0, "the haptic user's command counted", gw, poll_s=0.2)
+            finally:
+                sess.close()
+        st = wait_for(haptic.status, 5.0, "the status query")
+        assert st["command"]["rejected"]["malformed"] == 0 and st["command"]["accepted"] == 0, st["command"]
     finally:
         for c in clients:
             c.close()
