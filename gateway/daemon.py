@@ -169,7 +169,7 @@ class Gateway:
             if self.recorder is not None:
                 truth_pub = _Tee(truth_pub, self.recorder.truth)  # simulated sessions record their ground truth
             truth_joint = realtime_publisher(s, k.sub("truth/joint_state"), express=False) if self.command is not None else None
-            self.sim = SimRunner(cfg, self._sim_bus, truth_pub, truth_joint_publisher=truth_joint)
+            self.sim = SimRunner(cfg, self._sim_bus, truth_pub, truth_joint_publisher=truth_joint, follow_setpoints=self.command is not None)
             if self.excite is not None:
                 from identification.simulate import excite
 

@@ -6,7 +6,8 @@ handed to the cycle through a plain attribute (the cycle applies it between two
 steps, so the estimator is never touched from Zenoh's thread); the reply waits
 until the tare is complete and reports the offset, as JSON.
 
-Tare is the only network write into the gateway, so it is off by default: the daemon
+Tare is a network write into the gateway (the other is the command path, gateway.command),
+so it is off by default: the daemon
 (and ``proprio estimate``) declare these queryables only with
 ``gateway.zenoh.allow_tare: true``, which is accepted only on a session that
 authenticates its peers (:func:`gateway.zenoh_io.authentication`).

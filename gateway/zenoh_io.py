@@ -18,6 +18,9 @@ Keys under the configured prefix P (e.g. ``proprio/grips6``):
                                                            only with gateway.zenoh.allow_tare (needs authentication)
     P/alive         liveliness token of the daemon
     P/truth/wrench  the simulator's true wrench, binary    publisher (simulator only)
+    P/command       the haptic master's set point, binary  subscriber; only with gateway.command.enabled
+                                                           (needs authentication; gateway.command)
+    P/truth/joint_state  the simulator's true q, q̇, τ     publisher (embedded simulator, command path on)
 """
 
 from __future__ import annotations

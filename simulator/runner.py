@@ -32,9 +32,13 @@ class SimRunner:
     :param spin_us: busy-wait before each deadline; 0 by default, because a spinning
         simulator thread holds the GIL that the gateway's cycle needs (measured: it
         multiplied the embedded daemon's overruns), and the plant's send jitter is
-        harmless (frames carry their own timestamps)."""
+        harmless (frames carry their own timestamps).
+    :param truth_joint_publisher: a Zenoh publisher for the true joint state, or None.
+    :param follow_setpoints: read set point frames from the bus and follow them (when every
+        joint has set point signals); off, the bus is never read (the embedded simulator of a
+        daemon without the command path: nothing to read, no cost)."""
 
-    def __init__(self, cfg: Config, bus: can.BusABC, truth_publisher: Any | None = None, spin_us: float = 0.0, truth_joint_publisher: Any | None = None) -> None:
+    def __init__(self, cfg: Config, bus: can.BusABC, truth_publisher: Any | None = None, spin_us: float = 0.0, truth_joint_publisher: Any | None = None, follow_setpoints: bool = True) -> None:
         self.cfg = cfg
         self.arm = SimulatedArm(cfg)
         self.bus = bus
@@ -52,7 +56,7 @@ class SimRunner:
         self.truth_joint_pub = truth_joint_publisher
         self.joint_encoder = JointEncoder(len(cfg.joints), 3)
         # set point frames (sender GATEWAY): frame id → [(joint index, decoder of the signal)]
-        self._setpoint_codecs = _setpoint_decoders(cfg)
+        self._setpoint_codecs = _setpoint_decoders(cfg) if follow_setpoints else {}
         self.setpoint_frames = 0
         self.setpoint_errors = 0
 
