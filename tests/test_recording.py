@@ -486,3 +486,24 @@ def test_proprio_record_subscribes_and_writes_the_same_schemas(tmp_path: Path) -
 
     assert json.loads(f.session["config_json"])["robot"]["name"] == "grips6"
     assert all(f.schemas[ch.schema_id].encoding == "jsonschema" for ch in f.channels.values())
+
+
+def test_recording_with_the_estimator_in_its_own_process_keeps_the_joint_state(tmp_path: Path) -> None:
+    """Split wiring (`--estimator-process`): the daemon publishes joint state only, and its
+    recording holds it (no wrench from this process), without a recorder error."""
+    import threading
+
+    from gateway.daemon import Gateway
+
+    cfg = load_config(REPO / "configs" / "grips6.yaml")
+    gw = Gateway(cfg, listen=[f"tcp/127.0.0.1:{free_port()}"], estimator_in_process=False, record_dir=str(tmp_path), status_sink=lambda line: None)
+    gw.start()
+    th = threading.Thread(target=gw.run, args=(500,), daemon=True)
+    th.start()
+    th.join(60.0)
+    assert not th.is_alive()
+    gw.close()
+    stats = gw.recorder.stats()
+    assert stats["error"] is None and stats["dropped"] == 0, stats
+    assert len(read_topic(tmp_path, schemas.JOINT_STATE)) >= 400
+    assert not read_topic(tmp_path, schemas.WRENCH) and not read_topic(tmp_path, schemas.TAU_EXT)
