@@ -174,6 +174,7 @@ class CommandPath:
         self.ik_solves = 0
         self.ik_iterations_max = 0
         self._ref_q: NDArray[np.float64] | None = None  # the last accepted target (IK seed, step reference)
+        self._engage_q_rad: NDArray[np.float64] = np.zeros(self.n)  # the measured q at engagement (set before any slot)
         self._ref_x = np.zeros(3)
         self._rot_hold: NDArray[np.float64] | None = None  # tool orientation kept when a pose has none
         self._holds_seen = 0
@@ -307,6 +308,8 @@ class CommandPath:
         self._ref_q = q
         self._ref_x = x
         self.last_seq = cmd.seq
+        if engaging:
+            self._engage_q_rad = ref_q  # before the slot: a cycle that sees this slot sees it too
         self._slot = _Target(q_rad=q, rate_rad_s=float(rate), arrival_ns=mono_ns, seq=cmd.seq, start_q_rad=ref_q if engaging else None)
         return None
 
@@ -332,6 +335,8 @@ class CommandPath:
             self._taken = s
             if s.start_q_rad is not None:
                 self.q_set_rad[:] = s.start_q_rad
+            elif self.state == IDLE:  # the engaging command was overtaken before this cycle took it:
+                self.q_set_rad[:] = self._engage_q_rad  # still start from the measured q, never from 0
             self.q_target_rad[:] = s.q_rad
             self._rate_rad_s = s.rate_rad_s
             self._last_arrival_ns = s.arrival_ns

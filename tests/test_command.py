@@ -187,6 +187,22 @@ def test_slew_is_bounded_and_stale_commands_hold(grips6: Any, robot: Any) -> Non
     assert cp.state == TRACKING and cp.status()["timeouts"] == 1
 
 
+def test_commands_that_overtake_the_engaging_one_still_start_from_the_measured_q(grips6: Any, robot: Any) -> None:
+    """Two commands accepted before the cycle runs (Zenoh's thread is faster than the cycle):
+    the set point still starts at the measured joint positions, never at 0 (it once did, and
+    the simulated arm flew toward q = 0)."""
+    r = Rig(grips6, robot)
+    cp = r.cp
+    r.cycle()
+    q_meas = cp.q_meas_rad.copy()
+    assert np.abs(q_meas).max() > 0.1
+    assert r.pose(r.x0 + np.array([0.0, 0.0, -0.001])) is None
+    assert r.pose(r.x0 + np.array([0.0, 0.0, -0.002])) is None  # overtakes the engaging command's slot
+    r.cycle()
+    assert cp.state == TRACKING
+    assert np.abs(cp.q_set_rad - q_meas).max() < 0.01, (cp.q_set_rad, q_meas)
+
+
 def test_setpoint_frames_round_trip_through_the_dbc(grips6: Any) -> None:
     """The gateway's packed set point frames decode (cantools, and the simulator's decoder) to
     the set point within one quantum; the counter counts."""
@@ -367,7 +383,7 @@ def test_end_to_end_the_master_drives_the_slave_into_the_table(spawn: Callable[.
         hov = phases["hover"]
         tips = _tips(robot, samples, hov["end_ns"] - 200_000_000, hov["end_ns"])
         # (the truth streams are batched and dropped under congestion: this loaded VM loses some)
-        assert len(tips) > 20 and np.linalg.norm(tips - np.array(hov["slave_target_m"]), axis=1).max() < 0.01, tips[-1]
+        assert len(tips) > 20 and np.linalg.norm(tips - np.array(hov["slave_target_m"]), axis=1).max() < 0.01, (tips[-1], out, st)
         push = phases["push"]
         t_a, t_b = push["start_ns"] + 1_000_000_000, push["end_ns"]
         tips = _tips(robot, samples, t_a, t_b)
