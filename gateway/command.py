@@ -39,7 +39,7 @@ from numpy.typing import NDArray
 from estimator.model import RobotModel
 from gateway.config.schema import Config
 from gateway.errors import WireFormatError
-from gateway.wire import CMD_HAS_ORIENTATION, CMD_JOINT, CMD_POSE, CMD_POSE_COUNT, decode_command
+from gateway.wire import CMD_HAS_ORIENTATION, CMD_JOINT, CMD_POSE, CMD_POSE_COUNT, JointEncoder, decode_command
 from teleop.mapping import DampedLeastSquaresIK, WorkspaceMapping
 
 #: why a command was rejected (status ``command.rejected``)
@@ -198,6 +198,7 @@ class CommandPath:
         self.cycle_ns_sum = 0
         self.cycle_ns_max = 0
         self.cycles = 0
+        self._setpoint_enc = JointEncoder(self.n, 1)  # the recorder's /command/setpoint
 
     # ================================================================ Zenoh's thread
     def on_sample(self, sample: Any) -> None:
@@ -374,6 +375,13 @@ class CommandPath:
         self.cycles += 1
         if dt > self.cycle_ns_max:
             self.cycle_ns_max = dt
+
+    def pack_setpoint(self, sample_ns: int, publish_ns: int, dt_s: float) -> bytearray | None:
+        """The set point this cycle sent, in the joint wire layout (1 array, rad) for the recorder;
+        flags VALID while tracking a fresh command, 0 while holding; None before engagement."""
+        if self.state == IDLE:
+            return None
+        return self._setpoint_enc.pack(1 if self.state == TRACKING else 0, 0, sample_ns, publish_ns, dt_s, self.q_set_rad)
 
     # ================================================================ status (monitor thread)
     def status(self) -> dict[str, Any]:

@@ -96,8 +96,11 @@ class Gateway:
         self.stage = build.build_stage(cfg, self.robot) if self.in_process else None
         self.period_ns = int(round(1e9 / cfg.gateway.rate_hz))
         self.stats = CycleStats()
-        self.loop = FixedRateLoop(self.period_ns, WallClock(int(cfg.gateway.spin_us * 1000)), self._cycle, self.stats)
         pl = cfg.gateway.phase_lock
+        # locked, the cycle spins from margin + spin_us before its deadline: the frames land inside
+        # the spin window (their arrival jitter around the margin), and the cycle starts on them
+        spin_us = cfg.gateway.spin_us + (pl.margin_us if pl.enabled else 0.0)
+        self.loop = FixedRateLoop(self.period_ns, WallClock(int(spin_us * 1000)), self._cycle, self.stats)
         self.phase_lock = PhaseLock(self.period_ns, int(pl.margin_us * 1e3), int(pl.max_step_us * 1e3)) if pl.enabled else None
         self.loop.max_phase_step_ns = int(pl.max_step_us * 1e3)
         self._frames_at_cycle = np.zeros(len(cfg.joints), dtype=np.int64)  # store.frames when the last cycle ran
@@ -296,6 +299,8 @@ class Gateway:
         if rec is not None:
             if joint is not None:
                 rec.joint_state(joint)
+            if cmd is not None and (sp := cmd.pack_setpoint(pub_ns, pub_ns, dt_s)) is not None:
+                rec.setpoint(bytes(sp))
             drained = self._cycle_frames
             if drained is not None:
                 self._cycle_frames = []  # the recorder keeps the list it is given

@@ -53,6 +53,7 @@ class WallClock:
         while time.monotonic_ns() < deadline_ns:
             if ready():
                 return
+            time.sleep(0)  # let a waiting thread take the GIL (e.g. a driver thread delivering the frames)
 
 
 class SimulatedClock:

@@ -6,8 +6,9 @@ frame → subscriber latency).  When the sensor and the cycle share a rate, slid
 deadlines so the newest frame of a period arrives ``margin`` before a deadline removes
 most of that wait, and the daemon then also starts a cycle inside its spin window
 (``gateway.spin_us``) as soon as every joint's new frame is in, rather than at the
-deadline — the rest of the wait (keep ``margin`` below ``spin_us``).  Each cycle
-measures the newest frame's age at its deadline,
+deadline — the rest of the wait (locked, the daemon spins from ``margin + spin_us``
+before the deadline, so frames that arrive within their jitter of the margin land
+inside the window).  Each cycle measures the newest frame's age at its deadline,
 
     e = wrap(age − margin)   (wrapped into [−P/2, P/2): a frame that just missed a
                               deadline looks a whole period old, and means "later")

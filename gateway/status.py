@@ -46,6 +46,9 @@ def status_line(st: dict[str, Any]) -> str:
     else:
         f = w["force_n"]
         line = head + f"F [{f[0]:7.1f} {f[1]:7.1f} {f[2]:7.1f}] N {_validity(w.get('flags_text', []))}"
+    cmd = st.get("command")
+    if cmd and cmd.get("enabled"):
+        line += f" | command {cmd.get('state', '?')}, {cmd.get('accepted', 0)} accepted, {cmd.get('rejected_total', 0)} rejected"
     rec = st.get("recorder")
     if rec:
         line += f" | rec {rec.get('bytes', 0) / 1e6:.1f} MB, {rec.get('dropped', 0)} dropped" + (" ERROR" if rec.get("error") else "")

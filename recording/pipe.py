@@ -41,7 +41,7 @@ import can
 
 from recording.session import SessionInfo
 from recording.schemas import CAN_FRAMES, frame_fields_json
-from recording.writer import K_CYCLE, K_JOINT, K_STATUS, K_TAU, K_TRUTH, K_WRENCH, Recorder
+from recording.writer import K_CYCLE, K_JOINT, K_SETPOINT, K_STATUS, K_TAU, K_TRUTH, K_WRENCH, Recorder
 
 REC = struct.Struct("<BI")
 CYCLE = struct.Struct("<qddBBBqiq")  # cycle, now_s, dt_s, late, bus_fault, tare, publish_ns, frames (-1: not recorded), dropped
@@ -252,6 +252,9 @@ class PipeRecorder:
     def tau_ext(self, payload: bytes) -> None:
         self._emit(K_TAU, payload)
 
+    def setpoint(self, payload: bytes) -> None:
+        self._emit(K_SETPOINT, payload)
+
     def status(self, status_json: str, time_ns: int) -> None:
         self._emit(K_STATUS, STATUS_T.pack(time_ns), status_json.encode())
 
@@ -325,7 +328,7 @@ def writer_main() -> int:
         return 1
     report()
     last = time.monotonic()
-    payload_kinds = (K_WRENCH, K_TRUTH, K_JOINT, K_TAU)
+    payload_kinds = (K_WRENCH, K_TRUTH, K_JOINT, K_TAU, K_SETPOINT)
     try:
         while True:
             head = _read_exact(inp, REC.size)

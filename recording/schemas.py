@@ -14,6 +14,7 @@ Topics:
     /truth/wrench  proprio.WrenchStamped  the simulator's true wrench (simulated runs only)
     /joint_state   proprio.JointState     q (rad), q̇ (rad/s), measured actuator torque τm (N·m) as `effort`
     /tau_ext       proprio.JointTorques   estimated external joint torques τ̂ext (N·m)
+    /command/setpoint proprio.JointSetpoint the command path's joint set point sent on CAN (rad), each cycle once engaged
     /can/frames    proprio.CanFrames      every received CAN frame, batched by the cycle that drained them
     /cycle         proprio.Cycle          per-cycle inputs that replay needs to reproduce the cycle exactly
     /status        proprio.Status         the daemon's status JSON (once per status period)
@@ -38,6 +39,7 @@ TAU_EXT = "/tau_ext"
 CAN_FRAMES = "/can/frames"
 CYCLE = "/cycle"
 STATUS = "/status"
+SETPOINT = "/command/setpoint"
 
 _TIME = {
     "type": "object",
@@ -106,6 +108,16 @@ SCHEMAS: dict[str, tuple[str, dict[str, Any]]] = {
             "description": "estimated external joint torques τ̂ext (N·m), joint order of `name`",
             "properties": {"header": _HEADER, "name": {"type": "array", "items": {"type": "string"}}, "effort": _NUMBERS, "dt_s": {"type": "number"}, **_QUALITY},
             "required": ["header", "name", "effort"],
+        },
+    ),
+    SETPOINT: (
+        "proprio.JointSetpoint",
+        {
+            "type": "object",
+            "title": "proprio.JointSetpoint",
+            "description": "the command path's joint set point (rad) sent on CAN this cycle (joint order of `name`); valid: tracking a fresh command, false: holding the last safe position",
+            "properties": {"header": _HEADER, "name": {"type": "array", "items": {"type": "string"}}, "position": _NUMBERS, "dt_s": {"type": "number"}, **_QUALITY},
+            "required": ["header", "name", "position"],
         },
     ),
     CAN_FRAMES: (
@@ -306,9 +318,10 @@ def names_json(names: Sequence[str]) -> str:
     return json.dumps(list(names), separators=(",", ":"))
 
 
-def joint_json(payload: bytes, names_json: str, n_arrays: int) -> bytes:
-    """``encode(joint_state_message(...))`` (3 arrays) or ``encode(tau_message(...))`` (1 array),
-    formatted directly.  ``names_json``: from :func:`names_json`."""
+def joint_json(payload: bytes, names_json: str, n_arrays: int, field: str = "effort") -> bytes:
+    """``encode(joint_state_message(...))`` (3 arrays) or ``encode(tau_message(...))`` (1 array,
+    named ``field``: "position" for a set point), formatted directly.  ``names_json``: from
+    :func:`names_json`."""
     version, n, flags, mask, seq, sample_ns, pub_ns = _HEADER.unpack_from(payload, 0)
     if version != 1 or len(payload) != _HEADER.size + _DT.size + 8 * n * n_arrays:
         raise ValueError("malformed joint payload")
@@ -320,7 +333,7 @@ def joint_json(payload: bytes, names_json: str, n_arrays: int) -> bytes:
     if n_arrays == 3:
         body = f'"position":[{",".join(r[1:n + 1])}],"velocity":[{",".join(r[n + 1:2 * n + 1])}],"effort":[{",".join(r[2 * n + 1:])}],'
     else:
-        body = f'"effort":[{",".join(r[1:])}],'
+        body = f'"{field}":[{",".join(r[1:])}],'
     return (head + body + f'"dt_s":{r[0]},' + _quality_json(seq, flags, mask, pub_ns) + "}").encode()
 
 

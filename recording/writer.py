@@ -32,8 +32,8 @@ from recording.session import DBC_ATTACHMENT, METADATA_NAME, URDF_ATTACHMENT, Se
 
 log = logging.getLogger(__name__)
 
-K_FRAME, K_WRENCH, K_TRUTH, K_JOINT, K_TAU, K_CYCLE, K_STATUS = range(7)
-_KIND_TOPIC = {K_FRAME: schemas.CAN_FRAMES, K_WRENCH: schemas.WRENCH, K_TRUTH: schemas.TRUTH, K_JOINT: schemas.JOINT_STATE, K_TAU: schemas.TAU_EXT, K_CYCLE: schemas.CYCLE, K_STATUS: schemas.STATUS}
+K_FRAME, K_WRENCH, K_TRUTH, K_JOINT, K_TAU, K_CYCLE, K_STATUS, K_SETPOINT = range(8)
+_KIND_TOPIC = {K_FRAME: schemas.CAN_FRAMES, K_WRENCH: schemas.WRENCH, K_TRUTH: schemas.TRUTH, K_JOINT: schemas.JOINT_STATE, K_TAU: schemas.TAU_EXT, K_CYCLE: schemas.CYCLE, K_STATUS: schemas.STATUS, K_SETPOINT: schemas.SETPOINT}
 _HEAD = struct.Struct("<8xQqq")  # seq, sample ns, publish ns of a wire-format header
 _COMPRESSION = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}
 WAIT_FOR_WINDOW_S = 100e-6
@@ -126,6 +126,9 @@ class Recorder:
 
     def tau_ext(self, payload: bytes) -> None:
         self.offer((K_TAU, payload))
+
+    def setpoint(self, payload: bytes) -> None:
+        self.offer((K_SETPOINT, payload))
 
     def cycle(self, cycle: int, now_s: float, dt_s: float, late: bool, bus_fault: bool, tare: int, publish_ns: int, frames: list[can.Message] | None) -> None:
         """The cycle's inputs and, unless None, the frames it drained (their list is kept: pass a new one each cycle)."""
@@ -247,6 +250,8 @@ class Recorder:
             data = schemas.wrench_json(payload)
         elif kind == K_JOINT:
             data = schemas.joint_json(payload, self._names_json, 3)
+        elif kind == K_SETPOINT:
+            data = schemas.joint_json(payload, self._names_json, 1, "position")
         else:
             data = schemas.joint_json(payload, self._names_json, 1)
         return _KIND_TOPIC[kind], data, pub_ns, pub_ns, seq & 0xFFFFFFFF

@@ -355,7 +355,8 @@ def test_end_to_end_the_master_drives_the_slave_into_the_table(spawn: Callable[.
     cfg = load_config(cfg_path)
     robot = build_plant_robot(cfg)
     endpoint = f"tcp/127.0.0.1:{free_port()}"
-    gw = spawn("run", "--config", str(cfg_path), "--listen", endpoint)
+    rec_dir = tmp_path / "rec"
+    gw = spawn("run", "--config", str(cfg_path), "--listen", endpoint, "--record", str(rec_dir))
     client = GatewayClient([endpoint], KEY_PREFIX, truth=True, connect_timeout_s=START_TIMEOUT_S, zenoh_config=tester)
     truth_q: collections.deque[tuple[int, Any]] = collections.deque(maxlen=60000)
     sub = client.session.declare_subscriber(f"{KEY_PREFIX}/truth/joint_state", lambda s: truth_q.append((time.time_ns(), decode_joint(s.payload.to_bytes(), 3))))
@@ -448,3 +449,29 @@ def test_end_to_end_the_master_drives_the_slave_into_the_table(spawn: Callable[.
         client.close()
     rc, _, out = gw.stop(signal.SIGTERM, timeout_s=10.0)
     assert rc == 0, out
+    # (5) the recording holds the set point sent each cycle once engaged: it starts where the
+    # arm was (never at 0), tracks the push target, and is marked holding after the master left
+    from recording import schemas
+    from recording.reader import read_topic
+
+    sp = read_topic(rec_dir, schemas.SETPOINT)
+    js = read_topic(rec_dir, schemas.JOINT_STATE)
+    assert len(sp) > 3000, len(sp)
+    first = np.array(sp[0].data["position"])
+    q_then = [m.data["position"] for m in js if m.log_time_ns <= sp[0].log_time_ns][-1]
+    assert np.abs(first - np.array(q_then)).max() < 0.05, (first, q_then)
+    in_push = [m for m in sp if push["start_ns"] + 1_000_000_000 <= m.log_time_ns <= push["end_ns"]]
+    assert in_push and all(m.data["valid"] for m in in_push)
+    data = robot.new_data()
+    robot.forward_kinematics(data, np.array(in_push[-1].data["position"]))
+    assert np.linalg.norm(data.oMf[robot.tip_frame_id].translation - np.array(push["slave_target_m"])) < 0.005
+    assert not sp[-1].data["valid"] and np.allclose(sp[-1].data["position"], held_q)
+
+
+def test_the_status_line_shows_the_command_path_only_when_enabled() -> None:
+    from gateway.status import status_line
+
+    base = {"cycle_rate_hz": 1000.0, "frames": {}, "wrench": {"force_n": [0.0, 0.0, 1.0], "flags_text": ["valid"]}}
+    assert "command" not in status_line({**base, "command": {"enabled": False}})
+    line = status_line({**base, "command": {"enabled": True, "state": "holding", "accepted": 5, "rejected_total": 2}})
+    assert "command holding, 5 accepted, 2 rejected" in line

@@ -200,7 +200,7 @@ class ZenohConfig:
 @dataclass(frozen=True)
 class PhaseLockConfig:
     enabled: bool = documented(False, "slide the cycle's deadline grid, at most `max_step_us` per cycle, so the newest sensor frame lands `margin_us` before a deadline and start a cycle early once every joint's new frame is in (cuts frame → wrench latency when the sensor and the cycle share a rate; off: a fixed grid)")
-    margin_us: float = num(25.0, ge=0.0, le=5000.0, doc="how long before the deadline the newest frame should arrive; below `gateway.spin_us`, as the cycle starts inside its spin window once every joint's frame is in")
+    margin_us: float = num(100.0, ge=0.0, le=5000.0, doc="how long before the deadline the newest frame should arrive: above the frames' arrival jitter; the cycle then busy-waits from `margin_us + gateway.spin_us` before the deadline and starts as soon as every joint's frame is in")
     max_step_us: float = num(20.0, gt=0.0, le=500.0, doc="the largest shift of one deadline")
 
 
