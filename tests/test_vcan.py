@@ -357,3 +357,71 @@ def test_ingest_rate_over_vcan_is_reported(cfg: Config, vcan: str) -> None:
     print("vcan ingest (guest): " + json.dumps(rows))
     first = rows[0]
     assert first["sent"] > 0 and first["decoded"] == first["sent"] and first["frames_lost"] == 0 and first["dropped"] == 0, first
+
+
+def test_command_path_closes_the_loop_over_vcan(vcan: str, spawn: Callable[..., Proc], write_config: Callable[..., Path], tmp_path: Path) -> None:
+    """The command path over the kernel bus, in separate processes: a haptic master (this
+    process, authenticated) commands the tip 2 cm up; `proprio run --no-sim` validates it and
+    sends set point frames on vcan0; `proprio sim` follows them; the daemon's measured joint
+    state (decoded from vcan0) shows the tip there; when the master stops, the set point holds."""
+    from conftest import write_client_auth, write_usrpwd
+    from gateway.client import GatewayClient
+    from gateway.command import mapping_from_config
+    from gateway.wire import CMD_POSE, CommandEncoder
+
+    daemon_auth = write_usrpwd(tmp_path, {"haptic": "haptic-secret"})
+    haptic = write_client_auth(tmp_path, "haptic", "haptic-secret")
+    path = write_config({**vcan_overrides(), "gateway.command.enabled": True, "gateway.zenoh.config_file": str(daemon_auth), "gateway.command.limits.timeout_ms": 2000.0})
+    cfg = load_config(path)
+    robot = build.build_plant_robot(cfg)
+    mapping = mapping_from_config(cfg)
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    gw = spawn("run", "--no-sim", "--config", str(path), "--listen", ep)
+    sim = spawn("sim", "--config", str(path), "--listen", f"tcp/127.0.0.1:{free_port()}")
+    c = GatewayClient([ep], "proprio/grips6", joints=True, connect_timeout_s=180.0, zenoh_config=haptic)
+    data = robot.new_data()
+
+    def tip() -> np.ndarray | None:
+        with c._lock:
+            js = c.joint_states[-1] if c.joint_states else None
+        if js is None or not js.flags & 1:
+            return None
+        robot.forward_kinematics(data, js.arrays[0])
+        return data.oMf[robot.tip_frame_id].translation.copy()
+
+    try:
+        deadline = time.monotonic() + 180.0
+        while time.monotonic() < deadline and tip() is None:
+            assert gw.p.poll() is None and sim.p.poll() is None, "a process died"
+            time.sleep(0.2)
+        x0 = tip()
+        assert x0 is not None, "no valid joint state over Zenoh"
+        target = x0 + np.array([0.0, 0.0, 0.02])
+        pub = c.session.declare_publisher("proprio/grips6/command")
+        enc = CommandEncoder(CMD_POSE)
+        reached = None
+        deadline = time.monotonic() + 60.0
+        while time.monotonic() < deadline:
+            now = time.time_ns()
+            pub.put(enc.pack(mapping.master_position_m(target), now, now))
+            x = tip()
+            if x is not None and np.linalg.norm(x - target) < 0.005:
+                reached = x
+                break
+            time.sleep(0.05)
+        st = c.status(10.0)
+        assert reached is not None, (tip(), target, st and st.get("command"))
+        assert st is not None and st["command"]["accepted"] > 0 and st["command"]["frames_sent"] > 0 and st["command"]["rejected_total"] == 0, st["command"]
+        # the master stops: the command goes stale, the set point holds, the tip stays
+        hold_deadline = time.monotonic() + 60.0
+        while time.monotonic() < hold_deadline and not ((s := c.status(10.0)) is not None and s["command"]["state"] == "holding"):
+            time.sleep(0.2)
+        time.sleep(1.0)
+        x_held = tip()
+        assert x_held is not None and np.linalg.norm(x_held - target) < 0.01, (x_held, target)
+        pub.undeclare()
+    finally:
+        c.close()
+    for p in (sim, gw):
+        rc, _, out = p.stop(signal.SIGTERM, timeout_s=30.0)
+        assert rc == 0, out
