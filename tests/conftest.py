@@ -101,6 +101,24 @@ class Proc:
             self.p.communicate(timeout=5)
 
 
+def run_cycles(gw: Any, cycles: int, timeout_s: float = 60.0) -> dict[str, Any]:
+    """Start an in-process ``gateway.daemon.Gateway``, run it for ``cycles`` cycles in a thread
+    and return its status then; it is always stopped and closed."""
+    import threading
+
+    gw.start()
+    th = threading.Thread(target=gw.run, args=(cycles,), daemon=True)
+    th.start()
+    try:
+        th.join(timeout_s)
+        assert not th.is_alive(), f"{cycles} cycles did not finish within {timeout_s} s"
+        return gw.status()  # type: ignore[no-any-return]
+    finally:
+        gw.request_stop()
+        th.join(5.0)
+        gw.close()
+
+
 def wait_for(pred: Callable[[], Any], timeout_s: float, what: str, proc: Proc | None = None, poll_s: float = 0.05) -> Any:
     """Poll ``pred`` until it returns something truthy (returned), failing after ``timeout_s``
     or as soon as ``proc`` exits."""

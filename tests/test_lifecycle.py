@@ -20,7 +20,7 @@ import numpy as np
 import pytest
 import yaml
 
-from conftest import DEFAULT_YAML, Proc, free_port, wait_for
+from conftest import DEFAULT_YAML, Proc, free_port, run_cycles, wait_for
 from estimator.quality import Flags
 from gateway.client import GatewayClient
 from gateway.config import load_config
@@ -303,17 +303,7 @@ def test_a_starved_cycle_counts_overruns_and_keeps_its_grid() -> None:
                 pass
 
     gw.loop.step = cycle
-    gw.start()
-    th = threading.Thread(target=gw.run, args=(3000,), daemon=True)
-    th.start()
-    try:
-        th.join(60.0)
-        assert not th.is_alive()
-        st = gw.status()
-    finally:
-        gw.request_stop()
-        th.join(5.0)
-        gw.close()
+    st = run_cycles(gw, 3000)
     stalls = sum(1 for k in range(500, 3000) if k % 20 == 0)
     assert gw.stats.overruns >= stalls and gw.stats.missed_cycles >= 3 * stalls, (gw.stats.overruns, gw.stats.missed_cycles, stalls)
     d = np.array(starts, dtype=np.int64)  # each cycle's deadline

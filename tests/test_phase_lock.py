@@ -89,12 +89,11 @@ def test_broken_timestamps_are_ignored() -> None:
 def test_the_daemon_locks_onto_the_embedded_simulators_frames() -> None:
     """Live: gateway.phase_lock on, the embedded simulator's frames; the deadlines move by at
     most max_step, the lock reports its state, and the wrench stays valid."""
-    import threading
     from dataclasses import replace
 
     from gateway.config import load_config
     from gateway.daemon import Gateway
-    from tests.conftest import DEFAULT_YAML, free_port
+    from conftest import DEFAULT_YAML, free_port, run_cycles
 
     cfg = load_config(DEFAULT_YAML)
     cfg = replace(cfg, gateway=replace(cfg.gateway, phase_lock=replace(cfg.gateway.phase_lock, enabled=True, margin_us=120.0)))
@@ -107,17 +106,7 @@ def test_the_daemon_locks_onto_the_embedded_simulators_frames() -> None:
         real(t_ns, dt_s, late)
 
     gw.loop.step = cycle
-    gw.start()
-    th = threading.Thread(target=gw.run, args=(3000,), daemon=True)
-    th.start()
-    try:
-        th.join(60.0)
-        assert not th.is_alive()
-        st = gw.status()
-    finally:
-        gw.request_stop()
-        th.join(5.0)
-        gw.close()
+    st = run_cycles(gw, 3000)
     pl = st["phase_lock"]
     assert pl["enabled"] is True and pl["margin_us"] == 120.0 and pl["updates"] > 1000, pl
     steps = np.diff(np.array(deadlines, dtype=np.int64))

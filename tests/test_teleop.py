@@ -16,7 +16,7 @@ from teleop.loop import TeleopOptions, TeleopRun, TeleopSim
 from teleop.master import CartesianMaster, MasterParams
 from teleop.metrics import run_metrics
 from teleop.report import run_teleop
-from tests.conftest import DEFAULT_YAML
+from conftest import DEFAULT_YAML
 
 # The open-loop accuracy benchmark (README "Estimators and their accuracy", momentum,
 # `exact` condition: the plant's inertia, friction fitted): steady-state error 16.6 %

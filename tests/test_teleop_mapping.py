@@ -9,7 +9,7 @@ import pytest
 from gateway.build import build_plant_robot
 from gateway.config import load_config
 from teleop.mapping import DampedLeastSquaresIK, WorkspaceMapping
-from tests.conftest import REPO
+from conftest import REPO
 
 CONFIGS = REPO / "configs"
 
