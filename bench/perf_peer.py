@@ -43,7 +43,9 @@ def run_pub(listen: str, key: str, rate_hz: float, seconds: float) -> None:
         loop = FixedRateLoop(period, WallClock(50_000), lambda t, dt, late: (STAMP.pack_into(payload, 0, time.time_ns()), pub.put(bytes(payload))))
         loop.stop_event = stop
         print("ready", flush=True)
-        threading.Timer(seconds, stop.set).start()
+        timer = threading.Timer(seconds, stop.set)
+        timer.daemon = True  # a SIGTERM before it fires must not leave the process waiting for it
+        timer.start()
         loop.run()
     finally:
         session.close()
@@ -84,7 +86,9 @@ def run_gateway(config: str, listen: str, seconds: float, phase_lock: bool, sens
     th = threading.Thread(target=sensor.run, name="sensor", daemon=True)
     th.start()
     print("ready", flush=True)
-    threading.Timer(seconds, lambda: (stop.set(), gw.request_stop())).start()
+    timer = threading.Timer(seconds, lambda: (stop.set(), gw.request_stop()))
+    timer.daemon = True  # a SIGTERM before it fires must not leave the process waiting for it
+    timer.start()
     try:
         gw.run()
     finally:

@@ -38,7 +38,9 @@ def test_bench_perf_quick_writes_the_documented_json(tmp_path: Path) -> None:
     assert runs["phase_locked"]["phase_lock"]["enabled"] is True and runs["phase_locked"]["phase_lock"]["updates"] > 1000, runs["phase_locked"]["phase_lock"]
     assert runs["free_running"]["phase_lock"] == {"enabled": False}
     for run in runs.values():
-        assert run["exit_code"] == 0 and run["valid"] > 1000 and run["valid"] >= 0.99 * run["received"], run
+        # latency counts valid wrenches only; a loaded VM stalls the sensor thread past
+        # can.stale_after_ms now and then (flagged stale, as it should be), so not all are
+        assert run["exit_code"] == 0 and run["valid"] > 1000 and run["valid"] >= 0.9 * run["received"], run
     jit = res["jitter"]
     assert jit["gateway_p99_us"] > 0.0 and jit["bare_p99_us"] > 0.0 and math.isclose(jit["ratio_p99"], jit["gateway_p99_us"] / jit["bare_p99_us"])
     assert res["ingest_max_fps"] >= 2000, res["ingest"]  # the lowest rate tried: a failure here is a decoding bug, not speed

@@ -907,8 +907,10 @@ def is_real_key(key: str) -> bool:
 
 def cross_reference(path: PathT, key: str, slot: Slot) -> bool:
     """Errors legitimately reported where something is *used*: another file swapped in (URDF,
-    DBC, parameters) or the closed-chain map between the URDF joints and the configured ones."""
-    return is_real_key(key) and (slot.annotation is Path or path[:2] == ("robot", "closed_chain") or key.startswith("robot.closed_chain"))
+    DBC, parameters), the closed-chain map between the URDF joints and the configured ones, or
+    joints sharing one set point frame that disagree about it (reported at the later joint)."""
+    shared_frame = len(path) >= 4 and path[0] == "joints" and path[2] == "setpoint" and re.fullmatch(rf"joints\[\d+\]\.setpoint\.{re.escape(str(path[3]))}", key) is not None
+    return is_real_key(key) and (slot.annotation is Path or path[:2] == ("robot", "closed_chain") or key.startswith("robot.closed_chain") or shared_frame)
 
 
 @functools.cache
