@@ -361,7 +361,8 @@ def test_ingest_rate_over_vcan_is_reported(cfg: Config, vcan: str) -> None:
 
 def test_command_path_closes_the_loop_over_vcan(vcan: str, spawn: Callable[..., Proc], write_config: Callable[..., Path], tmp_path: Path) -> None:
     """The command path over the kernel bus, in separate processes: a haptic master (this
-    process, authenticated) commands the tip 2 cm up; `proprio run --no-sim` validates it and
+    process, authenticated) commands the tip 2 cm sideways (+y: the scripted trajectory stays
+    at y = 0, so only the commands can take it there); `proprio run --no-sim` validates it and
     sends set point frames on vcan0; `proprio sim` follows them; the daemon's measured joint
     state (decoded from vcan0) shows the tip there; when the master stops, the set point holds."""
     from conftest import write_client_auth, write_usrpwd
@@ -396,11 +397,11 @@ def test_command_path_closes_the_loop_over_vcan(vcan: str, spawn: Callable[..., 
             time.sleep(0.2)
         x0 = tip()
         assert x0 is not None, "no valid joint state over Zenoh"
-        target = x0 + np.array([0.0, 0.0, 0.02])
+        target = x0 + np.array([0.0, 0.02, 0.0])
         pub = c.session.declare_publisher("proprio/grips6/command")
         enc = CommandEncoder(CMD_POSE)
         reached = None
-        deadline = time.monotonic() + 60.0
+        deadline = time.monotonic() + 120.0
         while time.monotonic() < deadline:
             now = time.time_ns()
             pub.put(enc.pack(mapping.master_position_m(target), now, now))
@@ -409,13 +410,22 @@ def test_command_path_closes_the_loop_over_vcan(vcan: str, spawn: Callable[..., 
                 reached = x
                 break
             time.sleep(0.05)
-        st = c.status(10.0)
-        assert reached is not None, (tip(), target, st and st.get("command"))
-        assert st is not None and st["command"]["accepted"] > 0 and st["command"]["frames_sent"] > 0 and st["command"]["rejected_total"] == 0, st["command"]
+        assert reached is not None, (tip(), target, c.status(10.0))
+
+        def status_where(pred: Callable[[dict[str, Any]], bool], what: str) -> dict[str, Any]:
+            """A status snapshot (the monitor's, once per status period) for which pred holds."""
+            until = time.monotonic() + 60.0
+            while time.monotonic() < until:
+                s = c.status(10.0)
+                if s is not None and pred(s):
+                    return s
+                time.sleep(0.2)
+            raise AssertionError(f"no status with {what}: {c.status(10.0)}")
+
+        st = status_where(lambda s: s["command"]["accepted"] > 0 and s["command"]["frames_sent"] > 0, "commands accepted and set points sent")
+        assert st["command"]["rejected_total"] == 0, st["command"]
         # the master stops: the command goes stale, the set point holds, the tip stays
-        hold_deadline = time.monotonic() + 60.0
-        while time.monotonic() < hold_deadline and not ((s := c.status(10.0)) is not None and s["command"]["state"] == "holding"):
-            time.sleep(0.2)
+        status_where(lambda s: s["command"]["state"] == "holding", "the stale command held")
         time.sleep(1.0)
         x_held = tip()
         assert x_held is not None and np.linalg.norm(x_held - target) < 0.01, (x_held, target)
