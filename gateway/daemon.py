@@ -101,7 +101,7 @@ class Gateway:
         # the spin window (their arrival jitter around the margin), and the cycle starts on them
         spin_us = cfg.gateway.spin_us + (pl.margin_us if pl.enabled else 0.0)
         self.loop = FixedRateLoop(self.period_ns, WallClock(int(spin_us * 1000)), self._cycle, self.stats)
-        self.phase_lock = PhaseLock(self.period_ns, int(pl.margin_us * 1e3), int(pl.max_step_us * 1e3)) if pl.enabled else None
+        self.phase_lock = PhaseLock(self.period_ns, int(pl.margin_us * 1e3)) if pl.enabled else None
         self.loop.max_phase_step_ns = int(pl.max_step_us * 1e3)
         self._frames_at_cycle = np.zeros(len(cfg.joints), dtype=np.int64)  # store.frames when the last cycle ran
         if pl.enabled:

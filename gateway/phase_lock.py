@@ -13,8 +13,8 @@ inside the window).  Each cycle measures the newest frame's age at its deadline,
     e = wrap(age − margin)   (wrapped into [−P/2, P/2): a frame that just missed a
                               deadline looks a whole period old, and means "later")
 
-and asks the loop to move the next deadline by −gain·e, at most ``max_step`` (the
-loop clamps it too).  A frame that arrives after the deadline but before the drain
+and asks the loop to move the next deadline by −gain·e (the loop clamps each move to
+``gateway.phase_lock.max_step_us``).  A frame that arrives after the deadline but before the drain
 is caught by that cycle and has a negative age: it also means "later".  Cycles without
 a new frame leave the phase alone (a silent bus does not drag the grid).  The result
 is a slow first-order lock (gain 0.05: ~20 cycles' averaging of the arrival jitter),
@@ -26,15 +26,14 @@ from __future__ import annotations
 
 class PhaseLock:
     """:param period_ns: the cycle period; :param margin_ns: target age of the newest frame at
-    a cycle's deadline; :param max_step_ns: largest correction per cycle; :param gain: fraction
-    of the phase error corrected per cycle (0 < gain ≤ 1)."""
+    a cycle's deadline; :param gain: fraction of the phase error corrected per cycle
+    (0 < gain ≤ 1).  The loop bounds each move (``FixedRateLoop.max_phase_step_ns``)."""
 
-    def __init__(self, period_ns: int, margin_ns: int, max_step_ns: int, gain: float = 0.05) -> None:
+    def __init__(self, period_ns: int, margin_ns: int, gain: float = 0.05) -> None:
         if not 0.0 < gain <= 1.0:
             raise ValueError("gain must be in (0, 1]")
         self.period_ns = int(period_ns)
         self.margin_ns = int(margin_ns)
-        self.max_step_ns = int(max_step_ns)
         self.gain = float(gain)
         self.error_ns = 0.0  # the phase error, low-passed by the same gain (for status)
         self.updates = 0
@@ -54,9 +53,7 @@ class PhaseLock:
         e = (age_ns - self.margin_ns + half) % p - half
         self.error_ns += self.gain * (e - self.error_ns)
         self.updates += 1
-        shift = -self.gain * e
-        lim = self.max_step_ns
-        return int(lim if shift > lim else -lim if shift < -lim else shift)
+        return int(-self.gain * e)
 
     def status(self) -> dict[str, float | int]:
         return {"margin_us": self.margin_ns / 1e3, "error_us": self.error_ns / 1e3, "updates": self.updates}

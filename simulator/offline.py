@@ -64,13 +64,35 @@ class ClosedRun:
 Hook = Callable[[int, float, SimulatedArm], None]
 
 
+class SensorPath:
+    """The simulated arm's frames through the daemon's decoder and joint-state builder, on
+    simulated time: what an estimator sees of the arm (``builder.q_rad``, ``dq_rad_s``,
+    ``tau_m_nm``), one ``feed`` per control cycle."""
+
+    def __init__(self, cfg: Config, arm: SimulatedArm) -> None:
+        self.ingest = build.build_ingest(cfg)
+        self.builder = build.build_joint_state_builder(cfg)
+        self._msgs = [can.Message(arbitration_id=c.frame_id, is_extended_id=c.is_extended, data=bytes(c.length)) for c in arm.codecs]
+
+    def feed(self, frames: list[tuple[int, bytes]], t_s: float) -> None:
+        """Decode one period's frames (bus time ``t_s``) and update the joint state."""
+        ingest = self.ingest
+        for msg, (_fid, data) in zip(self._msgs, frames):
+            msg.data = bytearray(data)
+            msg.dlc = len(data)
+            msg.timestamp = t_s
+            ingest.handle(msg)
+        st = ingest.store
+        self.builder.update(st.position_history, st.p_a_pa, st.p_b_pa, st.current_a)
+
+
 def record(cfg: Config, duration_s: float, arm: SimulatedArm | None = None, before_tick: Hook | None = None) -> Recording:
     """Play the arm for ``duration_s`` at the gateway rate (needs frame rate == gateway rate).
 
     ``before_tick(k, t_s, arm)`` may change the plant (e.g. attach a payload)."""
     arm = arm or SimulatedArm(cfg)
-    ingest = build.build_ingest(cfg)
-    builder = build.build_joint_state_builder(cfg)
+    sensors = SensorPath(cfg, arm)
+    builder = sensors.builder
     dt = 1.0 / cfg.gateway.rate_hz
     if abs(arm.frame_period_s - dt) > 1e-12:
         raise ValueError("offline runs need simulator.frame_rate_hz == gateway.rate_hz")
@@ -81,17 +103,11 @@ def record(cfg: Config, duration_s: float, arm: SimulatedArm | None = None, befo
         return np.zeros((steps, *shape))
 
     rec = Recording(dt, np.zeros(steps), z(n), z(n), z(n), z(6), z(n), z(n), z(n), z(n), np.zeros(steps, dtype=bool))
-    msgs = [can.Message(arbitration_id=c.frame_id, is_extended_id=c.is_extended, data=bytes(c.length)) for c in arm.codecs]
     for k in range(steps):
         if before_tick is not None:
             before_tick(k, arm.t_s, arm)
         frames, truth = arm.tick()
-        for msg, (_fid, data) in zip(msgs, frames):
-            msg.data = bytearray(data)
-            msg.dlc = len(data)
-            msg.timestamp = truth.t_s
-            ingest.handle(msg)
-        builder.update(ingest.store.position_history, ingest.store.p_a_pa, ingest.store.p_b_pa, ingest.store.current_a)
+        sensors.feed(frames, truth.t_s)
         rec.t_s[k] = truth.t_s
         rec.q_rad[k] = builder.q_rad
         rec.dq_rad_s[k] = builder.dq_rad_s

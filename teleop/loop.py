@@ -26,7 +26,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import can
 import numpy as np
 from numpy.typing import NDArray
 
@@ -37,6 +36,7 @@ from gateway import build
 from gateway.config import load_config
 from gateway.config.schema import Config
 from simulator.arm import SimulatedArm
+from simulator.offline import SensorPath
 from teleop.mapping import DampedLeastSquaresIK, WorkspaceMapping
 from teleop.master import CartesianMaster, MasterParams
 from teleop.operator import HandParams, Operator, Phases, scripted_operator
@@ -164,8 +164,8 @@ class TeleopSim:
         n = robot.nv
         model = self.estimator_model(robot)
         stage = make_stage(cfg, o.estimator or cfg.estimator.kind, model)
-        ingest = build.build_ingest(cfg)
-        builder = build.build_joint_state_builder(cfg)
+        sensors = SensorPath(cfg, arm)
+        builder = sensors.builder
         ik = DampedLeastSquaresIK(robot, orientation_weight=0.3 if n >= 6 else 0.0)
         r_target = arm.controller.rotation_target if n >= 6 else None
         # the slave starts at rest at the hover point (the master's origin)
@@ -187,7 +187,6 @@ class TeleopSim:
             return np.zeros((steps, *shape))
 
         out = TeleopRun(scheme, dt, mapping.force_scale, self.phases, z(), z(3), z(3), z(3), z(3), z(3), z(3), z(3), z(3), np.zeros(steps, dtype=np.int64), z(3), z(3), z(), z(n), z(n), z(), np.zeros(steps, dtype=bool), z(n), z(n), z(n), k_tare)
-        msgs = [can.Message(arbitration_id=c.frame_id, is_extended_id=c.is_extended, data=bytes(c.length)) for c in arm.codecs]
         data = robot.new_data()
         tip = robot.tip_frame_id
         rt_fs = mapping.force_scale * mapping.rotation.T
@@ -200,12 +199,7 @@ class TeleopSim:
         for k in range(steps):
             frames, truth = arm.sense()
             t = truth.t_s
-            for msg, (_fid, payload) in zip(msgs, frames):
-                msg.data = bytearray(payload)
-                msg.dlc = len(payload)
-                msg.timestamp = t
-                ingest.handle(msg)
-            builder.update(ingest.store.position_history, ingest.store.p_a_pa, ingest.store.p_b_pa, ingest.store.current_a)
+            sensors.feed(frames, t)
             if k == 0:
                 stage.reset(builder.q_rad, builder.dq_rad_s)
             if k == k_tare:

@@ -17,7 +17,7 @@ def run(phase_ns: int, margin_ns: int, cycles: int, sensor_period_ns: int = P, j
     cycle the age of the newest frame at the cycle's start (ns), the deadlines, and the shifts."""
     rng = np.random.default_rng(seed)
     clock = SimulatedClock(start_ns=10 * P)
-    pl = PhaseLock(P, margin_ns, 20_000)
+    pl = PhaseLock(P, margin_ns)
     ages: list[float] = []
     deadlines: list[int] = []
     shifts: list[int] = []
@@ -76,14 +76,14 @@ def test_a_silent_sensor_does_not_move_the_grid() -> None:
 
 
 def test_broken_timestamps_are_ignored() -> None:
-    pl = PhaseLock(P, 100_000, 20_000)
+    pl = PhaseLock(P, 100_000)
     assert pl.update(100.0, 0.0) == 0  # no time yet
     assert pl.update(100.0, 50.0) == 0  # 50 s old
     assert pl.update(100.0, 100.5) == 0  # from the future
     assert pl.update(100.0, float("nan")) == 0
     assert pl.updates == 0
     with pytest.raises(ValueError):
-        PhaseLock(P, 0, 1, gain=0.0)
+        PhaseLock(P, 0, gain=0.0)
 
 
 def test_the_daemon_locks_onto_the_embedded_simulators_frames() -> None:
