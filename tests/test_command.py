@@ -395,9 +395,7 @@ def test_end_to_end_the_master_drives_the_slave_into_the_table(spawn: Callable[.
         # (2) the wall force: ≈ Kp·depth (in series with the wall's stiffness), and rendered within tolerance
         wrenches, truths = client.snapshot()
         f_true = np.array([s.force_n for _, s in truths if t_a <= s.sample_time_ns <= t_b])
-        kp, kw = cfg.simulator.controller.stiffness_n_per_m, cfg.simulator.wall.stiffness_n_per_m
-        depth = wall_z - target[2]
-        assert np.median(f_true[:, 2]) == pytest.approx(kp * kw / (kp + kw) * depth, rel=0.15)
+        f_push_true_n = float(np.median(f_true[:, 2]))  # ≈ Kp·depth of the set point sent: checked against the recording below
         from test_e2e import match_truth
 
         in_push = [(t, w) for t, w in wrenches if t_a <= w.sample_time_ns <= t_b and w.valid]
@@ -464,7 +462,14 @@ def test_end_to_end_the_master_drives_the_slave_into_the_table(spawn: Callable[.
     assert in_push and all(m.data["valid"] for m in in_push)
     data = robot.new_data()
     robot.forward_kinematics(data, np.array(in_push[-1].data["position"]))
-    assert np.linalg.norm(data.oMf[robot.tip_frame_id].translation - np.array(push["slave_target_m"])) < 0.005
+    x_sent = data.oMf[robot.tip_frame_id].translation.copy()
+    assert np.linalg.norm(x_sent - np.array(push["slave_target_m"])) < 0.005
+    # the wall force is Kp·depth (in series with the wall's stiffness) of the set point actually
+    # sent — the IK may stop a few mm short of the master's target (residual ≤ ik.max_residual_m,
+    # more near the joint limits, depending on the pose at engagement)
+    kp, kw = cfg.simulator.controller.stiffness_n_per_m, cfg.simulator.wall.stiffness_n_per_m
+    depth = cfg.simulator.wall.point_m[2] - x_sent[2]
+    assert f_push_true_n == pytest.approx(kp * kw / (kp + kw) * depth, rel=0.15), (f_push_true_n, depth)
     assert not sp[-1].data["valid"] and np.allclose(sp[-1].data["position"], held_q)
 
 
