@@ -29,7 +29,7 @@ import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Iterator, Sequence
+from typing import Any, Callable, Iterable, Iterator, Sequence
 
 import can
 
@@ -138,25 +138,33 @@ def mcap_cycles(files: Sequence[Path], warnings: list[str]) -> Iterator[CycleInp
         warnings.append("no /cycle channel: not a `proprio run --record` recording (a `proprio record` file holds no CAN frames)")
 
 
-def canlog_cycles(path: Path, rate_hz: float) -> Iterator[CycleInput]:
-    """Cycles on a grid at ``rate_hz`` from the first frame: each takes the frames received up to its time."""
+def grid_cycles(frames: Iterable[can.Message], rate_hz: float) -> Iterator[CycleInput]:
+    """Cycles on a grid at ``rate_hz`` from the first frame: each takes the frames received up to its time.
+
+    What a bus log without the recorder's cycle channel replays as: the frames' own receive
+    timestamps (s) decide which cycle drains them."""
     period_s = 1.0 / rate_hz
     k = 0
     t0: float | None = None
     batch: list[can.Message] = []
-    with can.LogReader(str(path)) as reader:
-        for msg in reader:
-            if t0 is None:
-                t0 = float(msg.timestamp)
-            while float(msg.timestamp) > t0 + k * period_s:
-                t = t0 + k * period_s
-                yield CycleInput(k, batch, t, period_s, False, False, 0, round(t * 1e9))
-                batch = []
-                k += 1
-            batch.append(msg)
+    for msg in frames:
+        if t0 is None:
+            t0 = float(msg.timestamp)
+        while float(msg.timestamp) > t0 + k * period_s:
+            t = t0 + k * period_s
+            yield CycleInput(k, batch, t, period_s, False, False, 0, round(t * 1e9))
+            batch = []
+            k += 1
+        batch.append(msg)
     if t0 is not None:
         t = t0 + k * period_s
         yield CycleInput(k, batch, t, period_s, False, False, 0, round(t * 1e9))
+
+
+def canlog_cycles(path: Path, rate_hz: float) -> Iterator[CycleInput]:
+    """The frames of a python-can log (.log, .asc, .blf, ...) on a grid at ``rate_hz`` (see :func:`grid_cycles`)."""
+    with can.LogReader(str(path)) as reader:
+        yield from grid_cycles(reader, rate_hz)
 
 
 # ----------------------------------------------------------------- the engine

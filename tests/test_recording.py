@@ -24,7 +24,7 @@ from gateway.config import load_config, to_plain
 from gateway.wire import WrenchEncoder, decode_wrench
 from recording import schemas
 from recording.reader import RecordingFile, read_topic, recording_files
-from recording.replay import ReplayEngine, canlog_cycles, mcap_cycles, recorded_config
+from recording.replay import ReplayEngine, canlog_cycles, grid_cycles, mcap_cycles, recorded_config
 from gateway.config.schema import RecordingConfig
 from recording.pipe import PipeRecorder
 from recording.session import SessionInfo
@@ -192,11 +192,15 @@ def test_replay_publishes_on_zenoh_as_the_daemon(recorded: tuple[Path, Path, Any
             wrenches, _ = client.snapshot()
             seqs = np.array([s.seq for _, s in wrenches])
             assert np.all(np.diff(seqs) >= 1)
-            # 1x real time: about 1000 wrenches per second of the recording, counted by seq (the
-            # publisher drops rather than queues, so a lagging subscriber on a loaded machine sees
-            # fewer than were published: CI saw 580 received per second)
-            span_s = (wrenches[-1][0] - wrenches[0][0]) * 1e-9
-            assert 600 < (seqs[-1] - seqs[0]) / span_s < 1400
+            # 1x real time: the replay keeps the recording's pace, so the seq range received spans the
+            # wall time it spanned when it was recorded (not a fixed 1000 per second: a live daemon
+            # starved by the machine skipped periods, so its recording holds fewer cycles per second;
+            # CI saw 560). Compared over the seqs received: the publisher drops rather than queues.
+            recorded_pub_ns = {m.data["seq"]: m.data["publish_time"]["sec"] * 10**9 + m.data["publish_time"]["nsec"] for m in read_topic(rec_dir, schemas.WRENCH)}
+            recv_span_s = (wrenches[-1][0] - wrenches[0][0]) * 1e-9
+            rec_span_s = (recorded_pub_ns[int(seqs[-1])] - recorded_pub_ns[int(seqs[0])]) * 1e-9
+            assert rec_span_s > 1.0
+            assert 0.75 < recv_span_s / rec_span_s < 1.33, f"{recv_span_s:.2f} s to receive what took {rec_span_s:.2f} s to record"
             assert client.alive(2.0)
     finally:
         proc.stop(signal.SIGINT, 10.0)
@@ -431,12 +435,18 @@ def test_python_can_logs_replay_deterministically_and_match_truth(recorded: tupl
             m["header"]["stamp"] = schemas.stamp(t)
     err = push_error(*match_truth(est, truths))
     assert err < 0.12, f"median relative force error from the {suffix} log {err:.3f}"
-    # about as valid as the live run was: the stalls of the machine that recorded it are in the
-    # log too, but a grid at the nominal rate groups the frames of a burst differently from
-    # the live cycle (seen: 0.897 from .asc/.blf, 0.964 live, on a loaded machine)
+    # what the log replays to is what its frames do on the same grid straight from the recording:
+    # the format keeps the timestamps that decide which cycle drains each frame. (Not compared
+    # with the live run's validity: a live daemon starved by the machine skips the missed periods
+    # and publishes nothing for them, while the grid has a cycle, invalid, for every period of the
+    # stall — CI saw 0.79 valid on the grid against 0.97 live on a loaded machine.)
+    ref = ReplayEngine(cfg).run(grid_cycles(frames, cfg.gateway.rate_hz))
+    assert len(runs[0].wrenches) == pytest.approx(len(ref.wrenches), abs=2)
     valid = np.mean([decode_wrench(w).valid for w in runs[0].wrenches])
-    live_valid = np.mean([m.data["valid"] for m in read_topic(rec_dir, schemas.WRENCH)])
-    assert valid > live_valid - 0.10, f"valid {valid:.3f} from the log, {live_valid:.3f} live"
+    ref_valid = np.mean([decode_wrench(w).valid for w in ref.wrenches])
+    assert valid == pytest.approx(ref_valid, abs=0.01), f"valid {valid:.3f} from the log, {ref_valid:.3f} from the recorded frames"
+    ref_err = push_error(*match_truth([schemas.wrench_message(w) for w in ref.wrenches], truths))
+    assert err == pytest.approx(ref_err, abs=0.005), f"push error {err:.4f} from the log, {ref_err:.4f} from the recorded frames"
 
 
 def test_recorded_config_uses_the_attachments_when_the_files_are_gone(recorded: tuple[Path, Path, Any], tmp_path: Path) -> None:
