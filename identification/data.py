@@ -66,11 +66,24 @@ def from_mcap(paths: Sequence[str | Path], joint_names: Sequence[str]) -> JointD
     return JointData(np.array(t), np.array(q), np.array(tau), source=", ".join(map(str, paths)))
 
 
+# receive-time jitter (in sensor periods) allowed when deciding that a rolling counter wrapped
+# during an outage: a real bus's is well under a period; a sensor that stalls (the simulator on
+# a starved machine: 8–13 ms seen) is not mistaken for lost frames unless it stalls longer than
+# (modulo − this) periods
+_RX_JITTER_PERIODS = 2.0
+
+
 def from_frames(frames: Iterable[Any], cfg: Config, source: str) -> JointData:
     """Joint samples from CAN frames on the *sensor's* clock: one sample per tick of the last
     configured joint's frame, at t = k·``can.sensor_period_ms`` with k advanced by its rolling
     counter (lost frames leave gaps), so the bus's receive-time jitter does not enter the
-    derivatives.  Without a counter signal the receive timestamps are used."""
+    derivatives; the receive times only tell how many times the counter wrapped in an
+    outage (a gap of (c + m·modulo) frames, m from the receive times with
+    ``_RX_JITTER_PERIODS`` of tolerance).  Without a counter signal the receive timestamps are used.
+
+    A tick in which some other joint sent no new frame (lost on the bus, or in a recording the
+    recorder dropped a cycle's frames: a tick's frames may straddle two cycles) gives no sample:
+    its stale position would enter the derivatives as a jump.  The time axis still advances."""
     from gateway import build
 
     ingest = build.build_ingest(cfg)
@@ -85,22 +98,27 @@ def from_frames(frames: Iterable[Any], cfg: Config, source: str) -> JointData:
     k = 0
     prev_ctr = -1
     prev_ts = None
+    at_last_sample = np.zeros_like(store.frames)  # every joint's frame count when the last tick was taken
     for msg in frames:
         before = int(store.frames[last])
         ingest.handle(msg)
-        if msg.arbitration_id != last_id or int(store.frames[last]) == before or not (store.frames > 0).all():
+        if msg.arbitration_id != last_id or int(store.frames[last]) == before:
             continue
+        complete = bool((store.frames > at_last_sample).all())
+        at_last_sample[:] = store.frames
         ts = float(msg.timestamp)
         if has_counter:
             ctr = int(store.counter[last])
-            gap = 1 if prev_ctr < 0 else (ctr - prev_ctr) % modulo
-            if prev_ts is not None and ts - prev_ts > 0.5 * modulo * period:  # longer than the counter can tell
-                gap = int(round((ts - prev_ts) / period))
-            k += max(gap, 1)
+            gap = 1 if prev_ctr < 0 else max((ctr - prev_ctr) % modulo, 1)
+            if prev_ts is not None:  # the counter wrapped (a whole modulo of frames lost) only if the receive times prove it
+                gap += modulo * max(0, int((ts - prev_ts - gap * period + _RX_JITTER_PERIODS * period) // (modulo * period)))
+            k += gap
             prev_ctr, prev_ts = ctr, ts
             now = k * period
         else:
             now = ts
+        if not complete:
+            continue
         builder.update(store.position_history, store.p_a_pa, store.p_b_pa, store.current_a)
         t.append(now)
         q.append(builder.q_rad.copy())

@@ -265,7 +265,9 @@ def test_run_excite_records_what_identify_reads(tmp_path: Path) -> None:
     assert report["samples"] > 500
     # live data, on the sensor clock (rolling counters × sensor period, not the receive times,
     # which jitter by milliseconds here: with them it was 10–23 % of range): measured 1–10 %,
-    # against 1–7 % offline; a constant predictor gives ~35 % (a sine's RMS about its mean)
+    # against 1–7 % offline; a constant predictor gives ~35 % (a sine's RMS about its mean).
+    # Under two CPU hogs 0.3–5 % — it was 44–195 % when sensor stalls of 8–13 ms (the simulator
+    # starved) were read as 16 lost frames (see test_frames_give_one_sample_per_complete_tick...)
     pct = report["validation"]["rms_pct_of_range"]
     assert max(pct) < 20.0 and float(np.median(pct)) < 10.0, report["validation"]
     assert (out_dir / "parameters.yaml").is_file() and (out_dir / "validation.png").stat().st_size > 10_000
@@ -319,3 +321,40 @@ def test_log_cholesky_coordinates_round_trip_and_repair_an_impossible_body() -> 
     fixed = pin.LogCholeskyParameters(log_cholesky_of(bad)).toDynamicParameters()
     assert np.linalg.eigvalsh(pin.PseudoInertia.FromDynamicParameters(fixed).toMatrix()).min() >= -1e-12
     assert abs(fixed[0] - 2.0) < 0.5
+
+
+def test_frames_give_one_sample_per_complete_tick_on_the_sensor_clock() -> None:
+    """`from_frames` takes a sample on each tick of the last joint's frame, at the time its counter
+    says, with every joint's position from that same tick: a tick where another joint's frame
+    is missing (lost, or dropped by the recorder) gives no sample rather than a stale joint; an
+    outage longer than the 4-bit counter can count is measured by the receive times, while a
+    sensor that stalls (the simulator on a starved machine: CI) does not invent lost ticks."""
+    import can
+
+    from simulator.arm import SimulatedArm
+
+    cfg = load_config(DEFAULT)
+    arm = SimulatedArm(cfg)
+    period_s = cfg.can.sensor_period_ms * 1e-3
+    lost_j4, lost_j6 = {120, 121, 300}, {200}  # ticks whose J4 / J6 frame is lost
+    outage = set(range(330, 350))  # 20 ticks with no frame at all: the counter wraps
+    frames, truth_q = [], []
+    for k in range(420):
+        tick, truth = arm.tick()
+        truth_q.append(truth.q_rad.copy())
+        if k in outage:
+            continue
+        stall_s = 0.012 if k >= 250 else 0.0  # the sensor stalled 12 ms before tick 250 (its counter runs on)
+        for i, (fid, data) in enumerate(tick):
+            if (i == 3 and k in lost_j4) or (i == 5 and k in lost_j6):
+                continue
+            # receive times jitter by up to 0.4 ms: the sample times must not
+            frames.append(can.Message(arbitration_id=fid, data=data, is_extended_id=False, timestamp=k * period_s + stall_s + 0.0004 * ((k * 7) % 5) / 4))
+    d = iddata.from_frames(frames, cfg, "test")
+    ticks = np.rint(d.t_s / period_s).astype(int)
+    ticks -= ticks[0]  # the first sample is tick 0
+    assert set(ticks) == set(range(420)) - lost_j4 - lost_j6 - outage
+    np.testing.assert_allclose(d.t_s - d.t_s[0], ticks * period_s, atol=1e-9)
+    # every joint from its own tick (to the DBC's resolution): no stale J4 after its lost frames
+    err = np.abs(d.q_rad - np.array(truth_q)[ticks])
+    assert err.max() < 1e-3, err.max(axis=0)
