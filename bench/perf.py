@@ -239,12 +239,13 @@ def daemon_run(config: Path, cfg: Config, seconds: float, rss_every_s: float, sa
     return out
 
 
-def deployed_latency(config: Path, cfg: Config, seconds: float, say: Say, phase_lock: bool, sensor_ppm: float = 100.0) -> dict[str, Any]:
+def deployed_latency(config: Path, cfg: Config, seconds: float, say: Say, phase_lock: bool, sensor: str = "process", sensor_ppm: float = 100.0) -> dict[str, Any]:
     """Frame → subscriber latency of the daemon as deployed (no simulator thread in its
-    process; a sensor thread replays frames on its own drifting clock), with or without the
-    phase lock; the subscriber is this process."""
+    process; a sensor replays frames on its own drifting clock: another process whose frames
+    cross the kernel, or a thread on the virtual bus), with or without the phase lock; the
+    subscriber is this process."""
     endpoint = f"tcp/127.0.0.1:{_free_port()}"
-    args = [sys.executable, "-m", "bench.perf_peer", "gateway", "--config", str(config), "--listen", endpoint, "--seconds", f"{seconds + 60:g}", "--sensor-ppm", f"{sensor_ppm:g}"] + (["--phase-lock"] if phase_lock else [])
+    args = [sys.executable, "-m", "bench.perf_peer", "gateway", "--config", str(config), "--listen", endpoint, "--seconds", f"{seconds + 60:g}", "--sensor-ppm", f"{sensor_ppm:g}", "--sensor", sensor] + (["--phase-lock"] if phase_lock else [])
     p = subprocess.Popen(args, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         assert p.stdout is not None
@@ -266,10 +267,10 @@ def deployed_latency(config: Path, cfg: Config, seconds: float, say: Say, phase_
     lat = [(t_rx - w.sample_time_ns) / 1e3 for t_rx, w in wrenches if w.valid]
     pub = [(t_rx - w.publish_time_ns) / 1e3 for t_rx, w in wrenches if w.valid]
     wait = [(w.publish_time_ns - w.sample_time_ns) / 1e3 for _, w in wrenches if w.valid]
-    out = {"phase_lock": st.get("phase_lock", {}), "sensor_ppm": sensor_ppm, "seconds": seconds, "received": len(wrenches), "valid": len(lat),
+    out = {"phase_lock": st.get("phase_lock", {}), "sensor": sensor, "sensor_ppm": sensor_ppm, "seconds": seconds, "received": len(wrenches), "valid": len(lat),
            "latency_frame_to_subscriber_us": _pct(lat), "latency_publish_to_subscriber_us": _pct(pub), "frame_to_publish_us": _pct(wait),
            "overrun_pct": 100.0 * st["overruns"] / max(st["cycles"], 1), "exit_code": rc}
-    say(f"  daemon as deployed (sensor thread, {sensor_ppm:g} ppm), phase lock {'on' if phase_lock else 'off'}: frame→subscriber p50 {out['latency_frame_to_subscriber_us']['p50']:.0f} µs, p99 {out['latency_frame_to_subscriber_us']['p99']:.0f} µs; frame→publish p50 {out['frame_to_publish_us']['p50']:.0f} µs; publish→subscriber p50 {out['latency_publish_to_subscriber_us']['p50']:.0f} µs")
+    say(f"  daemon as deployed (sensor {sensor}, {sensor_ppm:g} ppm), phase lock {'on' if phase_lock else 'off'}: frame→subscriber p50 {out['latency_frame_to_subscriber_us']['p50']:.0f} µs, p99 {out['latency_frame_to_subscriber_us']['p99']:.0f} µs; frame→publish p50 {out['frame_to_publish_us']['p50']:.0f} µs; publish→subscriber p50 {out['latency_publish_to_subscriber_us']['p50']:.0f} µs")
     return out
 
 
@@ -449,9 +450,10 @@ def main(quick: bool, json_path: Path | None, say: Say = print) -> int:
     d0 = daemon_run(configs["grips6"], g, base_s, 5.0, say, embedded_sim=False)
     hop = bare_zenoh(base_s, g.gateway.rate_hz, say)
     loop = bare_loop(base_s, g.gateway.rate_hz, g.gateway.spin_us, say)
-    say("2. latency of the daemon as deployed: frames from a sensor thread on its own (drifting) clock, the cycle free-running, then phase-locked:")
+    say("2. latency of the daemon as deployed: frames from a sensor process on its own (drifting) clock, through the kernel; the cycle free-running, then phase-locked; then the sensor as a thread of the daemon's process:")
     free = deployed_latency(configs["grips6"], g, base_s, say, phase_lock=False)
     locked = deployed_latency(configs["grips6"], g, base_s, say, phase_lock=True)
+    locked_thread = deployed_latency(configs["grips6"], g, base_s, say, phase_lock=True, sensor="thread")
     gw_lat = locked["latency_frame_to_subscriber_us"]
     result["latency_us"] = {
         "gateway": gw_lat,  # as deployed with gateway.phase_lock on
@@ -459,13 +461,15 @@ def main(quick: bool, json_path: Path | None, say: Say = print) -> int:
         "gateway_frame_to_publish": locked["frame_to_publish_us"],
         "gateway_free_running": free["latency_frame_to_subscriber_us"],
         "gateway_free_running_frame_to_publish": free["frame_to_publish_us"],
+        "gateway_sensor_thread": locked_thread["latency_frame_to_subscriber_us"],
+        "gateway_sensor_thread_frame_to_publish": locked_thread["frame_to_publish_us"],
         "gateway_embedded_sim": d1["latency_frame_to_subscriber_us"],
         "bare_zenoh": hop,
         "ratio_p50": gw_lat["p50"] / hop["p50"],
         "added_p50_us": gw_lat["p50"] - hop["p50"],
         "added_p50_us_free_running": free["latency_frame_to_subscriber_us"]["p50"] - hop["p50"],
     }
-    result["deployed_latency_runs"] = {"free_running": free, "phase_locked": locked}
+    result["deployed_latency_runs"] = {"free_running": free, "phase_locked": locked, "phase_locked_sensor_thread": locked_thread}
     result["jitter"] = {  # the daemon as deployed (no simulator thread in its process)
         "gateway_p50_us": d0["lateness_us"]["p50"],
         "gateway_p99_us": d0["lateness_us"]["p99"],
@@ -528,6 +532,7 @@ def summary_markdown(r: dict[str, Any]) -> str:
         f"| frame → subscriber, as deployed, phase-locked (µs, p50 / p99 / max) | {lat['gateway']['p50']:.0f} / {lat['gateway']['p99']:.0f} / {lat['gateway']['max']:.0f} | bare Zenoh hop {lat['bare_zenoh']['p50']:.0f} / {lat['bare_zenoh']['p99']:.0f} / {lat['bare_zenoh']['max']:.0f} | ×{lat['ratio_p50']:.2f}, +{lat['added_p50_us']:.0f} µs p50 | ≤ +100 µs p50 |",
         f"| frame → subscriber, as deployed, free-running grid (µs, p50 / p99) | {lat['gateway_free_running']['p50']:.0f} / {lat['gateway_free_running']['p99']:.0f} | bare Zenoh hop {lat['bare_zenoh']['p50']:.0f} / {lat['bare_zenoh']['p99']:.0f} | +{lat['added_p50_us_free_running']:.0f} µs p50 | — |",
         f"| frame → publish, phase-locked / free-running (µs, p50) | {lat['gateway_frame_to_publish']['p50']:.0f} / {lat['gateway_free_running_frame_to_publish']['p50']:.0f} | — | — | — |",
+        f"| frame → subscriber, phase-locked, sensor a thread of the daemon's process (µs, p50 / p99) | {lat['gateway_sensor_thread']['p50']:.0f} / {lat['gateway_sensor_thread']['p99']:.0f} | bare Zenoh hop {lat['bare_zenoh']['p50']:.0f} / {lat['bare_zenoh']['p99']:.0f} | +{lat['gateway_sensor_thread']['p50'] - lat['bare_zenoh']['p50']:.0f} µs p50 | — |",
         f"| publish → subscriber, phase-locked (µs, p50 / p99) | {lat['gateway_publish_to_subscriber']['p50']:.0f} / {lat['gateway_publish_to_subscriber']['p99']:.0f} | bare Zenoh hop {lat['bare_zenoh']['p50']:.0f} / {lat['bare_zenoh']['p99']:.0f} | +{lat['gateway_publish_to_subscriber']['p50'] - lat['bare_zenoh']['p50']:.0f} µs p50 | — |",
         f"| frame → subscriber, simulator embedded (µs, p50 / p99) | {lat['gateway_embedded_sim']['p50']:.0f} / {lat['gateway_embedded_sim']['p99']:.0f} | — | — | — |",
         f"| cycle lateness at 1 kHz, daemon as deployed (µs, p50 / p99) | {jit['gateway_p50_us']:.0f} / {jit['gateway_p99_us']:.0f} | bare loop {jit['bare_p50_us']:.0f} / {jit['bare_p99_us']:.0f} | ×{jit['ratio_p99']:.2f} p99 | ≤ ×1.3 p99 |",

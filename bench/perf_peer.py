@@ -5,10 +5,15 @@
   payloads that carry their send time, at the gateway's rate: the hop the gateway's
   latency is compared with.
 * ``gateway``: the daemon as deployed on a real bus — :class:`gateway.daemon.Gateway`
-  without the simulator's physics thread — fed by a sensor thread that replays the
-  simulated arm's frames (encoded beforehand) at 1 kHz on its own clock, as a CAN
-  controller delivers them: only ``bus.send`` runs in Python per period.  The frame →
+  without the simulator's physics thread — fed by a sensor that replays the simulated
+  arm's frames (encoded beforehand) at 1 kHz on its own drifting clock, as a CAN node
+  delivers them: only ``bus.send`` runs in Python per period.  ``--sensor process``
+  (the default): the ``sensor`` peer below, its frames crossing the kernel on a Unix
+  datagram socket (:mod:`bench.dgram_bus`), as SocketCAN delivers them; ``--sensor
+  thread``: a thread of the daemon's process on python-can's ``virtual`` bus, which
+  competes with the cycle for the GIL (as the embedded simulator does).  The frame →
   subscriber latency of the deployed daemon, with or without ``gateway.phase_lock``.
+* ``sensor``: that sensor process.
 * ``loop``: a bare fixed-rate loop — the daemon's :class:`gateway.loop.FixedRateLoop`
   and :class:`gateway.loop.WallClock` with the same spin and GIL switch interval, and a
   step that does nothing — printing its lateness percentiles as JSON: the jitter
@@ -25,9 +30,16 @@ import sys
 import threading
 import time
 
+from typing import TYPE_CHECKING
+
 from gateway.loop import CycleStats, FixedRateLoop, WallClock
 from gateway.wire import WRENCH
 from gateway.zenoh_io import open_session, realtime_publisher
+
+if TYPE_CHECKING:
+    import can
+
+    from gateway.config.schema import Config
 
 STAMP = struct.Struct("<q")
 
@@ -51,40 +63,101 @@ def run_pub(listen: str, key: str, rate_hz: float, seconds: float) -> None:
         session.close()
 
 
-def run_gateway(config: str, listen: str, seconds: float, phase_lock: bool, sensor_ppm: float) -> None:
-    """The daemon (no simulator thread) with a replaying sensor thread on the same virtual bus.
-    The sensor's clock runs ``sensor_ppm`` fast against the host's, as a real one drifts: over a
-    run its frames slide through every phase of the cycle's grid."""
+def _sensor_frames(cfg: "Config", seconds: float) -> list[list["can.Message"]]:
+    """The simulated arm's frames, tick by tick, encoded before the run (the replay sends only)."""
+    import can
+
+    from simulator.arm import SimulatedArm
+
+    arm = SimulatedArm(cfg)
+    ticks = int(min(seconds + 5.0, 40.0) * cfg.simulator.frame_rate_hz)  # replayed in a loop beyond that
+    return [[can.Message(arbitration_id=fid, data=data, is_extended_id=False) for fid, data in arm.tick()[0]] for _ in range(ticks)]
+
+
+def _sensor_loop(cfg: "Config", bus: "can.BusABC", seconds: float, sensor_ppm: float, stop: threading.Event) -> FixedRateLoop:
+    """A loop sending one tick of frames per sensor period; its clock runs ``sensor_ppm`` fast."""
+    import can
+
+    recorded = _sensor_frames(cfg, seconds)
+    k = [0]
+
+    def send(t_ns: int, dt_s: float, late: bool) -> None:
+        for msg in recorded[k[0] % len(recorded)]:
+            try:
+                bus.send(msg)
+            except can.CanError:  # the daemon is gone (or its socket full): the frame is lost, as on a bus
+                pass
+        k[0] += 1
+
+    loop = FixedRateLoop(int(round(1e9 / cfg.simulator.frame_rate_hz / (1.0 + sensor_ppm * 1e-6))), WallClock(0), send)
+    loop.stop_event = stop
+    return loop
+
+
+def run_sensor(config: str, channel: str, seconds: float, sensor_ppm: float) -> None:
+    """The sensor as its own process: frames to the daemon's datagram socket at ``channel``."""
+    from bench.dgram_bus import DatagramBus
+    from gateway.config import load_config
+
+    cfg = load_config(config)
+    bus = DatagramBus(channel, bind=False)
+    stop = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    loop = _sensor_loop(cfg, bus, seconds, sensor_ppm, stop)
+    print("ready", flush=True)
+    timer = threading.Timer(seconds, stop.set)
+    timer.daemon = True
+    timer.start()
+    try:
+        loop.run()
+    finally:
+        bus.shutdown()
+
+
+def run_gateway(config: str, listen: str, seconds: float, phase_lock: bool, sensor_ppm: float, sensor: str) -> None:
+    """The daemon (no simulator thread) and a replaying sensor: another process on a datagram
+    socket, or a thread on the same virtual bus.  The sensor's clock runs ``sensor_ppm`` fast
+    against the host's, as a real one drifts: over a run its frames slide through every phase
+    of the cycle's grid."""
+    import subprocess
+    import tempfile
     from dataclasses import replace
+    from pathlib import Path
 
     import can
 
     from gateway.config import load_config
     from gateway.daemon import Gateway
-    from simulator.arm import SimulatedArm
 
     cfg = load_config(config)
-    channel = f"perf-sensor-{time.monotonic_ns()}"
-    cfg = replace(cfg, can=replace(cfg.can, interface="virtual", channel=channel), gateway=replace(cfg.gateway, phase_lock=replace(cfg.gateway.phase_lock, enabled=phase_lock)))
-    arm = SimulatedArm(cfg)
-    ticks = int((seconds + 5.0) * cfg.simulator.frame_rate_hz)
-    recorded = [[can.Message(arbitration_id=fid, data=data, is_extended_id=False) for fid, data in arm.tick()[0]] for _ in range(ticks)]
-    gw = Gateway(cfg, listen=[listen], embed_sim=False, status_sink=lambda line: None)
+    cfg = replace(cfg, gateway=replace(cfg.gateway, phase_lock=replace(cfg.gateway.phase_lock, enabled=phase_lock)))
     stop = threading.Event()
+    tmp = tempfile.TemporaryDirectory(prefix="proprio-perf-")
+    if sensor == "process":
+        from bench.dgram_bus import DatagramBus
+
+        path = str(Path(tmp.name) / "can.sock")
+        gw = Gateway(cfg, listen=[listen], embed_sim=False, status_sink=lambda line: None)
+        gw._open_bus = lambda: DatagramBus(path, bind=True)  # type: ignore[method-assign]
+    else:
+        channel = f"perf-sensor-{time.monotonic_ns()}"
+        cfg = replace(cfg, can=replace(cfg.can, interface="virtual", channel=channel))
+        gw = Gateway(cfg, listen=[listen], embed_sim=False, status_sink=lambda line: None)
+        sensor_bus = can.Bus(interface="virtual", channel=channel)
+        sensor_loop = _sensor_loop(cfg, sensor_bus, seconds, sensor_ppm, stop)
     signal.signal(signal.SIGTERM, lambda *_: (stop.set(), gw.request_stop()))
-    sensor_bus = can.Bus(interface="virtual", channel=channel)
-    k = [0]
-
-    def send(t_ns: int, dt_s: float, late: bool) -> None:
-        for msg in recorded[k[0] % ticks]:
-            sensor_bus.send(msg)
-        k[0] += 1
-
-    sensor = FixedRateLoop(int(round(1e9 / cfg.simulator.frame_rate_hz / (1.0 + sensor_ppm * 1e-6))), WallClock(0), send)
-    sensor.stop_event = stop
-    gw.start()
-    th = threading.Thread(target=sensor.run, name="sensor", daemon=True)
-    th.start()
+    gw.start()  # opens the bus: the sensor's socket exists from here
+    peer: subprocess.Popen[str] | None = None
+    th: threading.Thread | None = None
+    if sensor == "process":
+        peer = subprocess.Popen([sys.executable, "-m", "bench.perf_peer", "sensor", "--config", config, "--channel", path, "--seconds", f"{seconds:g}", "--sensor-ppm", f"{sensor_ppm:g}"], stdout=subprocess.PIPE, text=True)
+        assert peer.stdout is not None
+        if peer.stdout.readline().strip() != "ready":
+            gw.close()
+            raise SystemExit("the sensor process failed to start")
+    else:
+        th = threading.Thread(target=sensor_loop.run, name="sensor", daemon=True)
+        th.start()
     print("ready", flush=True)
     timer = threading.Timer(seconds, lambda: (stop.set(), gw.request_stop()))
     timer.daemon = True  # a SIGTERM before it fires must not leave the process waiting for it
@@ -93,9 +166,18 @@ def run_gateway(config: str, listen: str, seconds: float, phase_lock: bool, sens
         gw.run()
     finally:
         stop.set()
-        th.join(2.0)
+        if peer is not None:
+            peer.terminate()
+            try:
+                peer.wait(5.0)
+            except subprocess.TimeoutExpired:
+                peer.kill()
+                peer.wait(5.0)
+        if th is not None:
+            th.join(2.0)
+            sensor_bus.shutdown()
         gw.close()
-        sensor_bus.shutdown()
+        tmp.cleanup()
 
 
 def run_loop(rate_hz: float, spin_us: float, seconds: float) -> None:
@@ -126,11 +208,19 @@ def main() -> None:
     p.add_argument("--seconds", type=float, default=10.0)
     p.add_argument("--phase-lock", action="store_true")
     p.add_argument("--sensor-ppm", type=float, default=100.0, help="the sensor clock's drift against the host's")
+    p.add_argument("--sensor", choices=("process", "thread"), default="process", help="the sensor: its own process (frames through the kernel) or a thread on the virtual bus")
+    p = sub.add_parser("sensor")
+    p.add_argument("--config", required=True)
+    p.add_argument("--channel", required=True, help="the daemon's datagram socket")
+    p.add_argument("--seconds", type=float, default=10.0)
+    p.add_argument("--sensor-ppm", type=float, default=100.0)
     a = ap.parse_args()
     if a.cmd == "pub":
         run_pub(a.listen, a.key, a.rate, a.seconds)
     elif a.cmd == "gateway":
-        run_gateway(a.config, a.listen, a.seconds, a.phase_lock, a.sensor_ppm)
+        run_gateway(a.config, a.listen, a.seconds, a.phase_lock, a.sensor_ppm, a.sensor)
+    elif a.cmd == "sensor":
+        run_sensor(a.config, a.channel, a.seconds, a.sensor_ppm)
     else:
         run_loop(a.rate, a.spin_us, a.seconds)
 

@@ -11,10 +11,12 @@ duplicate and is dropped.
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass, field
 from typing import Any, Callable, Sequence
 
 import can
+import numpy as np
 
 from drivers.dbc import MessageCodec
 from drivers.store import JointSampleStore
@@ -109,6 +111,34 @@ class FrameIngest:
             handle(msg)
             n += 1
         return n
+
+    def wait_for(self, bus: can.BusABC, until_ns: int, frames_before: np.ndarray) -> int:
+        """Receive (blocking, handling each frame as it arrives) until every joint has more
+        frames than ``frames_before`` (1), until ``until_ns`` on ``time.monotonic_ns`` (0), or
+        until the bus raises (-1, a bus error counted).  Waiting costs no CPU: the thread sleeps
+        in the bus's receive (select on SocketCAN) and wakes when a frame arrives.  At most
+        ``max_frames_per_drain`` frames: a flood returns 0 and lets the cycle run."""
+        recv = bus.recv
+        handle = self.handle
+        tap = self.tap
+        frames = self.store.frames
+        for _ in range(self.max_frames_per_drain):
+            if (frames > frames_before).all():
+                return 1
+            timeout_s = (until_ns - time.monotonic_ns()) * 1e-9
+            if timeout_s <= 0.0:
+                return 0
+            try:
+                msg = recv(timeout_s)
+            except (can.CanError, OSError, ValueError):
+                self.counters.bus_errors += 1
+                return -1
+            if msg is None:
+                return 0
+            if tap is not None:
+                tap(msg)
+            handle(msg)
+        return 0
 
     def handle(self, msg: can.Message) -> None:
         c = self.counters

@@ -97,15 +97,15 @@ class Gateway:
         self.period_ns = int(round(1e9 / cfg.gateway.rate_hz))
         self.stats = CycleStats()
         pl = cfg.gateway.phase_lock
-        # locked, the cycle spins from margin + spin_us before its deadline: the frames land inside
-        # the spin window (their arrival jitter around the margin), and the cycle starts on them
-        spin_us = cfg.gateway.spin_us + (pl.margin_us if pl.enabled else 0.0)
-        self.loop = FixedRateLoop(self.period_ns, WallClock(int(spin_us * 1000)), self._cycle, self.stats)
+        self.loop = FixedRateLoop(self.period_ns, WallClock(int(cfg.gateway.spin_us * 1000)), self._cycle, self.stats)
         self.phase_lock = PhaseLock(self.period_ns, int(pl.margin_us * 1e3)) if pl.enabled else None
         self.loop.max_phase_step_ns = int(pl.max_step_us * 1e3)
         self._frames_at_cycle = np.zeros(len(cfg.joints), dtype=np.int64)  # store.frames when the last cycle ran
         if pl.enabled:
-            self.loop.ready = self._input_ready  # locked: start as soon as every joint's new frame is in
+            # locked: from wait_us before each deadline the cycle waits on the bus and starts as
+            # soon as every joint's new frame is in (the frames land around margin_us before it)
+            self.loop.ready = self._input_ready
+            self.loop.ready_window_ns = int(pl.wait_us * 1e3)
         self.tare = TareControl(self.stage, int(round(cfg.estimator.tare_ms * 1e-3 * cfg.gateway.rate_hz)))
         self.pipeline = Pipeline(self.ingest, self.builder, self.stage, self.tare, cfg.can.stale_after_ms * 1e-3, cfg.can.error_hold_ms * 1e-3)
         self.record_dir = cfg.recording.directory if record_dir is None else record_dir
@@ -308,17 +308,19 @@ class Gateway:
             rec.flush()
         self.published += 1
 
-    def _input_ready(self) -> bool:
-        """Polled while the cycle spins before its deadline (phase lock on): drain the bus; true
-        once every joint has a frame newer than the last cycle's (or the bus fails: the cycle
+    def _input_ready(self, deadline_ns: int) -> bool:
+        """Called ``phase_lock.wait_us`` before each deadline (phase lock on): wait on the bus,
+        handling frames as they arrive, until every joint has a frame newer than the last
+        cycle's (true: start now), or the deadline (false), or the bus fails (true: the cycle
         reports it)."""
         bus = self.bus
         if bus is None or self.bus_fault:
             return False
-        if self.ingest.drain(bus) < 0:  # type: ignore[arg-type]
+        got = self.ingest.wait_for(bus, deadline_ns, self._frames_at_cycle)  # type: ignore[arg-type]
+        if got < 0:
             self.bus_fault = True
             return True
-        return bool((self.ingest.store.frames > self._frames_at_cycle).all())
+        return got > 0
 
     # ------------------------------------------------------------------ monitor (off the RT path)
     def _monitor_loop(self) -> None:

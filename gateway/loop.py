@@ -12,8 +12,9 @@ the missed periods are skipped (the schedule stays on its original grid, it
 neither drifts nor bursts to catch up).  The step may ask for the next deadline to be
 moved by ``phase_adjust_ns`` (clamped to ``max_phase_step_ns``, applied once): how
 :mod:`gateway.phase_lock` slides the grid slowly onto the sensor's frames; and a
-``ready()`` callable lets a cycle start inside the spin window, before its deadline,
-as soon as its input is complete (the next deadline stays on the grid).
+``ready(deadline_ns)`` callable, called ``ready_window_ns`` before each deadline, waits
+(blocking, not spinning) for the cycle's input and lets the cycle start before its
+deadline as soon as that input is complete (the next deadline stays on the grid).
 """
 
 from __future__ import annotations
@@ -28,7 +29,9 @@ import numpy as np
 class Clock(Protocol):
     def now_ns(self) -> int: ...
 
-    def sleep_until(self, deadline_ns: int, ready: Callable[[], bool] | None = None) -> None: ...
+    def sleep_until(self, deadline_ns: int) -> None: ...
+
+    def nap_until(self, t_ns: int) -> None: ...
 
 
 class WallClock:
@@ -40,20 +43,19 @@ class WallClock:
     def now_ns(self) -> int:
         return time.monotonic_ns()
 
-    def sleep_until(self, deadline_ns: int, ready: Callable[[], bool] | None = None) -> None:
-        """Wait for the deadline; while spinning, return early as soon as ``ready()`` is true
-        (the cycle's input is complete: no reason to wait for the grid)."""
+    def sleep_until(self, deadline_ns: int) -> None:
+        """Wait for the deadline: sleep to ``spin_ns`` before it, then busy-wait."""
         remaining = deadline_ns - time.monotonic_ns()
         if remaining > self.spin_ns:
             time.sleep((remaining - self.spin_ns) * 1e-9)
-        if ready is None:
-            while time.monotonic_ns() < deadline_ns:
-                pass
-            return
         while time.monotonic_ns() < deadline_ns:
-            if ready():
-                return
-            time.sleep(0)  # let a waiting thread take the GIL (e.g. a driver thread delivering the frames)
+            pass
+
+    def nap_until(self, t_ns: int) -> None:
+        """Sleep until about ``t_ns`` (no busy-wait: the OS wakes the thread, tens of µs late)."""
+        remaining = t_ns - time.monotonic_ns()
+        if remaining > 0:
+            time.sleep(remaining * 1e-9)
 
 
 class SimulatedClock:
@@ -66,9 +68,12 @@ class SimulatedClock:
     def now_ns(self) -> int:
         return self.t_ns
 
-    def sleep_until(self, deadline_ns: int, ready: Callable[[], bool] | None = None) -> None:
+    def sleep_until(self, deadline_ns: int) -> None:
         if deadline_ns > self.t_ns:
             self.t_ns = deadline_ns
+
+    def nap_until(self, t_ns: int) -> None:
+        self.sleep_until(t_ns)
 
     def spend(self, ns: int) -> None:
         """Pretend the current cycle's work took ``ns`` nanoseconds."""
@@ -123,8 +128,10 @@ class FixedRateLoop:
         # max_phase_step_ns, applied once): how a phase lock slides the grid slowly
         self.phase_adjust_ns = 0
         self.max_phase_step_ns = 0
-        # polled while spinning before a deadline: true = start the cycle now (see WallClock)
-        self.ready: Callable[[], bool] | None = None
+        # called ready_window_ns before each deadline with that deadline: waits for the cycle's
+        # input (blocking, at most to the deadline); true = it is complete, start the cycle now
+        self.ready: Callable[[int], bool] | None = None
+        self.ready_window_ns = 0
 
     def run(self, max_cycles: int | None = None) -> None:
         clock, period, stats = self.clock, self.period_ns, self.stats
@@ -132,7 +139,13 @@ class FixedRateLoop:
         t_prev = deadline - period
         late_flag = False
         while not self.stop_event.is_set() and (max_cycles is None or stats.cycles < max_cycles):
-            clock.sleep_until(deadline, self.ready)
+            ready = self.ready
+            if ready is None:
+                clock.sleep_until(deadline)
+            else:
+                clock.nap_until(deadline - self.ready_window_ns)
+                if not ready(deadline):
+                    clock.sleep_until(deadline)
             t = clock.now_ns()
             stats.deadline_ns = deadline
             if t >= deadline:

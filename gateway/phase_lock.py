@@ -4,11 +4,12 @@ On a free-running grid a frame waits for the next deadline: uniformly up to one 
 when the sensor's clock and the cycle's are not locked (measured: the main share of
 frame → subscriber latency).  When the sensor and the cycle share a rate, sliding the
 deadlines so the newest frame of a period arrives ``margin`` before a deadline removes
-most of that wait, and the daemon then also starts a cycle inside its spin window
-(``gateway.spin_us``) as soon as every joint's new frame is in, rather than at the
-deadline — the rest of the wait (locked, the daemon spins from ``margin + spin_us``
-before the deadline, so frames that arrive within their jitter of the margin land
-inside the window).  Each cycle measures the newest frame's age at its deadline,
+most of that wait, and the daemon then also starts a cycle as soon as every joint's new
+frame is in, rather than at the deadline — the rest of the wait: from
+``gateway.phase_lock.wait_us`` before each deadline the cycle thread waits on the bus
+(blocking: asleep in the bus's receive, woken by the frame, no CPU spent), so frames that
+arrive within their jitter of the margin are taken the moment the last one lands.  Each
+cycle measures the newest frame's age at its deadline,
 
     e = wrap(age − margin)   (wrapped into [−P/2, P/2): a frame that just missed a
                               deadline looks a whole period old, and means "later")

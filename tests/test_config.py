@@ -51,6 +51,8 @@ CASES: list[tuple[str, dict[str, Any], str, str]] = [
     ("tare without authentication", {"gateway.zenoh.allow_tare": True}, "gateway.zenoh.allow_tare", "needs authentication"),
     ("command without authentication", {"gateway.command.enabled": True}, "gateway.command.enabled", "needs authentication"),
     ("missing Zenoh config file", {"gateway.zenoh.config_file": "/nonexistent/zenoh.json5"}, "gateway.zenoh.config_file", "file not found"),
+    ("phase lock waits less than its margin", {"gateway.phase_lock.enabled": True, "gateway.phase_lock.margin_us": 300.0, "gateway.phase_lock.wait_us": 200.0}, "gateway.phase_lock.wait_us", "above margin_us"),
+    ("phase lock waits a whole period", {"gateway.phase_lock.enabled": True, "gateway.rate_hz": 4000.0, "gateway.phase_lock.wait_us": 400.0}, "gateway.phase_lock.wait_us", "below the period"),
 ]
 
 

@@ -114,6 +114,71 @@ def test_bus_that_raises_is_counted(ingest: FrameIngest) -> None:
     bus.shutdown()
 
 
+def test_wait_for_returns_when_every_joint_has_a_new_frame_and_sleeps_until_then(ingest: FrameIngest) -> None:
+    """`wait_for` (the phase-locked cycle's wait): blocks in the bus's receive, handling frames
+    as they arrive; returns 1 the moment the last joint's new frame is in, 0 at its deadline when
+    one joint stays silent (not before), -1 when the bus raises; a flood is bounded."""
+    import threading
+    import time
+
+    channel = "proprio-test-wait-for"
+    rx = open_bus("virtual", channel)
+    tx = open_bus("virtual", channel)
+    try:
+        before = ingest.store.frames.copy()
+
+        def send_late(joints: range, delay_s: float, counter: int) -> None:
+            time.sleep(delay_s)
+            for j in joints:
+                tx.send(frame(ingest, j, counter))
+            tx.send(can.Message(arbitration_id=0x500, is_extended_id=False, data=bytes(8)))  # after the set: not waited for
+
+        th = threading.Thread(target=send_late, args=(range(6), 0.05, 1))
+        t0 = time.monotonic()
+        cpu0 = time.thread_time()
+        th.start()
+        assert ingest.wait_for(rx, time.monotonic_ns() + 2_000_000_000, before) == 1
+        waited_s, cpu_s = time.monotonic() - t0, time.thread_time() - cpu0
+        th.join()
+        assert 0.045 < waited_s < 1.0, waited_s  # woken by the frames, long before the deadline
+        assert cpu_s < 0.5 * waited_s, (cpu_s, waited_s)  # asleep while waiting, not spinning
+        assert (ingest.store.frames == before + 1).all() and ingest.counters.unknown_id == 0
+        assert rx.recv(1.0) is not None, "the frame after the complete set stays for the cycle's drain"
+        # one joint silent: 0 at the deadline, having taken the others
+        before = ingest.store.frames.copy()
+        th = threading.Thread(target=send_late, args=(range(5), 0.0, 2))
+        th.start()
+        t0 = time.monotonic()
+        assert ingest.wait_for(rx, time.monotonic_ns() + 100_000_000, before) == 0
+        assert time.monotonic() - t0 >= 0.099
+        th.join()
+        assert list(ingest.store.frames - before) == [1, 1, 1, 1, 1, 0]
+        # a flood of unrelated frames: bounded, the cycle runs
+        ingest.max_frames_per_drain = 50
+        for k in range(60):
+            tx.send(can.Message(arbitration_id=0x600, is_extended_id=False, data=bytes(8)))
+        assert ingest.wait_for(rx, time.monotonic_ns() + 2_000_000_000, ingest.store.frames.copy()) == 0
+    finally:
+        rx.shutdown()
+        tx.shutdown()
+
+    class Broken(can.BusABC):
+        def __init__(self) -> None:
+            super().__init__(channel="x")
+
+        def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+            raise can.CanOperationError("interface went down")
+
+        def send(self, msg: can.Message, timeout: float | None = None) -> None:
+            pass
+
+    bus = Broken()
+    errors = ingest.counters.bus_errors
+    assert ingest.wait_for(bus, time.monotonic_ns() + 1_000_000_000, ingest.store.frames.copy()) == -1
+    assert ingest.counters.bus_errors == errors + 1
+    bus.shutdown()
+
+
 @settings(max_examples=400, deadline=None)
 @given(arb=st.sampled_from([0x111, 0x112, 0x116, 0x000, 0x7FF, 0x1FFFFFFF]), ext=st.booleans(), data=st.binary(max_size=8), remote=st.booleans())
 def test_hostile_frames_never_raise(arb: int, ext: bool, data: bytes, remote: bool) -> None:

@@ -72,3 +72,29 @@ def test_stop_ends_the_loop() -> None:
     loop = FixedRateLoop(PERIOD, clock, step)
     loop.run()
     assert n[0] == 7
+
+
+def test_a_cycle_whose_input_is_ready_starts_early_and_the_grid_stays() -> None:
+    """`ready(deadline)` is called `ready_window_ns` before each deadline; true starts the cycle
+    at once (counted as an early start, lateness 0), false waits for the deadline; either way
+    the next deadline is the grid's."""
+    clock = SimulatedClock()
+    times: list[int] = []
+    asked: list[tuple[int, int]] = []
+
+    def ready(deadline_ns: int) -> bool:
+        asked.append((clock.now_ns(), deadline_ns))
+        if len(asked) % 3 == 0:
+            return False  # this period's input is late: the cycle runs at its deadline
+        clock.spend(150_000)  # the input arrives 150 µs into the window
+        return True
+
+    loop = FixedRateLoop(PERIOD, clock, lambda t, dt, late: (times.append(t), clock.spend(100_000)))
+    loop.ready = ready
+    loop.ready_window_ns = 400_000
+    loop.run(max_cycles=30)
+    assert [d for _, d in asked] == [PERIOD * (k + 1) for k in range(30)]
+    assert all(d - t == 400_000 for t, d in asked), "asked at the window's start"
+    assert times == [PERIOD * (k + 1) - (0 if (k + 1) % 3 == 0 else 250_000) for k in range(30)]
+    assert loop.stats.early_starts == 20 and loop.stats.overruns == 0
+    assert loop.stats.lateness_percentiles() == (0.0, 0.0)

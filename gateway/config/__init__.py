@@ -184,6 +184,9 @@ def _cross_check(cfg: Config) -> None:
                 raise ConfigError(f"{key}[{i}]", f"expected an explicit endpoint like 'tcp/127.0.0.1:7447', got {ep!r}")
     if not z.listen and not z.connect:
         raise ConfigError("gateway.zenoh", "give at least one listen or connect endpoint (scouting is disabled)")
+    pl = cfg.gateway.phase_lock
+    if pl.enabled and not pl.margin_us < pl.wait_us < 1e6 / cfg.gateway.rate_hz:
+        raise ConfigError("gateway.phase_lock.wait_us", f"must be above margin_us ({pl.margin_us:g}) and below the period ({1e6 / cfg.gateway.rate_hz:g} µs), got {pl.wait_us:g}")
     if not re.fullmatch(r"[A-Za-z0-9_\-]+(/[A-Za-z0-9_\-]+)*", z.key_prefix):
         raise ConfigError("gateway.zenoh.key_prefix", f"expected a plain key like 'proprio/grips6', got {z.key_prefix!r}")
     write_key = network_write_key(cfg)

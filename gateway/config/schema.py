@@ -199,8 +199,9 @@ class ZenohConfig:
 
 @dataclass(frozen=True)
 class PhaseLockConfig:
-    enabled: bool = documented(False, "slide the cycle's deadline grid, at most `max_step_us` per cycle, so the newest sensor frame lands `margin_us` before a deadline and start a cycle early once every joint's new frame is in (cuts frame → wrench latency when the sensor and the cycle share a rate; off: a fixed grid)")
-    margin_us: float = num(100.0, ge=0.0, le=5000.0, doc="how long before the deadline the newest frame should arrive: above the frames' arrival jitter; the cycle then busy-waits from `margin_us + gateway.spin_us` before the deadline and starts as soon as every joint's frame is in")
+    enabled: bool = documented(False, "slide the cycle's deadline grid, at most `max_step_us` per cycle, so the newest sensor frame lands `margin_us` before a deadline, and start a cycle early once every joint's new frame is in (cuts frame → wrench latency when the sensor and the cycle share a rate; off: a fixed grid)")
+    margin_us: float = num(100.0, ge=0.0, le=5000.0, doc="how long before the deadline the newest frame should arrive: above the frames' arrival jitter")
+    wait_us: float = num(400.0, gt=0.0, le=5000.0, doc="from this long before each deadline the cycle waits on the bus (blocking, no CPU) and starts as soon as every joint's new frame is in; above `margin_us` plus the OS's wake-up lateness (tens of µs), below the period")
     max_step_us: float = num(20.0, gt=0.0, le=500.0, doc="the largest shift of one deadline")
 
 
