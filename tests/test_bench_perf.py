@@ -54,3 +54,34 @@ def test_bench_perf_quick_writes_the_documented_json(tmp_path: Path) -> None:
     assert 50.0 < res["rss_mb"] < 1000.0 and math.isfinite(res["rss_slope_mb_per_min"])
     assert res["daemon_1khz"]["exit_code"] == 0 and res["daemon_1khz_without_sim"]["exit_code"] == 0
     assert "| measure | gateway | baseline (same run) |" in r.stdout
+
+
+def test_the_datagram_bus_carries_frames_across_the_kernel(tmp_path: Path) -> None:
+    """bench.dgram_bus (the latency benchmark's stand-in for SocketCAN): every field of a frame
+    arrives, stamped with its send time; a receive times out empty; the path is freed at shutdown."""
+    import time
+
+    import can
+
+    from bench.dgram_bus import DatagramBus
+
+    path = str(tmp_path / "can.sock")
+    rx = DatagramBus(path, bind=True)
+    tx = DatagramBus(path, bind=False)
+    try:
+        assert rx.recv(0.0) is None
+        t0 = time.time()
+        tx.send(can.Message(arbitration_id=0x1ABCDE, is_extended_id=True, data=b"\x01\x02\x03"))
+        tx.send(can.Message(arbitration_id=0x111, is_extended_id=False, data=bytes(range(8))))
+        a, b = rx.recv(1.0), rx.recv(1.0)
+        assert a is not None and b is not None
+        assert (a.arbitration_id, a.is_extended_id, bytes(a.data), a.dlc) == (0x1ABCDE, True, b"\x01\x02\x03", 3)
+        assert (b.arbitration_id, b.is_extended_id, bytes(b.data)) == (0x111, False, bytes(range(8)))
+        assert t0 <= a.timestamp <= b.timestamp <= time.time()
+        t1 = time.monotonic()
+        assert rx.recv(0.05) is None and time.monotonic() - t1 >= 0.045
+    finally:
+        tx.shutdown()
+        rx.shutdown()
+    assert not Path(path).exists()
+    DatagramBus(path, bind=True).shutdown()  # a reopened bus binds the same path
