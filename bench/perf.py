@@ -128,6 +128,52 @@ def estimator_cpu(cfg: Config, kind: str, cycles: int) -> dict[str, Any]:
     return out
 
 
+def paced_step(cfg: Config, cycles: int, timer_slack_us: float) -> dict[str, Any]:
+    """The pipeline step (grips6, the config's estimator) timed back to back, then once per
+    millisecond with the thread asleep between steps (as the daemon's cycle runs), then once
+    per millisecond busy-waiting between steps: what sleeping costs the next step (caches,
+    and on a VM the halted vCPU) — the daemon pays the paced figure, not the tight one."""
+    import can
+
+    from gateway import build
+    from gateway.loop import set_thread_timer_slack
+    from gateway.pipeline import Pipeline
+    from gateway.tare import TareControl
+    from simulator.arm import SimulatedArm
+
+    set_thread_timer_slack(int(round(timer_slack_us * 1e3)))
+    arm = SimulatedArm(cfg)
+    warm = 300
+    n = warm + 3 * cycles
+    frames = [[can.Message(arbitration_id=i, data=d, timestamp=1.8e9 + k * 1e-3, is_extended_id=False) for i, d in arm.tick()[0]] for k in range(n)]
+    ingest = build.build_ingest(cfg)
+    stage = build.build_stage(cfg)
+    pipe = Pipeline(ingest, build.build_joint_state_builder(cfg), stage, TareControl(stage, 1), cfg.can.stale_after_ms * 1e-3, cfg.can.error_hold_ms * 1e-3)
+    clock = time.perf_counter_ns
+    out: dict[str, Any] = {}
+    k = 0
+    for mode, count in (("warm-up", warm), ("back_to_back", cycles), ("paced_asleep", cycles), ("paced_busy", cycles)):
+        us = []
+        for _ in range(count):
+            for m in frames[k]:
+                ingest.handle(m)
+            now = 1.8e9 + k * 1e-3 + 3e-4
+            t0 = clock()
+            pipe.step(now, 1e-3, False, False)
+            us.append((clock() - t0) / 1e3)
+            pipe.pack(int(now * 1e9))
+            k += 1
+            if mode == "paced_asleep":
+                time.sleep(0.0009)
+            elif mode == "paced_busy":
+                until = clock() + 900_000
+                while clock() < until:
+                    pass
+        if mode != "warm-up":
+            out[mode] = _pct(us)
+    return out
+
+
 # ----------------------------------------------------------------- daemon and peers as processes
 class Daemon:
     """``proprio run`` on a free loopback port (embedded simulator, virtual bus)."""
@@ -239,13 +285,13 @@ def daemon_run(config: Path, cfg: Config, seconds: float, rss_every_s: float, sa
     return out
 
 
-def deployed_latency(config: Path, cfg: Config, seconds: float, say: Say, phase_lock: bool, sensor: str = "process", sensor_ppm: float = 100.0) -> dict[str, Any]:
+def deployed_latency(config: Path, cfg: Config, seconds: float, say: Say, phase_lock: bool, sensor: str = "process", busy_wait: bool = False, sensor_ppm: float = 100.0) -> dict[str, Any]:
     """Frame → subscriber latency of the daemon as deployed (no simulator thread in its
     process; a sensor replays frames on its own drifting clock: another process whose frames
     cross the kernel, or a thread on the virtual bus), with or without the phase lock; the
     subscriber is this process."""
     endpoint = f"tcp/127.0.0.1:{_free_port()}"
-    args = [sys.executable, "-m", "bench.perf_peer", "gateway", "--config", str(config), "--listen", endpoint, "--seconds", f"{seconds + 60:g}", "--sensor-ppm", f"{sensor_ppm:g}", "--sensor", sensor] + (["--phase-lock"] if phase_lock else [])
+    args = [sys.executable, "-m", "bench.perf_peer", "gateway", "--config", str(config), "--listen", endpoint, "--seconds", f"{seconds + 60:g}", "--sensor-ppm", f"{sensor_ppm:g}", "--sensor", sensor] + (["--phase-lock"] if phase_lock else []) + (["--busy-wait"] if busy_wait else [])
     p = subprocess.Popen(args, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         assert p.stdout is not None
@@ -267,10 +313,10 @@ def deployed_latency(config: Path, cfg: Config, seconds: float, say: Say, phase_
     lat = [(t_rx - w.sample_time_ns) / 1e3 for t_rx, w in wrenches if w.valid]
     pub = [(t_rx - w.publish_time_ns) / 1e3 for t_rx, w in wrenches if w.valid]
     wait = [(w.publish_time_ns - w.sample_time_ns) / 1e3 for _, w in wrenches if w.valid]
-    out = {"phase_lock": st.get("phase_lock", {}), "sensor": sensor, "sensor_ppm": sensor_ppm, "seconds": seconds, "received": len(wrenches), "valid": len(lat),
+    out = {"phase_lock": st.get("phase_lock", {}), "busy_wait": busy_wait, "sensor": sensor, "sensor_ppm": sensor_ppm, "seconds": seconds, "received": len(wrenches), "valid": len(lat),
            "latency_frame_to_subscriber_us": _pct(lat), "latency_publish_to_subscriber_us": _pct(pub), "frame_to_publish_us": _pct(wait),
            "overrun_pct": 100.0 * st["overruns"] / max(st["cycles"], 1), "exit_code": rc}
-    say(f"  daemon as deployed (sensor {sensor}, {sensor_ppm:g} ppm), phase lock {'on' if phase_lock else 'off'}: frame→subscriber p50 {out['latency_frame_to_subscriber_us']['p50']:.0f} µs, p99 {out['latency_frame_to_subscriber_us']['p99']:.0f} µs; frame→publish p50 {out['frame_to_publish_us']['p50']:.0f} µs; publish→subscriber p50 {out['latency_publish_to_subscriber_us']['p50']:.0f} µs")
+    say(f"  daemon as deployed (sensor {sensor}, {sensor_ppm:g} ppm), phase lock {('on, busy wait' if busy_wait else 'on') if phase_lock else 'off'}: frame→subscriber p50 {out['latency_frame_to_subscriber_us']['p50']:.0f} µs, p99 {out['latency_frame_to_subscriber_us']['p99']:.0f} µs; frame→publish p50 {out['frame_to_publish_us']['p50']:.0f} µs; publish→subscriber p50 {out['latency_publish_to_subscriber_us']['p50']:.0f} µs")
     return out
 
 
@@ -313,8 +359,8 @@ def bare_zenoh(seconds: float, rate_hz: float, say: Say) -> dict[str, Any]:
     return out
 
 
-def bare_loop(seconds: float, rate_hz: float, spin_us: float, say: Say) -> dict[str, Any]:
-    r = subprocess.run([sys.executable, "-m", "bench.perf_peer", "loop", "--rate", f"{rate_hz:g}", "--spin-us", f"{spin_us:g}", "--seconds", f"{seconds:g}"], cwd=REPO, capture_output=True, text=True, timeout=seconds + 60)
+def bare_loop(seconds: float, rate_hz: float, spin_us: float, timer_slack_us: float, say: Say) -> dict[str, Any]:
+    r = subprocess.run([sys.executable, "-m", "bench.perf_peer", "loop", "--rate", f"{rate_hz:g}", "--spin-us", f"{spin_us:g}", "--timer-slack-us", f"{timer_slack_us:g}", "--seconds", f"{seconds:g}"], cwd=REPO, capture_output=True, text=True, timeout=seconds + 60)
     if r.returncode != 0:
         raise RuntimeError(f"bare loop failed: {r.stderr}")
     out: dict[str, Any] = json.loads(r.stdout.strip().splitlines()[-1])
@@ -441,6 +487,9 @@ def main(quick: bool, json_path: Path | None, say: Say = print) -> int:
             say(f"  {name}: estimator step p50 {b['estimator_step']['p50']:.1f}, p99 {b['estimator_step']['p99']:.1f}; decode {b['decode']['p50']:.1f}, actuators {b['actuators']['p50']:.1f}, dynamics {b['dynamics']['p50']:.1f}, wrench map {b['wrench_map']['p50']:.1f}, pack {b['pack']['p50']:.1f}; whole cycle {b['cycle_total']['p50']:.1f}")
     result["estimator_cpu_us"] = cpu
     result["estimator_cpu_breakdown_us"] = breakdown
+    paced = paced_step(cfgs["grips6"], 500 if quick else 3000, cfgs["grips6"].gateway.timer_slack_us)
+    result["step_paced_us"] = paced
+    say(f"  the pipeline step (grips6): back to back p50 {paced['back_to_back']['p50']:.1f} µs; once per ms, asleep between steps {paced['paced_asleep']['p50']:.1f}; busy between steps {paced['paced_busy']['p50']:.1f}")
 
     g = cfgs["grips6"]
     run_s = 10.0 if quick else 180.0
@@ -449,10 +498,11 @@ def main(quick: bool, json_path: Path | None, say: Say = print) -> int:
     d1 = daemon_run(configs["grips6"], g, run_s, 1.0 if quick else 5.0, say)
     d0 = daemon_run(configs["grips6"], g, base_s, 5.0, say, embedded_sim=False)
     hop = bare_zenoh(base_s, g.gateway.rate_hz, say)
-    loop = bare_loop(base_s, g.gateway.rate_hz, g.gateway.spin_us, say)
+    loop = bare_loop(base_s, g.gateway.rate_hz, g.gateway.spin_us, g.gateway.timer_slack_us, say)
     say("2. latency of the daemon as deployed: frames from a sensor process on its own (drifting) clock, through the kernel; the cycle free-running, then phase-locked; then the sensor as a thread of the daemon's process:")
     free = deployed_latency(configs["grips6"], g, base_s, say, phase_lock=False)
     locked = deployed_latency(configs["grips6"], g, base_s, say, phase_lock=True)
+    locked_busy = deployed_latency(configs["grips6"], g, base_s, say, phase_lock=True, busy_wait=True)
     locked_thread = deployed_latency(configs["grips6"], g, base_s, say, phase_lock=True, sensor="thread")
     gw_lat = locked["latency_frame_to_subscriber_us"]
     result["latency_us"] = {
@@ -461,6 +511,9 @@ def main(quick: bool, json_path: Path | None, say: Say = print) -> int:
         "gateway_frame_to_publish": locked["frame_to_publish_us"],
         "gateway_free_running": free["latency_frame_to_subscriber_us"],
         "gateway_free_running_frame_to_publish": free["frame_to_publish_us"],
+        "gateway_busy_wait": locked_busy["latency_frame_to_subscriber_us"],
+        "gateway_busy_wait_frame_to_publish": locked_busy["frame_to_publish_us"],
+        "added_p50_us_busy_wait": locked_busy["latency_frame_to_subscriber_us"]["p50"] - hop["p50"],
         "gateway_sensor_thread": locked_thread["latency_frame_to_subscriber_us"],
         "gateway_sensor_thread_frame_to_publish": locked_thread["frame_to_publish_us"],
         "gateway_embedded_sim": d1["latency_frame_to_subscriber_us"],
@@ -469,7 +522,7 @@ def main(quick: bool, json_path: Path | None, say: Say = print) -> int:
         "added_p50_us": gw_lat["p50"] - hop["p50"],
         "added_p50_us_free_running": free["latency_frame_to_subscriber_us"]["p50"] - hop["p50"],
     }
-    result["deployed_latency_runs"] = {"free_running": free, "phase_locked": locked, "phase_locked_sensor_thread": locked_thread}
+    result["deployed_latency_runs"] = {"free_running": free, "phase_locked": locked, "phase_locked_busy_wait": locked_busy, "phase_locked_sensor_thread": locked_thread}
     result["jitter"] = {  # the daemon as deployed (no simulator thread in its process)
         "gateway_p50_us": d0["lateness_us"]["p50"],
         "gateway_p99_us": d0["lateness_us"]["p99"],
@@ -531,7 +584,9 @@ def summary_markdown(r: dict[str, Any]) -> str:
         f"| estimator step, grips6 momentum (µs, p50 / p99) | {r['estimator_cpu_us']['grips6/momentum']['p50']:.1f} / {r['estimator_cpu_us']['grips6/momentum']['p99']:.1f} | — | — | ≤ 50 p50 |",
         f"| frame → subscriber, as deployed, phase-locked (µs, p50 / p99 / max) | {lat['gateway']['p50']:.0f} / {lat['gateway']['p99']:.0f} / {lat['gateway']['max']:.0f} | bare Zenoh hop {lat['bare_zenoh']['p50']:.0f} / {lat['bare_zenoh']['p99']:.0f} / {lat['bare_zenoh']['max']:.0f} | ×{lat['ratio_p50']:.2f}, +{lat['added_p50_us']:.0f} µs p50 | ≤ +100 µs p50 |",
         f"| frame → subscriber, as deployed, free-running grid (µs, p50 / p99) | {lat['gateway_free_running']['p50']:.0f} / {lat['gateway_free_running']['p99']:.0f} | bare Zenoh hop {lat['bare_zenoh']['p50']:.0f} / {lat['bare_zenoh']['p99']:.0f} | +{lat['added_p50_us_free_running']:.0f} µs p50 | — |",
-        f"| frame → publish, phase-locked / free-running (µs, p50) | {lat['gateway_frame_to_publish']['p50']:.0f} / {lat['gateway_free_running_frame_to_publish']['p50']:.0f} | — | — | — |",
+        f"| frame → publish, phase-locked / busy wait / free-running (µs, p50) | {lat['gateway_frame_to_publish']['p50']:.0f} / {lat['gateway_busy_wait_frame_to_publish']['p50']:.0f} / {lat['gateway_free_running_frame_to_publish']['p50']:.0f} | — | — | — |",
+        f"| pipeline step, grips6 (µs, p50): back to back / once per ms asleep between / busy between | {r['step_paced_us']['back_to_back']['p50']:.0f} / {r['step_paced_us']['paced_asleep']['p50']:.0f} / {r['step_paced_us']['paced_busy']['p50']:.0f} | — | — | — |",
+        f"| frame → subscriber, as deployed, phase-locked with `busy_wait` (µs, p50 / p99) | {lat['gateway_busy_wait']['p50']:.0f} / {lat['gateway_busy_wait']['p99']:.0f} | bare Zenoh hop {lat['bare_zenoh']['p50']:.0f} / {lat['bare_zenoh']['p99']:.0f} | +{lat['added_p50_us_busy_wait']:.0f} µs p50 | ≤ +100 µs p50 |",
         f"| frame → subscriber, phase-locked, sensor a thread of the daemon's process (µs, p50 / p99) | {lat['gateway_sensor_thread']['p50']:.0f} / {lat['gateway_sensor_thread']['p99']:.0f} | bare Zenoh hop {lat['bare_zenoh']['p50']:.0f} / {lat['bare_zenoh']['p99']:.0f} | +{lat['gateway_sensor_thread']['p50'] - lat['bare_zenoh']['p50']:.0f} µs p50 | — |",
         f"| publish → subscriber, phase-locked (µs, p50 / p99) | {lat['gateway_publish_to_subscriber']['p50']:.0f} / {lat['gateway_publish_to_subscriber']['p99']:.0f} | bare Zenoh hop {lat['bare_zenoh']['p50']:.0f} / {lat['bare_zenoh']['p99']:.0f} | +{lat['gateway_publish_to_subscriber']['p50'] - lat['bare_zenoh']['p50']:.0f} µs p50 | — |",
         f"| frame → subscriber, simulator embedded (µs, p50 / p99) | {lat['gateway_embedded_sim']['p50']:.0f} / {lat['gateway_embedded_sim']['p99']:.0f} | — | — | — |",

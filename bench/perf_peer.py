@@ -15,7 +15,7 @@
   subscriber latency of the deployed daemon, with or without ``gateway.phase_lock``.
 * ``sensor``: that sensor process.
 * ``loop``: a bare fixed-rate loop — the daemon's :class:`gateway.loop.FixedRateLoop`
-  and :class:`gateway.loop.WallClock` with the same spin and GIL switch interval, and a
+  and :class:`gateway.loop.WallClock` with the same spin, timer slack and GIL switch interval, and a
   step that does nothing — printing its lateness percentiles as JSON: the jitter
   baseline.
 """
@@ -32,7 +32,7 @@ import time
 
 from typing import TYPE_CHECKING
 
-from gateway.loop import CycleStats, FixedRateLoop, WallClock
+from gateway.loop import CycleStats, FixedRateLoop, WallClock, set_thread_timer_slack
 from gateway.wire import WRENCH
 from gateway.zenoh_io import open_session, realtime_publisher
 
@@ -114,7 +114,7 @@ def run_sensor(config: str, channel: str, seconds: float, sensor_ppm: float) -> 
         bus.shutdown()
 
 
-def run_gateway(config: str, listen: str, seconds: float, phase_lock: bool, sensor_ppm: float, sensor: str) -> None:
+def run_gateway(config: str, listen: str, seconds: float, phase_lock: bool, sensor_ppm: float, sensor: str, busy_wait: bool = False) -> None:
     """The daemon (no simulator thread) and a replaying sensor: another process on a datagram
     socket, or a thread on the same virtual bus.  The sensor's clock runs ``sensor_ppm`` fast
     against the host's, as a real one drifts: over a run its frames slide through every phase
@@ -130,7 +130,7 @@ def run_gateway(config: str, listen: str, seconds: float, phase_lock: bool, sens
     from gateway.daemon import Gateway
 
     cfg = load_config(config)
-    cfg = replace(cfg, gateway=replace(cfg.gateway, phase_lock=replace(cfg.gateway.phase_lock, enabled=phase_lock)))
+    cfg = replace(cfg, gateway=replace(cfg.gateway, phase_lock=replace(cfg.gateway.phase_lock, enabled=phase_lock, busy_wait=busy_wait)))
     stop = threading.Event()
     tmp = tempfile.TemporaryDirectory(prefix="proprio-perf-")
     if sensor == "process":
@@ -180,9 +180,11 @@ def run_gateway(config: str, listen: str, seconds: float, phase_lock: bool, sens
         tmp.cleanup()
 
 
-def run_loop(rate_hz: float, spin_us: float, seconds: float) -> None:
+def run_loop(rate_hz: float, spin_us: float, seconds: float, timer_slack_us: float) -> None:
     if sys.getswitchinterval() > 0.001:
         sys.setswitchinterval(0.001)  # as the daemon
+    if timer_slack_us > 0:
+        set_thread_timer_slack(int(round(timer_slack_us * 1e3)))  # as the daemon's cycle thread
     stats = CycleStats()
     loop = FixedRateLoop(int(1e9 / rate_hz), WallClock(int(spin_us * 1000)), lambda t, dt, late: None, stats)
     loop.run(int(seconds * rate_hz))
@@ -201,6 +203,7 @@ def main() -> None:
     p = sub.add_parser("loop")
     p.add_argument("--rate", type=float, default=1000.0)
     p.add_argument("--spin-us", type=float, default=50.0)
+    p.add_argument("--timer-slack-us", type=float, default=0.0, help="the loop thread's timer slack (0: the kernel's default)")
     p.add_argument("--seconds", type=float, default=10.0)
     p = sub.add_parser("gateway")
     p.add_argument("--config", required=True)
@@ -208,6 +211,7 @@ def main() -> None:
     p.add_argument("--seconds", type=float, default=10.0)
     p.add_argument("--phase-lock", action="store_true")
     p.add_argument("--sensor-ppm", type=float, default=100.0, help="the sensor clock's drift against the host's")
+    p.add_argument("--busy-wait", action="store_true", help="gateway.phase_lock.busy_wait")
     p.add_argument("--sensor", choices=("process", "thread"), default="process", help="the sensor: its own process (frames through the kernel) or a thread on the virtual bus")
     p = sub.add_parser("sensor")
     p.add_argument("--config", required=True)
@@ -218,11 +222,11 @@ def main() -> None:
     if a.cmd == "pub":
         run_pub(a.listen, a.key, a.rate, a.seconds)
     elif a.cmd == "gateway":
-        run_gateway(a.config, a.listen, a.seconds, a.phase_lock, a.sensor_ppm, a.sensor)
+        run_gateway(a.config, a.listen, a.seconds, a.phase_lock, a.sensor_ppm, a.sensor, a.busy_wait)
     elif a.cmd == "sensor":
         run_sensor(a.config, a.channel, a.seconds, a.sensor_ppm)
     else:
-        run_loop(a.rate, a.spin_us, a.seconds)
+        run_loop(a.rate, a.spin_us, a.seconds, a.timer_slack_us)
 
 
 if __name__ == "__main__":

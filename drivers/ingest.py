@@ -11,6 +11,7 @@ duplicate and is dropped.
 
 from __future__ import annotations
 
+import os
 import time
 from dataclasses import dataclass, field
 from typing import Any, Callable, Sequence
@@ -76,6 +77,7 @@ class FrameIngest:
 
     def __post_init__(self) -> None:
         self._by_id: dict[int, JointFrameSpec] = {s.codec.frame_id: s for s in self.specs}
+        self._waiting = np.zeros(len(self.store.frames), dtype=bool)  # wait_for's scratch
 
     @property
     def frame_ids(self) -> list[int]:
@@ -112,35 +114,50 @@ class FrameIngest:
             n += 1
         return n
 
-    def wait_for(self, bus: can.BusABC, until_ns: int, frames_before: np.ndarray) -> int:
-        """Receive (blocking, handling each frame as it arrives) until every joint has more
-        frames than ``frames_before`` (1), until ``until_ns`` on ``time.monotonic_ns`` (0), or
-        until the bus raises (-1, a bus error counted).  Waiting costs no CPU: the thread sleeps
-        in the bus's receive (select on SocketCAN) and wakes when a frame arrives.  At most
-        ``max_frames_per_drain`` frames: a flood returns 0 and lets the cycle run."""
+    def wait_for(self, bus: can.BusABC, until_ns: int, frames_before: np.ndarray, busy: bool = False) -> int:
+        """Receive, handling each frame as it arrives, until every joint has more frames than
+        ``frames_before`` (1), until ``until_ns`` on ``time.monotonic_ns`` (0), or until the bus
+        raises (-1, a bus error counted).  ``busy=False``: the thread sleeps in the bus's receive
+        (select on SocketCAN) and the kernel wakes it on a frame — no CPU, but a wake-up costs
+        tens of µs (on a VM, a halted vCPU: up to ~100); ``busy=True``: it polls (non-blocking
+        receives, ``sched_yield`` between polls — not ``sleep(0)``, a timed sleep that waits out
+        the timer slack) — a core's time, the frame taken within µs.
+        At most ``max_frames_per_drain`` frames: a flood returns 0 and lets the cycle run."""
         recv = bus.recv
         handle = self.handle
         tap = self.tap
         frames = self.store.frames
-        for _ in range(self.max_frames_per_drain):
-            if (frames > frames_before).all():
+        waiting = self._waiting  # per joint: still no frame newer than frames_before
+        np.less_equal(frames, frames_before, out=waiting)
+        missing = int(waiting.sum())
+        n = 0
+        while n < self.max_frames_per_drain:
+            if missing == 0:
                 return 1
             timeout_s = (until_ns - time.monotonic_ns()) * 1e-9
             if timeout_s <= 0.0:
                 return 0
             try:
-                msg = recv(timeout_s)
+                msg = recv(0.0 if busy else timeout_s)
             except (can.CanError, OSError, ValueError):
                 self.counters.bus_errors += 1
                 return -1
             if msg is None:
+                if busy:
+                    os.sched_yield()  # let another thread take the GIL (a sender thread in this process, Zenoh's callbacks)
+                    continue
                 return 0
             if tap is not None:
                 tap(msg)
-            handle(msg)
+            j = handle(msg)
+            if j >= 0 and waiting[j]:
+                waiting[j] = False
+                missing -= 1
+            n += 1
         return 0
 
-    def handle(self, msg: can.Message) -> None:
+    def handle(self, msg: can.Message) -> int:
+        """Decode one frame into the store; returns the joint it updated, or -1 (counted: why)."""
         c = self.counters
         c.frames_received += 1
         if msg.is_error_frame:
@@ -151,23 +168,23 @@ class FrameIngest:
                 c.bus_off_events += 1
             elif cls & CAN_ERR_RESTARTED:
                 self.bus_off = False
-            return
+            return -1
         if msg.is_remote_frame:
             c.remote_frames += 1
-            return
+            return -1
         spec = self._by_id.get(msg.arbitration_id)
         if spec is None or msg.is_extended_id != spec.codec.is_extended:
             c.unknown_id += 1
-            return
+            return -1
         data = msg.data
         if len(data) != spec.codec.length:
             c.wrong_length += 1
-            return
+            return -1
         try:
             vals = spec.codec.decode(data)
         except Exception:  # a fallback (cantools) decode of a hostile frame; count, never raise
             c.decode_errors += 1
-            return
+            return -1
         st = self.store
         j = spec.joint_index
         k = 1
@@ -185,7 +202,7 @@ class FrameIngest:
                 gap = (ctr - last) % spec.counter_modulo
                 if gap == 0:
                     c.duplicate += 1
-                    return
+                    return -1
                 if gap != 1:
                     c.counter_jumps += 1
                     c.frames_lost += gap - 1
@@ -203,3 +220,4 @@ class FrameIngest:
         c.frames_decoded += 1
         if self.bus_off:  # data flows again: the controller has recovered
             self.bus_off = False
+        return j

@@ -27,7 +27,7 @@ from gateway.command import CommandPath
 from gateway.config import network_write_key, to_plain
 from gateway.errors import ConfigError
 from gateway.config.schema import Config
-from gateway.loop import CycleStats, FixedRateLoop, WallClock
+from gateway.loop import CycleStats, FixedRateLoop, WallClock, set_thread_timer_slack
 from gateway.phase_lock import PhaseLock
 from gateway.status import Rates, flags_text, status_line, to_json
 from gateway.tare import TareControl
@@ -104,6 +104,7 @@ class Gateway:
         if pl.enabled:
             # locked: from wait_us before each deadline the cycle waits on the bus and starts as
             # soon as every joint's new frame is in (the frames land around margin_us before it)
+            self._busy_wait = pl.busy_wait
             self.loop.ready = self._input_ready
             self.loop.ready_window_ns = int(pl.wait_us * 1e3)
         self.tare = TareControl(self.stage, int(round(cfg.estimator.tare_ms * 1e-3 * cfg.gateway.rate_hz)))
@@ -138,7 +139,7 @@ class Gateway:
         self.reloads = 0
         self.last_reload: dict[str, Any] = {}
         self.notifier = notifier if notifier is not None else SystemdNotifier()
-        self.realtime: dict[str, Any] = {"priority": 0, "affinity": None, "error": None}
+        self.realtime: dict[str, Any] = {"priority": 0, "affinity": None, "timer_slack_us": None, "error": None}
 
     @property
     def last_flags(self) -> int:
@@ -215,9 +216,13 @@ class Gateway:
         self.loop.run(max_cycles)
 
     def _apply_realtime(self) -> None:
-        """CPU affinity (the whole process) and SCHED_FIFO for the calling (cycle) thread, if configured.
+        """For the calling (cycle) thread: its timer slack, and if configured its CPU affinity
+        (Linux applies ``sched_setaffinity(0)`` to the calling thread; threads it starts later
+        inherit it) and SCHED_FIFO.
         Denied (no CAP_SYS_NICE / LimitRTPRIO) is reported in status and logged, not fatal."""
         g = self.cfg.gateway
+        if g.timer_slack_us > 0 and set_thread_timer_slack(int(round(g.timer_slack_us * 1e3))):
+            self.realtime["timer_slack_us"] = g.timer_slack_us
         try:
             if g.cpu_affinity:
                 os.sched_setaffinity(0, set(g.cpu_affinity))
@@ -316,7 +321,7 @@ class Gateway:
         bus = self.bus
         if bus is None or self.bus_fault:
             return False
-        got = self.ingest.wait_for(bus, deadline_ns, self._frames_at_cycle)  # type: ignore[arg-type]
+        got = self.ingest.wait_for(bus, deadline_ns, self._frames_at_cycle, self._busy_wait)  # type: ignore[arg-type]
         if got < 0:
             self.bus_fault = True
             return True
@@ -479,7 +484,7 @@ class Gateway:
         }
         st["reload"] = {"count": self.reloads, **self.last_reload}
         st["realtime"] = dict(self.realtime)
-        st["phase_lock"] = {"enabled": False} if self.phase_lock is None else {"enabled": True, **self.phase_lock.status(), "early_starts": self.stats.early_starts}
+        st["phase_lock"] = {"enabled": False} if self.phase_lock is None else {"enabled": True, **self.phase_lock.status(), "early_starts": self.stats.early_starts, "busy_wait": self.cfg.gateway.phase_lock.busy_wait}
         st["systemd"] = {"notify": self.notifier.enabled, "watchdog_s": self.notifier.watchdog_s, "sent": self.notifier.sent, "errors": self.notifier.errors}
         if self.recorder is not None:
             st["recorder"] = self.recorder.stats()

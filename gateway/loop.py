@@ -19,11 +19,29 @@ deadline as soon as that input is complete (the next deadline stays on the grid)
 
 from __future__ import annotations
 
+import ctypes
+import sys
 import threading
 import time
 from typing import Callable, Protocol
 
 import numpy as np
+
+_PR_SET_TIMERSLACK = 29
+
+
+def set_thread_timer_slack(slack_ns: int) -> bool:
+    """Set the calling thread's timer slack (Linux ``prctl(PR_SET_TIMERSLACK)``, ns): how late
+    the kernel may fire its sleeps to batch wake-ups.  The default 50 µs makes every
+    ``time.sleep`` (even ``sleep(0)``) wake 40–80 µs late on this machine; a loop that
+    sleeps to its deadline wants ~1 µs.  False where unsupported (not Linux) or refused."""
+    if slack_ns <= 0 or not sys.platform.startswith("linux"):
+        return False
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        return int(libc.prctl(_PR_SET_TIMERSLACK, ctypes.c_ulong(int(slack_ns)), 0, 0, 0)) == 0
+    except (OSError, AttributeError):
+        return False
 
 
 class Clock(Protocol):

@@ -38,7 +38,9 @@ def test_bench_perf_quick_writes_the_documented_json(tmp_path: Path) -> None:
     assert runs["phase_locked"]["phase_lock"]["enabled"] is True and runs["phase_locked"]["phase_lock"]["updates"] > 1000, runs["phase_locked"]["phase_lock"]
     assert runs["free_running"]["phase_lock"] == {"enabled": False}
     assert runs["phase_locked_sensor_thread"]["phase_lock"]["enabled"] is True
-    assert [runs[k]["sensor"] for k in ("free_running", "phase_locked", "phase_locked_sensor_thread")] == ["process", "process", "thread"]
+    assert [runs[k]["sensor"] for k in ("free_running", "phase_locked", "phase_locked_busy_wait", "phase_locked_sensor_thread")] == ["process", "process", "process", "thread"]
+    assert runs["phase_locked_busy_wait"]["phase_lock"]["busy_wait"] is True and runs["phase_locked"]["phase_lock"]["busy_wait"] is False
+    assert all(res["step_paced_us"][k]["n"] == 500 for k in ("back_to_back", "paced_asleep", "paced_busy"))
     for run in runs.values():
         # latency counts valid wrenches only; a loaded VM stalls the sensor thread past
         # can.stale_after_ms now and then (flagged stale, as it should be), so not all are

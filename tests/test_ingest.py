@@ -114,14 +114,16 @@ def test_bus_that_raises_is_counted(ingest: FrameIngest) -> None:
     bus.shutdown()
 
 
-def test_wait_for_returns_when_every_joint_has_a_new_frame_and_sleeps_until_then(ingest: FrameIngest) -> None:
-    """`wait_for` (the phase-locked cycle's wait): blocks in the bus's receive, handling frames
-    as they arrive; returns 1 the moment the last joint's new frame is in, 0 at its deadline when
-    one joint stays silent (not before), -1 when the bus raises; a flood is bounded."""
+@pytest.mark.parametrize("busy", [False, True], ids=["asleep", "busy"])
+def test_wait_for_returns_when_every_joint_has_a_new_frame(ingest: FrameIngest, busy: bool) -> None:
+    """`wait_for` (the phase-locked cycle's wait): asleep in the bus's receive, or polling it
+    (yielding the GIL: the sender here is a thread), handling frames as they arrive; returns 1
+    the moment the last joint's new frame is in, 0 at its deadline when one joint stays silent
+    (not before), -1 when the bus raises; a flood is bounded."""
     import threading
     import time
 
-    channel = "proprio-test-wait-for"
+    channel = f"proprio-test-wait-for-{busy}"
     rx = open_bus("virtual", channel)
     tx = open_bus("virtual", channel)
     try:
@@ -137,11 +139,12 @@ def test_wait_for_returns_when_every_joint_has_a_new_frame_and_sleeps_until_then
         t0 = time.monotonic()
         cpu0 = time.thread_time()
         th.start()
-        assert ingest.wait_for(rx, time.monotonic_ns() + 2_000_000_000, before) == 1
+        assert ingest.wait_for(rx, time.monotonic_ns() + 2_000_000_000, before, busy) == 1
         waited_s, cpu_s = time.monotonic() - t0, time.thread_time() - cpu0
         th.join()
         assert 0.045 < waited_s < 1.0, waited_s  # woken by the frames, long before the deadline
-        assert cpu_s < 0.5 * waited_s, (cpu_s, waited_s)  # asleep while waiting, not spinning
+        if not busy:
+            assert cpu_s < 0.5 * waited_s, (cpu_s, waited_s)  # asleep while waiting, not spinning
         assert (ingest.store.frames == before + 1).all() and ingest.counters.unknown_id == 0
         assert rx.recv(1.0) is not None, "the frame after the complete set stays for the cycle's drain"
         # one joint silent: 0 at the deadline, having taken the others
@@ -149,7 +152,7 @@ def test_wait_for_returns_when_every_joint_has_a_new_frame_and_sleeps_until_then
         th = threading.Thread(target=send_late, args=(range(5), 0.0, 2))
         th.start()
         t0 = time.monotonic()
-        assert ingest.wait_for(rx, time.monotonic_ns() + 100_000_000, before) == 0
+        assert ingest.wait_for(rx, time.monotonic_ns() + 100_000_000, before, busy) == 0
         assert time.monotonic() - t0 >= 0.099
         th.join()
         assert list(ingest.store.frames - before) == [1, 1, 1, 1, 1, 0]
@@ -157,7 +160,7 @@ def test_wait_for_returns_when_every_joint_has_a_new_frame_and_sleeps_until_then
         ingest.max_frames_per_drain = 50
         for k in range(60):
             tx.send(can.Message(arbitration_id=0x600, is_extended_id=False, data=bytes(8)))
-        assert ingest.wait_for(rx, time.monotonic_ns() + 2_000_000_000, ingest.store.frames.copy()) == 0
+        assert ingest.wait_for(rx, time.monotonic_ns() + 2_000_000_000, ingest.store.frames.copy(), busy) == 0
     finally:
         rx.shutdown()
         tx.shutdown()
@@ -174,7 +177,7 @@ def test_wait_for_returns_when_every_joint_has_a_new_frame_and_sleeps_until_then
 
     bus = Broken()
     errors = ingest.counters.bus_errors
-    assert ingest.wait_for(bus, time.monotonic_ns() + 1_000_000_000, ingest.store.frames.copy()) == -1
+    assert ingest.wait_for(bus, time.monotonic_ns() + 1_000_000_000, ingest.store.frames.copy(), busy) == -1
     assert ingest.counters.bus_errors == errors + 1
     bus.shutdown()
 

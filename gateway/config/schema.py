@@ -200,8 +200,9 @@ class ZenohConfig:
 @dataclass(frozen=True)
 class PhaseLockConfig:
     enabled: bool = documented(False, "slide the cycle's deadline grid, at most `max_step_us` per cycle, so the newest sensor frame lands `margin_us` before a deadline, and start a cycle early once every joint's new frame is in (cuts frame → wrench latency when the sensor and the cycle share a rate; off: a fixed grid)")
-    margin_us: float = num(100.0, ge=0.0, le=5000.0, doc="how long before the deadline the newest frame should arrive: above the frames' arrival jitter")
-    wait_us: float = num(400.0, gt=0.0, le=5000.0, doc="from this long before each deadline the cycle waits on the bus (blocking, no CPU) and starts as soon as every joint's new frame is in; above `margin_us` plus the OS's wake-up lateness (tens of µs), below the period")
+    margin_us: float = num(200.0, ge=0.0, le=5000.0, doc="how long before the deadline the newest frame should arrive: above the frames' arrival jitter (a cycle starts when its frames are in, so a wider margin costs no latency)")
+    wait_us: float = num(450.0, gt=0.0, le=5000.0, doc="from this long before each deadline the cycle waits on the bus (blocking, no CPU) and starts as soon as every joint's new frame is in; above `margin_us` plus the OS's wake-up lateness (tens of µs), below the period")
+    busy_wait: bool = documented(False, "wait for the frames by polling the bus (a core's time for `wait_us` of each period; the frame is taken within µs) instead of asleep in its receive (no CPU; the kernel's wake-up costs tens of µs, up to ~100 on a VM)")
     max_step_us: float = num(20.0, gt=0.0, le=500.0, doc="the largest shift of one deadline")
 
 
@@ -257,6 +258,7 @@ class GatewayConfig:
     status_period_s: float = num(1.0, gt=0.0, le=60.0, doc="status print/publish period")
     realtime_priority: int = num(0, ge=0, le=99, doc="SCHED_FIFO priority of the cycle thread (needs CAP_SYS_NICE or LimitRTPRIO; 0 = normal scheduling; denied = a warning, not an error)")
     cpu_affinity: tuple[int, ...] = documented((), "CPUs the daemon may run on (e.g. an isolated core); empty = any")
+    timer_slack_us: float = num(1.0, ge=0.0, le=1000.0, doc="the cycle thread's timer slack (Linux `PR_SET_TIMERSLACK`): how late the kernel may wake its sleeps; 0 = the kernel's default (50 µs, measured: each wake 40–80 µs late here); SCHED_FIFO threads have none")
     phase_lock: PhaseLockConfig = PhaseLockConfig()
     zenoh: ZenohConfig = ZenohConfig()
     command: CommandConfig = CommandConfig()
