@@ -201,7 +201,7 @@ class ZenohConfig:
 class PhaseLockConfig:
     enabled: bool = documented(False, "slide the cycle's deadline grid, at most `max_step_us` per cycle, so the newest sensor frame lands `margin_us` before a deadline, and start a cycle early once every joint's new frame is in (cuts frame → wrench latency when the sensor and the cycle share a rate; off: a fixed grid)")
     margin_us: float = num(200.0, ge=0.0, le=5000.0, doc="how long before the deadline the newest frame should arrive: above the frames' arrival jitter (a cycle starts when its frames are in, so a wider margin costs no latency)")
-    wait_us: float = num(450.0, gt=0.0, le=5000.0, doc="from this long before each deadline the cycle waits on the bus (blocking, no CPU) and starts as soon as every joint's new frame is in; above `margin_us` plus the OS's wake-up lateness (tens of µs), below the period")
+    wait_us: float = num(450.0, gt=0.0, le=5000.0, doc="from this long before each deadline the cycle waits on the bus (asleep in its receive, or polling it with `busy_wait`) and starts as soon as every joint's new frame is in; above `margin_us` plus the OS's wake-up lateness (tens of µs), below the period")
     busy_wait: bool = documented(False, "wait for the frames by polling the bus (a core's time for `wait_us` of each period; the frame is taken within µs) instead of asleep in its receive (no CPU; the kernel's wake-up costs tens of µs, up to ~100 on a VM)")
     max_step_us: float = num(20.0, gt=0.0, le=500.0, doc="the largest shift of one deadline")
 
