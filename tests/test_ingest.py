@@ -97,18 +97,21 @@ def test_virtual_bus_drain_under_unrelated_traffic(ingest: FrameIngest) -> None:
         tx.shutdown()
 
 
+class BrokenBus(can.BusABC):
+    """A python-can bus whose every receive raises (an interface gone down)."""
+
+    def __init__(self) -> None:
+        super().__init__(channel="x")
+
+    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        raise can.CanOperationError("interface went down")
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        pass
+
+
 def test_bus_that_raises_is_counted(ingest: FrameIngest) -> None:
-    class Broken(can.BusABC):
-        def __init__(self) -> None:
-            super().__init__(channel="x")
-
-        def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
-            raise can.CanOperationError("interface went down")
-
-        def send(self, msg: can.Message, timeout: float | None = None) -> None:
-            pass
-
-    bus = Broken()
+    bus = BrokenBus()
     assert ingest.drain(bus) == -1
     assert ingest.counters.bus_errors == 1
     bus.shutdown()
@@ -165,17 +168,7 @@ def test_wait_for_returns_when_every_joint_has_a_new_frame(ingest: FrameIngest, 
         rx.shutdown()
         tx.shutdown()
 
-    class Broken(can.BusABC):
-        def __init__(self) -> None:
-            super().__init__(channel="x")
-
-        def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
-            raise can.CanOperationError("interface went down")
-
-        def send(self, msg: can.Message, timeout: float | None = None) -> None:
-            pass
-
-    bus = Broken()
+    bus = BrokenBus()
     errors = ingest.counters.bus_errors
     assert ingest.wait_for(bus, time.monotonic_ns() + 1_000_000_000, ingest.store.frames.copy(), busy) == -1
     assert ingest.counters.bus_errors == errors + 1
