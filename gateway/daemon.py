@@ -101,10 +101,10 @@ class Gateway:
         self.phase_lock = PhaseLock(self.period_ns, int(pl.margin_us * 1e3)) if pl.enabled else None
         self.loop.max_phase_step_ns = int(pl.max_step_us * 1e3)
         self._frames_at_cycle = np.zeros(len(cfg.joints), dtype=np.int64)  # store.frames when the last cycle ran
+        self._busy_wait = pl.busy_wait
         if pl.enabled:
             # locked: from wait_us before each deadline the cycle waits on the bus and starts as
             # soon as every joint's new frame is in (the frames land around margin_us before it)
-            self._busy_wait = pl.busy_wait
             self.loop.ready = self._input_ready
             self.loop.ready_window_ns = int(pl.wait_us * 1e3)
         self.tare = TareControl(self.stage, int(round(cfg.estimator.tare_ms * 1e-3 * cfg.gateway.rate_hz)))

@@ -13,7 +13,7 @@ neither drifts nor bursts to catch up).  The step may ask for the next deadline 
 moved by ``phase_adjust_ns`` (clamped to ``max_phase_step_ns``, applied once): how
 :mod:`gateway.phase_lock` slides the grid slowly onto the sensor's frames; and a
 ``ready(deadline_ns)`` callable, called ``ready_window_ns`` before each deadline, waits
-(blocking, not spinning) for the cycle's input and lets the cycle start before its
+for the cycle's input (at most to the deadline) and lets the cycle start before its
 deadline as soon as that input is complete (the next deadline stays on the grid).
 """
 
