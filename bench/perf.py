@@ -70,29 +70,31 @@ def _pct(a: list[float] | np.ndarray) -> dict[str, float]:
 
 
 # ----------------------------------------------------------------- 1. estimator CPU
-def estimator_cpu(cfg: Config, kind: str, cycles: int) -> dict[str, Any]:
-    """Per-step CPU of the daemon's cycle parts, on a recorded stretch of the simulated arm."""
+def _recorded_stretch(cfg: Config, cycles: int) -> tuple[list[list[Any]], Any]:
+    """``cycles`` ticks of the simulated arm's frames (stamped 1 ms apart from t = 1.8e9 s)
+    and a fresh :class:`gateway.pipeline.Pipeline` to feed them to, as the daemon builds it."""
     import can
-
-    from dataclasses import replace
 
     from gateway import build
     from gateway.pipeline import Pipeline
     from gateway.tare import TareControl
     from simulator.arm import SimulatedArm
 
-    cfg = replace(cfg, estimator=replace(cfg.estimator, kind=kind))  # type: ignore[arg-type]
     arm = SimulatedArm(cfg)
-    warm = 300
-    frames = []
-    for k in range(cycles + warm):
-        fr, _ = arm.tick()
-        t = 1.8e9 + k * 1e-3
-        frames.append([can.Message(arbitration_id=i, data=d, timestamp=t, is_extended_id=False) for i, d in fr])
-    ingest = build.build_ingest(cfg)
-    builder = build.build_joint_state_builder(cfg)
+    frames = [[can.Message(arbitration_id=i, data=d, timestamp=1.8e9 + k * 1e-3, is_extended_id=False) for i, d in arm.tick()[0]] for k in range(cycles)]
     stage = build.build_stage(cfg)
-    pipe = Pipeline(ingest, builder, stage, TareControl(stage, 1), cfg.can.stale_after_ms * 1e-3, cfg.can.error_hold_ms * 1e-3)
+    pipe = Pipeline(build.build_ingest(cfg), build.build_joint_state_builder(cfg), stage, TareControl(stage, 1), cfg.can.stale_after_ms * 1e-3, cfg.can.error_hold_ms * 1e-3)
+    return frames, pipe
+
+
+def estimator_cpu(cfg: Config, kind: str, cycles: int) -> dict[str, Any]:
+    """Per-step CPU of the daemon's cycle parts, on a recorded stretch of the simulated arm."""
+    from dataclasses import replace
+
+    cfg = replace(cfg, estimator=replace(cfg.estimator, kind=kind))  # type: ignore[arg-type]
+    warm = 300
+    frames, pipe = _recorded_stretch(cfg, cycles + warm)
+    ingest, builder, stage = pipe.ingest, pipe.builder, pipe.stage
     store, est, wm = ingest.store, stage.estimator, stage.wrench_map
     parts: dict[str, list[float]] = {k: [] for k in ("decode", "actuators", "dynamics", "wrench_map", "pack", "step")}
     clock = time.perf_counter_ns
@@ -133,22 +135,13 @@ def paced_step(cfg: Config, cycles: int, timer_slack_us: float) -> dict[str, Any
     millisecond with the thread asleep between steps (as the daemon's cycle runs), then once
     per millisecond busy-waiting between steps: what sleeping costs the next step (caches,
     and on a VM the halted vCPU) — the daemon pays the paced figure, not the tight one."""
-    import can
+    from gateway.loop import set_thread_timer_slack, thread_timer_slack_ns
 
-    from gateway import build
-    from gateway.loop import set_thread_timer_slack
-    from gateway.pipeline import Pipeline
-    from gateway.tare import TareControl
-    from simulator.arm import SimulatedArm
-
-    set_thread_timer_slack(int(round(timer_slack_us * 1e3)))
-    arm = SimulatedArm(cfg)
     warm = 300
-    n = warm + 3 * cycles
-    frames = [[can.Message(arbitration_id=i, data=d, timestamp=1.8e9 + k * 1e-3, is_extended_id=False) for i, d in arm.tick()[0]] for k in range(n)]
-    ingest = build.build_ingest(cfg)
-    stage = build.build_stage(cfg)
-    pipe = Pipeline(ingest, build.build_joint_state_builder(cfg), stage, TareControl(stage, 1), cfg.can.stale_after_ms * 1e-3, cfg.can.error_hold_ms * 1e-3)
+    frames, pipe = _recorded_stretch(cfg, warm + 3 * cycles)
+    ingest = pipe.ingest
+    slack_before_ns = thread_timer_slack_ns()
+    set_thread_timer_slack(int(round(timer_slack_us * 1e3)))  # as the daemon's cycle thread; restored below
     clock = time.perf_counter_ns
     out: dict[str, Any] = {}
     k = 0
@@ -171,6 +164,8 @@ def paced_step(cfg: Config, cycles: int, timer_slack_us: float) -> dict[str, Any
                     pass
         if mode != "warm-up":
             out[mode] = _pct(us)
+    if slack_before_ns > 0:
+        set_thread_timer_slack(slack_before_ns)  # the benchmark's later phases (and threads) keep their own
     return out
 
 

@@ -28,6 +28,7 @@ from typing import Callable, Protocol
 import numpy as np
 
 _PR_SET_TIMERSLACK = 29
+_PR_GET_TIMERSLACK = 30
 
 
 def set_thread_timer_slack(slack_ns: int) -> bool:
@@ -42,6 +43,16 @@ def set_thread_timer_slack(slack_ns: int) -> bool:
         return int(libc.prctl(_PR_SET_TIMERSLACK, ctypes.c_ulong(int(slack_ns)), 0, 0, 0)) == 0
     except (OSError, AttributeError):
         return False
+
+
+def thread_timer_slack_ns() -> int:
+    """The calling thread's timer slack (ns; ``prctl(PR_GET_TIMERSLACK)``), -1 where unknown."""
+    if not sys.platform.startswith("linux"):
+        return -1
+    try:
+        return int(ctypes.CDLL(None, use_errno=True).prctl(_PR_GET_TIMERSLACK, 0, 0, 0, 0))
+    except (OSError, AttributeError):
+        return -1
 
 
 class Clock(Protocol):

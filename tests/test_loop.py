@@ -103,30 +103,27 @@ def test_a_cycle_whose_input_is_ready_starts_early_and_the_grid_stays() -> None:
 def test_the_timer_slack_is_set_for_the_calling_thread_only() -> None:
     """gateway.timer_slack_us: prctl(PR_SET_TIMERSLACK) on the cycle thread (read back with
     PR_GET_TIMERSLACK); other threads keep theirs."""
-    import ctypes
     import sys
     import threading
 
     import pytest
 
-    from gateway.loop import set_thread_timer_slack
+    from gateway.loop import set_thread_timer_slack, thread_timer_slack_ns
 
     if not sys.platform.startswith("linux"):
         pytest.skip("Linux only")
-    libc = ctypes.CDLL(None, use_errno=True)
-    PR_GET_TIMERSLACK = 30
     seen: dict[str, int] = {}
 
     def worker() -> None:
-        before = libc.prctl(PR_GET_TIMERSLACK, 0, 0, 0, 0)
+        before = thread_timer_slack_ns()
         assert set_thread_timer_slack(1000)
-        seen["after"] = libc.prctl(PR_GET_TIMERSLACK, 0, 0, 0, 0)
+        seen["after"] = thread_timer_slack_ns()
         seen["before"] = before
 
-    main_before = libc.prctl(PR_GET_TIMERSLACK, 0, 0, 0, 0)
+    main_before = thread_timer_slack_ns()
     th = threading.Thread(target=worker)
     th.start()
     th.join()
     assert seen["after"] == 1000 and seen["before"] != 1000
-    assert libc.prctl(PR_GET_TIMERSLACK, 0, 0, 0, 0) == main_before
+    assert thread_timer_slack_ns() == main_before
     assert set_thread_timer_slack(0) is False  # 0 = leave the kernel's default
