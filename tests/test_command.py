@@ -468,8 +468,12 @@ def test_end_to_end_the_master_drives_the_slave_into_the_table(spawn: Callable[.
     # sent — the IK may stop a few mm short of the master's target (residual ≤ ik.max_residual_m,
     # more near the joint limits, depending on the pose at engagement)
     kp, kw = cfg.simulator.controller.stiffness_n_per_m, cfg.simulator.wall.stiffness_n_per_m
+    # An upper bound, less what the joints' static friction holds: the arm comes to rest moving
+    # down, friction opposing it, and sticks with part of the push held (seen now and then at
+    # the full 2 cm depth: 186-190 N against 226 N, the rendered force still matching the true)
     depth = cfg.simulator.wall.point_m[2] - x_sent[2]
-    assert f_push_true_n == pytest.approx(kp * kw / (kp + kw) * depth, rel=0.15), (f_push_true_n, depth)
+    f_kp_n = kp * kw / (kp + kw) * depth
+    assert 0.75 * f_kp_n <= f_push_true_n <= 1.15 * f_kp_n, (f_push_true_n, f_kp_n, depth)
     assert not sp[-1].data["valid"] and np.allclose(sp[-1].data["position"], held_q)
 
 
