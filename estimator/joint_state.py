@@ -49,6 +49,5 @@ class JointStateBuilder:
         self.q_rad += self.offset
         np.dot(hist, self.coeffs, out=self.dq_rad_s)
         self.dq_rad_s *= self.scale
-        q, tau = self.q_rad, self.tau_m_nm
-        for i, act in enumerate(self.actuators):
-            tau[i] = act.torque_nm(q[i], p_a_pa[i], p_b_pa[i], current_a[i])
+        # on Python floats (indexing a numpy array yields a numpy scalar, ~10× slower in scalar math)
+        self.tau_m_nm[:] = [act.torque_nm(q, pa, pb, i) for act, q, pa, pb, i in zip(self.actuators, self.q_rad.tolist(), p_a_pa.tolist(), p_b_pa.tolist(), current_a.tolist())]

@@ -16,6 +16,7 @@ from numpy.typing import NDArray
 
 from estimator.friction import CoulombViscous
 from estimator.model import RobotModel
+from estimator.numeric import all_finite
 
 
 class MomentumObserver:
@@ -34,6 +35,7 @@ class MomentumObserver:
         self._beta = np.zeros(n)
         self._p = np.zeros(n)
         self._zero = np.zeros(n)
+        self._g = np.zeros(n)
         self._started = False
 
     def reset(self, q_rad: NDArray[np.float64], dq_rad_s: NDArray[np.float64]) -> None:
@@ -42,10 +44,11 @@ class MomentumObserver:
         self.tau_ext_nm[:] = 0.0
         self._started = True
 
-    def _momentum(self, q: NDArray[np.float64], dq: NDArray[np.float64], out: NDArray[np.float64]) -> None:
-        """p = H(q)q̇, as rnea(q, 0, q̇) − g(q): no dependence on how crba fills H's lower triangle."""
+    def _momentum(self, q: NDArray[np.float64], dq: NDArray[np.float64], out: NDArray[np.float64], g: NDArray[np.float64] | None = None) -> None:
+        """p = H(q)q̇, as rnea(q, 0, q̇) − g(q): no dependence on how crba fills H's lower triangle.
+        ``g``: g(q) if already computed at this q."""
         out[:] = self.robot.rnea(self.data, q, self._zero, dq)
-        out -= self.robot.gravity(self.data, q)
+        out -= self.robot.gravity(self.data, q) if g is None else g
 
     def update(self, q_rad: NDArray[np.float64], dq_rad_s: NDArray[np.float64], tau_m_nm: NDArray[np.float64], dt_s: float) -> bool:
         if not self._started:
@@ -53,14 +56,15 @@ class MomentumObserver:
             return True
         robot, data = self.robot, self.data
         c = robot.coriolis(data, q_rad, dq_rad_s)
-        g = robot.gravity(data, q_rad)
+        g = self._g
+        g[:] = robot.gravity(data, q_rad)  # a copy: the rnea below may reuse Pinocchio's buffers
         np.dot(c.T, dq_rad_s, out=self._beta)  # Cᵀq̇
         self._beta -= g  # Cᵀq̇ − g
         self.friction.torque_nm(dq_rad_s, self._tau_f)
         # ∫ (τm − τf + Cᵀq̇ − g + r) dt
         self._integral += (tau_m_nm - self._tau_f + self._beta + self.tau_ext_nm) * dt_s
-        self._momentum(q_rad, dq_rad_s, self._p)
+        self._momentum(q_rad, dq_rad_s, self._p, g)
         np.subtract(self._p, self._p0, out=self.tau_ext_nm)
         self.tau_ext_nm -= self._integral
         self.tau_ext_nm *= self.k
-        return bool(np.isfinite(self.tau_ext_nm).all())
+        return all_finite(self.tau_ext_nm)

@@ -27,11 +27,15 @@ INVALIDATING = (
 )
 
 
+_VALID = int(Flags.VALID)
+_INVALIDATING = int(INVALIDATING)
+
+
 def finalize(flags: int) -> int:
-    """Set or clear VALID from the invalidating flags."""
-    flags &= ~int(Flags.VALID)
-    if not flags & int(INVALIDATING):
-        flags |= int(Flags.VALID)
+    """Set or clear VALID from the invalidating flags (on plain ints: IntFlag operators cost ~1 µs each)."""
+    flags &= ~_VALID
+    if not flags & _INVALIDATING:
+        flags |= _VALID
     return flags
 
 

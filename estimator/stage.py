@@ -11,8 +11,15 @@ from numpy.typing import NDArray
 
 from estimator.base import Estimator
 from estimator.model import RobotModel
+from estimator.numeric import all_finite
 from estimator.quality import Flags
 from estimator.wrench import WrenchMap
+
+# the flags as plain ints (IntFlag operators cost ~1 µs each in the per-cycle code)
+_NUMERIC_FAULT_WARMING_UP = int(Flags.NUMERIC_FAULT | Flags.WARMING_UP)
+_ILL_CONDITIONED = int(Flags.ILL_CONDITIONED)
+_WARMING_UP = int(Flags.WARMING_UP)
+_TARED = int(Flags.TARED)
 
 
 class EstimationStage:
@@ -68,15 +75,15 @@ class EstimationStage:
     def step(self, q_rad: NDArray[np.float64], dq_rad_s: NDArray[np.float64], tau_m_nm: NDArray[np.float64], dt_s: float) -> int:
         """One estimation step; returns flags (NUMERIC_FAULT, ILL_CONDITIONED, WARMING_UP, TARED)."""
         flags = 0
-        ok = bool(np.isfinite(q_rad).all() and np.isfinite(dq_rad_s).all() and np.isfinite(tau_m_nm).all())
+        ok = all_finite(q_rad) and all_finite(dq_rad_s) and all_finite(tau_m_nm)
         ok = ok and self.estimator.update(q_rad, dq_rad_s, tau_m_nm, dt_s)
         if ok:
             self.tau_ext_nm[:] = self.estimator.tau_ext_nm
             ok = self.wrench_map.update(q_rad, self.tau_ext_nm)
         if ok:
-            w = self.wrench_map.wrench
-            f2 = w[0] * w[0] + w[1] * w[1] + w[2] * w[2]
-            t2 = w[3] * w[3] + w[4] * w[4] + w[5] * w[5]
+            w0, w1, w2, w3, w4, w5 = self.wrench_map.wrench.tolist()
+            f2 = w0 * w0 + w1 * w1 + w2 * w2
+            t2 = w3 * w3 + w4 * w4 + w5 * w5
             if f2 > self._max_force2 or t2 > self._max_torque2:
                 self.divergences += 1
                 ok = False
@@ -88,7 +95,7 @@ class EstimationStage:
                 self.reset(q_rad, dq_rad_s)
             else:
                 self.run_time_s = 0.0
-            return int(Flags.NUMERIC_FAULT | Flags.WARMING_UP)
+            return _NUMERIC_FAULT_WARMING_UP
         np.subtract(self.wrench_map.wrench, self.tare_wrench, out=self.wrench)
         if self._tare_left > 0:
             self._tare_sum += self.wrench
@@ -98,13 +105,13 @@ class EstimationStage:
                 self.tare_wrench += self._tare_sum / self._tare_n
                 self.tared = True
         if self.wrench_map.condition > self.max_condition:
-            flags |= Flags.ILL_CONDITIONED
+            flags |= _ILL_CONDITIONED
         self.run_time_s += dt_s
         if self.run_time_s < self.warmup_s:
-            flags |= Flags.WARMING_UP
+            flags |= _WARMING_UP
         if self.tared:
-            flags |= Flags.TARED
-        return int(flags)
+            flags |= _TARED
+        return flags
 
     @property
     def condition(self) -> float:

@@ -9,6 +9,8 @@ the code that ran live.  Nothing here logs, raises or allocates beyond the final
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from drivers.ingest import FrameIngest
@@ -20,6 +22,15 @@ from gateway.wire import JointEncoder, WrenchEncoder
 
 
 FUTURE_TOLERANCE_S = 1.0  # a frame stamped further ahead of the cycle's clock than this has a broken timestamp
+
+# the flags as plain ints: the per-cycle code combines them without IntFlag's operators (~1 µs each)
+_LATE = int(Flags.LATE)
+_BUS_FAULT = int(Flags.BUS_FAULT)
+_NO_DATA = int(Flags.NO_DATA)
+_STALE_JOINT = int(Flags.STALE_JOINT)
+_SENSOR_FAULT = int(Flags.SENSOR_FAULT)
+_WARMING_UP = int(Flags.WARMING_UP)
+_VALID = int(Flags.VALID)
 
 
 class Pipeline:
@@ -41,6 +52,7 @@ class Pipeline:
         self.n = ingest.store.n
         self._bit = (1 << np.arange(self.n)).astype(np.int64)
         self._zeros = np.zeros(6)
+        self._all_seen = False  # every joint has had a frame (the store's counts only grow)
         self.wrench_enc = WrenchEncoder()
         self.joint_enc = JointEncoder(self.n, 3)
         self.tau_enc = JointEncoder(self.n, 1)
@@ -67,7 +79,7 @@ class Pipeline:
         :param late: the previous cycle overran.  :param bus_fault: the bus is faulty or closed."""
         self.dt_s = dt_s
         store = self.ingest.store
-        flags = int(Flags.LATE) if late else 0
+        flags = _LATE if late else 0
         ingest = self.ingest
         ef = ingest.counters.error_frames
         if ef != self._error_frames_seen:
@@ -76,36 +88,47 @@ class Pipeline:
         if ingest.bus_off or now_s < self._bus_error_until_s:
             bus_fault = True
         if bus_fault:
-            flags |= Flags.BUS_FAULT
+            flags |= _BUS_FAULT
         self.tare_applied = 0
-        seen = store.frames > 0
-        if not seen.all():
-            self._out(flags | Flags.NO_DATA, int(self._bit[~seen].sum()), now_s, now_s, self._zeros, float("inf"), False)
-            return
+        if not self._all_seen:
+            seen = store.frames > 0
+            if not seen.all():
+                self._out(flags | _NO_DATA, int(self._bit[~seen].sum()), now_s, now_s, self._zeros, float("inf"), False)
+                return
+            self._all_seen = True
         b = self.builder
         b.update(store.position_history, store.p_a_pa, store.p_b_pa, store.current_a)
         rx = store.rx_time_s
-        age = now_s - rx
-        # fresh: not older than the bound and not from the future (a NaN/inf or far-future bus
-        # timestamp is a broken clock: the joint is faulty, and its time is not trusted below)
-        stale = ~((age <= self.stale_after_s) & (age >= -FUTURE_TOLERANCE_S))
-        sensor_fault = store.status_bits != 0
-        faulty = stale | sensor_fault
-        mask = int(self._bit[faulty].sum()) if faulty.any() else 0
-        if stale.any():
-            flags |= Flags.STALE_JOINT
-            rx = np.where(np.isfinite(age) & (age >= -FUTURE_TOLERANCE_S), rx, now_s)  # only on a fault
-        if sensor_fault.any():
-            flags |= Flags.SENSOR_FAULT
-        newest = float(rx.max())
-        oldest = float(rx.min())
+        rx_list = rx.tolist()
+        newest = max(rx_list)
+        oldest = min(rx_list)
+        # the common case in a few scalar tests: every timestamp finite (their sum is; a sum that
+        # overflows only takes the exact path), the oldest fresh, the newest not from the
+        # future, no sensor status bit; otherwise joint by joint below
+        if math.isfinite(sum(rx_list)) and now_s - oldest <= self.stale_after_s and newest - now_s <= FUTURE_TOLERANCE_S and not any(store.status_bits.tolist()):
+            mask = 0
+        else:
+            age = now_s - rx
+            # fresh: not older than the bound and not from the future (a NaN/inf or far-future bus
+            # timestamp is a broken clock: the joint is faulty, and its time is not trusted below)
+            stale = ~((age <= self.stale_after_s) & (age >= -FUTURE_TOLERANCE_S))
+            sensor_fault = store.status_bits != 0
+            faulty = stale | sensor_fault
+            mask = int(self._bit[faulty].sum()) if faulty.any() else 0
+            if stale.any():
+                flags |= _STALE_JOINT
+                rx = np.where(np.isfinite(age) & (age >= -FUTURE_TOLERANCE_S), rx, now_s)  # only on a fault
+            if sensor_fault.any():
+                flags |= _SENSOR_FAULT
+            newest = float(rx.max())
+            oldest = float(rx.min())
         stage = self.stage
         if stage is None:  # the estimator runs in its own process: joint state only
             self._out(flags, mask, newest, oldest, None, 0.0, True)
             return
-        if flags & (Flags.STALE_JOINT | Flags.BUS_FAULT):
+        if flags & (_STALE_JOINT | _BUS_FAULT):
             self.needs_reset = True  # do not integrate frozen data; restart (with warm-up) when fresh
-            self._out(flags | Flags.WARMING_UP, mask, newest, oldest, self._zeros, stage.condition, True)
+            self._out(flags | _WARMING_UP, mask, newest, oldest, self._zeros, stage.condition, True)
             return
         if self.needs_reset:
             stage.reset(b.q_rad, b.dq_rad_s)
@@ -130,18 +153,31 @@ class Pipeline:
 
     def pack(self, publish_ns: int) -> tuple[bytes | None, bytes | None, bytes | None]:
         """(joint state, wrench, τ̂ext) messages of the last step in the wire format; None where not produced."""
+        wrench = self.pack_wrench(publish_ns)
+        joint, tau = self.pack_rest(publish_ns)
+        return joint, wrench, tau
+
+    def pack_wrench(self, publish_ns: int) -> bytes | None:
+        """The wrench message of the last step (None where not produced): packed first, so the
+        daemon can put it before anything else is built (the haptic loop waits for it)."""
+        wrench = self.wrench
+        if wrench is None:
+            return None
+        age_ms = (publish_ns * 1e-9 - self.oldest_s) * 1e3
+        w = bytes(self.wrench_enc.pack(self.flags, self.mask, int(self.newest_s * 1e9), publish_ns, wrench, self.condition, age_ms))
+        self.last_wrench[:] = wrench
+        self.last_condition = self.condition
+        return w
+
+    def pack_rest(self, publish_ns: int) -> tuple[bytes | None, bytes | None]:
+        """(joint state, τ̂ext) of the last step, after :meth:`pack_wrench` with the same ``publish_ns``."""
         flags, mask = self.flags, self.mask
         sample_ns = int(self.newest_s * 1e9)
         dt_s = self.dt_s
         b = self.builder
         joint = bytes(self.joint_enc.pack(flags, mask, sample_ns, publish_ns, dt_s, b.q_rad, b.dq_rad_s, b.tau_m_nm)) if self.publish_joint else None
-        wrench = self.wrench
-        if wrench is None:
-            return joint, None, None
-        age_ms = (publish_ns * 1e-9 - self.oldest_s) * 1e3
-        w = bytes(self.wrench_enc.pack(flags, mask, sample_ns, publish_ns, wrench, self.condition, age_ms))
-        tau_src = self.stage.tau_ext_nm if self.stage is not None and flags & Flags.VALID else self._tau_zero
+        if self.wrench is None:
+            return joint, None
+        tau_src = self.stage.tau_ext_nm if self.stage is not None and flags & _VALID else self._tau_zero
         tau = bytes(self.tau_enc.pack(flags, mask, sample_ns, publish_ns, dt_s, tau_src))
-        self.last_wrench[:] = wrench
-        self.last_condition = self.condition
-        return joint, w, tau
+        return joint, tau

@@ -110,3 +110,19 @@ def test_momentum_observer_is_a_first_order_lag(robot: RobotModel) -> None:
     i = int(round(1.0 / k / DT))
     frac = est[i] / TAU_EXT
     assert np.allclose(frac, 1.0 - np.exp(-1.0), atol=0.03), frac
+
+
+def test_all_finite_is_exact_including_sums_that_overflow() -> None:
+    from estimator.numeric import all_finite
+
+    assert all_finite(np.zeros(6)) and all_finite(np.arange(6.0))
+    big = np.full(6, 1.7e308)  # finite, but its sum overflows: the exact test decides
+    assert all_finite(big) and all_finite(-big)
+    for bad in (np.nan, np.inf, -np.inf):
+        for j in range(6):
+            x = np.arange(6.0)
+            x[j] = bad
+            assert not all_finite(x), (bad, j)
+    x = big.copy()
+    x[3] = -np.inf  # inf among huge finite values
+    assert not all_finite(x)

@@ -633,6 +633,48 @@ def test_garbage_timestamp_marks_the_joint_and_never_crashes_the_cycle(bad_ts: f
     assert mask & (1 << 2), f"joint 2 not flagged (mask {mask:#x})"
 
 
+_TIMES = st.one_of(
+    st.floats(-2.0, 2.0).map(lambda d: 1.7e9 + d),  # around the cycle's clock: fresh, stale, just ahead
+    st.sampled_from((math.nan, math.inf, -math.inf, 1.7e308, -1.7e308, 1.7e9 + 1.0, 1.7e9 - 0.005, 1.7e9 + 1.0000001)),
+)
+
+
+@fast(400)
+@given(rx=st.lists(_TIMES, min_size=6, max_size=6), bits=st.lists(st.sampled_from((0, 0, 0, 1, 4)), min_size=6, max_size=6), now_d=st.floats(-1e-3, 1e-3))
+def test_cycle_freshness_matches_the_joint_by_joint_reference(rx: list[float], bits: list[int], now_d: float) -> None:
+    """The cycle's freshness verdict (a few scalar tests in the common case, joint by joint
+    otherwise) against the elementwise definition: stale = not (0 ≤ age ≤ stale_after or age
+    ≥ −1 s ahead), the mask names stale and sensor-faulty joints, newest/oldest are taken over
+    trusted times (a broken one counts as now)."""
+    from estimator.quality import Flags
+    from gateway.pipeline import FUTURE_TOLERANCE_S, Pipeline
+    from gateway.tare import TareControl
+
+    cfg = _grips6_cfg()
+    ing = build.build_ingest(cfg)
+    stage = build.build_stage(cfg)
+    pl = Pipeline(ing, build.build_joint_state_builder(cfg), stage, TareControl(stage, 10), cfg.can.stale_after_ms * 1e-3)
+    store = ing.store
+    store.frames[:] = 1
+    store.rx_time_s[:] = rx
+    store.status_bits[:] = bits
+    now = 1.7e9 + now_d
+    with np.errstate(invalid="ignore", over="ignore"):
+        pl.step(now, 0.001, False, False)
+        r = np.array(rx)
+        age = now - r
+        stale = ~((age <= pl.stale_after_s) & (age >= -FUTURE_TOLERANCE_S))
+        sensor = np.array(bits) != 0
+        want_mask = sum(1 << j for j in range(6) if stale[j] or sensor[j])
+        trusted = np.where(np.isfinite(age) & (age >= -FUTURE_TOLERANCE_S), r, now) if stale.any() else r
+    assert pl.mask == want_mask
+    assert bool(pl.flags & Flags.STALE_JOINT) == bool(stale.any())
+    assert bool(pl.flags & Flags.SENSOR_FAULT) == bool(sensor.any())
+    assert pl.newest_s == float(trusted.max()) and pl.oldest_s == float(trusted.min())
+    if stale.any() or sensor.any():
+        assert not pl.flags & Flags.VALID
+
+
 # ============================================================================ wire format
 def _expect_joint_ok(b: bytes, n_arrays: int) -> bool:
     return len(b) >= HEADER.size + DT.size and b[0] == 1 and len(b) == HEADER.size + DT.size + 8 * b[1] * n_arrays
