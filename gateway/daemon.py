@@ -102,6 +102,7 @@ class Gateway:
         self.loop.max_phase_step_ns = int(pl.max_step_us * 1e3)
         self._frames_at_cycle = np.zeros(len(cfg.joints), dtype=np.int64)  # store.frames when the last cycle ran
         self._busy_wait = pl.busy_wait
+        self._input_complete = False  # the phase lock's wait handled every joint's new frame: the cycle skips its drain
         if pl.enabled:
             # locked: from wait_us before each deadline the cycle waits on the bus and starts as
             # soon as every joint's new frame is in (the frames land around margin_us before it)
@@ -271,36 +272,43 @@ class Gateway:
 
     # ------------------------------------------------------------------ the cycle
     def _cycle(self, t_ns: int, dt_s: float, late: bool) -> None:
+        """One cycle.  The wrench is the haptic loop's input: it is computed and put first, and
+        everything it does not need (the other messages, the phase lock, the command path, the
+        recorder) runs after it is on its way."""
         if self._pending is not None:
             self._swap_stage()
         now_s = time.time()
         bus = self.bus
         bus_fault = bus is None or self.bus_fault
-        if not bus_fault and self.ingest.drain(bus) < 0:  # type: ignore[arg-type]
+        if self._input_complete:  # the wait just handled every joint's frame: nothing to drain first
+            self._input_complete = False
+        elif not bus_fault and self.ingest.drain(bus) < 0:  # type: ignore[arg-type]
             self.bus_fault = bus_fault = True
         p = self.pipeline
-        pl = self.phase_lock
-        if pl is not None:
-            store = self.ingest.store
-            self._frames_at_cycle[:] = store.frames
-            if not bus_fault:  # the phase is measured against the deadline (the cycle may have started early)
-                deadline_s = now_s - (t_ns - self.stats.deadline_ns) * 1e-9
-                self.loop.phase_adjust_ns = pl.update(deadline_s, float(store.rx_time_s.max()))
         p.step(now_s, dt_s, late, bus_fault)
-        cmd = self.command
-        if cmd is not None:
-            cmd.cycle(t_ns, dt_s, p.builder.q_rad, not p.flags & _Q_INVALID, None if bus_fault else bus)
         pub_ns = time.time_ns()
-        joint, wrench, tau = p.pack(pub_ns)
-        rec = self.recorder
-        if wrench is not None and self.pub_wrench is not None:  # the wrench first: the haptic loop waits for it
+        wrench = p.pack_wrench(pub_ns)
+        if wrench is not None and self.pub_wrench is not None:
             self.pub_wrench.put(wrench)
+        joint, tau = p.pack_rest(pub_ns)
+        rec = self.recorder
+        if wrench is not None and self.pub_wrench is not None:
             self.pub_tau.put(tau)
             if rec is not None:
                 rec.wrench(wrench)
                 rec.tau_ext(tau)
         if joint is not None:
             self.pub_joint.put(joint)
+        pl = self.phase_lock
+        if pl is not None:
+            store = self.ingest.store
+            self._frames_at_cycle[:] = store.frames  # the frames this cycle used (none were received since)
+            if not bus_fault:  # the phase is measured against the deadline (the cycle may have started early)
+                deadline_s = now_s - (t_ns - self.stats.deadline_ns) * 1e-9
+                self.loop.phase_adjust_ns = pl.update(deadline_s, float(store.rx_time_s.max()))
+        cmd = self.command
+        if cmd is not None:
+            cmd.cycle(t_ns, dt_s, p.builder.q_rad, not p.flags & _Q_INVALID, None if bus_fault else bus)
         if rec is not None:
             if joint is not None:
                 rec.joint_state(joint)
@@ -325,7 +333,8 @@ class Gateway:
         if got < 0:
             self.bus_fault = True
             return True
-        return got > 0
+        self._input_complete = got > 0
+        return self._input_complete
 
     # ------------------------------------------------------------------ monitor (off the RT path)
     def _monitor_loop(self) -> None:
