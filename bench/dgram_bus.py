@@ -6,9 +6,10 @@ process that competes with the cycle for the GIL, which a real CAN node never do
 the sensor is its own process and each frame is one datagram through the kernel, received
 the way the daemon receives from SocketCAN (a non-blocking ``recv`` per frame).
 
-The receive timestamp is the sender's ``time.time()`` just before ``sendto`` (SocketCAN's
-is the kernel's, taken when the frame arrives): a conservative stand-in, since the kernel
-hop is then counted in the latency rather than excluded from it.
+The receive timestamp is the kernel's, as on SocketCAN (``SO_TIMESTAMPNS``: taken when
+the datagram is queued on the daemon's socket, as SocketCAN stamps a frame when it is
+received); the wake-up of the daemon and everything after it count in the latency.  Where
+the kernel gives no stamp, the sender's ``time.time()`` just before ``sendto`` is used.
 """
 
 from __future__ import annotations
@@ -24,6 +25,9 @@ import can
 
 # timestamp (s), arbitration id, flags (bit 0 extended, bit 1 error frame), dlc, data
 _FRAME = struct.Struct("<dIBB8s")
+_SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35)  # linux/asm-generic/socket.h
+_TIMESPEC = struct.Struct("@qq")
+_ANCILLARY_SIZE = socket.CMSG_SPACE(_TIMESPEC.size)
 _EXTENDED = 1
 _ERROR = 2
 
@@ -40,6 +44,7 @@ class DatagramBus(can.BusABC):
         if bind:
             self._sock.bind(channel)
             self._sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
+            self._sock.setsockopt(socket.SOL_SOCKET, _SO_TIMESTAMPNS, 1)
         self._sock.setblocking(False)
         super().__init__(channel, **kwargs)
 
@@ -48,15 +53,19 @@ class DatagramBus(can.BusABC):
 
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
         try:
-            raw = self._sock.recv(_FRAME.size)
+            raw, anc, _, _ = self._sock.recvmsg(_FRAME.size, _ANCILLARY_SIZE)
         except BlockingIOError:
             if timeout == 0.0:
                 return None, False
             ready, _, _ = select.select([self._sock], [], [], timeout)
             if not ready:
                 return None, False
-            raw = self._sock.recv(_FRAME.size)
+            raw, anc, _, _ = self._sock.recvmsg(_FRAME.size, _ANCILLARY_SIZE)
         ts, fid, flags, dlc, data = _FRAME.unpack(raw)
+        for level, kind, value in anc:
+            if level == socket.SOL_SOCKET and kind == _SO_TIMESTAMPNS and len(value) >= _TIMESPEC.size:
+                sec, nsec = _TIMESPEC.unpack_from(value)
+                ts = sec + nsec * 1e-9
         msg = can.Message(timestamp=ts, arbitration_id=fid, is_extended_id=bool(flags & _EXTENDED), is_error_frame=bool(flags & _ERROR), dlc=dlc, data=data[:dlc], channel=self._path)
         return msg, False
 

@@ -60,7 +60,8 @@ def test_bench_perf_quick_writes_the_documented_json(tmp_path: Path) -> None:
 
 def test_the_datagram_bus_carries_frames_across_the_kernel(tmp_path: Path) -> None:
     """bench.dgram_bus (the latency benchmark's stand-in for SocketCAN): every field of a frame
-    arrives, stamped with its send time; a receive times out empty; the path is freed at shutdown."""
+    arrives, stamped by the kernel when it was queued (after the sender's call began, before the
+    receiver got it, in send order); a receive times out empty; the path is freed at shutdown."""
     import time
 
     import can
@@ -80,6 +81,21 @@ def test_the_datagram_bus_carries_frames_across_the_kernel(tmp_path: Path) -> No
         assert (a.arbitration_id, a.is_extended_id, bytes(a.data), a.dlc) == (0x1ABCDE, True, b"\x01\x02\x03", 3)
         assert (b.arbitration_id, b.is_extended_id, bytes(b.data)) == (0x111, False, bytes(range(8)))
         assert t0 <= a.timestamp <= b.timestamp <= time.time()
+        # the stamp is the kernel's: a datagram whose own time field says 0 s is stamped when sent,
+        # not when received 50 ms later
+        import socket
+
+        from bench.dgram_bus import _FRAME
+
+        raw = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+        t_sent = time.time()
+        raw.sendto(_FRAME.pack(0.0, 0x222, 0, 1, b"\x07"), path)
+        t_after_send = time.time()
+        raw.close()
+        time.sleep(0.05)
+        c = rx.recv(1.0)
+        assert c is not None and c.arbitration_id == 0x222
+        assert t_sent <= c.timestamp <= t_after_send, (c.timestamp - t_sent, t_after_send - t_sent)
         t1 = time.monotonic()
         assert rx.recv(0.05) is None and time.monotonic() - t1 >= 0.045
     finally:
