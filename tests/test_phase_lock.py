@@ -112,3 +112,53 @@ def test_the_daemon_locks_onto_the_embedded_simulators_frames() -> None:
     steps = np.diff(np.array(deadlines, dtype=np.int64))
     shift = (steps + P // 2) % P - P // 2  # overruns skip whole periods; each deadline moves by at most max_step
     assert np.all(np.abs(shift) <= 20_000) and np.any(shift != 0) and steps.min() > P // 2
+
+
+@pytest.mark.parametrize("busy", [False, True], ids=["asleep", "busy_wait"])
+def test_frames_already_waiting_when_the_window_opens_do_not_start_the_cycle(busy: bool) -> None:
+    """The daemon's wait before a deadline takes the frames that were already waiting (they are
+    the cycle's data if nothing newer comes) but starts the cycle early only on frames that
+    arrive in the window.  Counting the waiting ones as the trigger locked the daemon, in one
+    benchmark run of five, onto the tick before: each cycle started at its window's opening,
+    one period late, while the lock's error (modulo the period) read as locked."""
+    import threading
+    import time
+    from dataclasses import replace
+
+    from conftest import DEFAULT_YAML, free_port
+    from drivers.bus import open_bus
+    from gateway.config import load_config
+    from gateway.daemon import Gateway
+    from test_ingest import frame
+
+    cfg = load_config(DEFAULT_YAML)
+    cfg = replace(cfg, gateway=replace(cfg.gateway, phase_lock=replace(cfg.gateway.phase_lock, enabled=True, busy_wait=busy)))
+    gw = Gateway(cfg, listen=[f"tcp/127.0.0.1:{free_port()}"], embed_sim=False, status_sink=lambda line: None)
+    channel = f"proprio-test-window-{busy}"
+    rx, tx = open_bus("virtual", channel), open_bus("virtual", channel)
+    gw.bus = rx
+    store = gw.ingest.store
+    try:
+        for j in range(6):  # a whole tick, landed before the window opened
+            tx.send(frame(gw.ingest, j, 1, t=time.time()))
+        before = store.frames.copy()
+        t0 = time.monotonic()
+        assert gw._input_ready(time.monotonic_ns() + 100_000_000) is False
+        assert time.monotonic() - t0 >= 0.099  # waited to the deadline
+        assert (store.frames == before + 1).all() and not gw._input_complete  # taken: the cycle drains nothing more and uses them
+
+        def next_tick() -> None:
+            time.sleep(0.03)
+            for j in range(6):
+                tx.send(frame(gw.ingest, j, 2, t=time.time()))
+
+        th = threading.Thread(target=next_tick)
+        th.start()
+        t0 = time.monotonic()
+        assert gw._input_ready(time.monotonic_ns() + 2_000_000_000) is True  # the tick in the window starts it
+        th.join()
+        assert 0.025 < time.monotonic() - t0 < 1.0
+        assert (store.frames == before + 2).all() and gw._input_complete
+    finally:
+        tx.shutdown()
+        rx.shutdown()
