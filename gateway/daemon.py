@@ -100,7 +100,9 @@ class Gateway:
         self.loop = FixedRateLoop(self.period_ns, WallClock(int(cfg.gateway.spin_us * 1000)), self._cycle, self.stats)
         self.phase_lock = PhaseLock(self.period_ns, int(pl.margin_us * 1e3)) if pl.enabled else None
         self.loop.max_phase_step_ns = int(pl.max_step_us * 1e3)
-        self._frames_at_window = np.zeros(len(cfg.joints), dtype=np.int64)  # store.frames when the wait began
+        self._frames_at_cycle = np.zeros(len(cfg.joints), dtype=np.int64)  # store.frames when the last cycle ran
+        self._frames_before = np.zeros(len(cfg.joints), dtype=np.int64)  # what the wait needs newer frames than
+        self._landed_before = np.zeros(len(cfg.joints), dtype=bool)
         self._busy_wait = pl.busy_wait
         self._input_complete = False  # the phase lock's wait handled every joint's new frame: the cycle skips its drain
         if pl.enabled:
@@ -300,9 +302,12 @@ class Gateway:
         if joint is not None:
             self.pub_joint.put(joint)
         pl = self.phase_lock
-        if pl is not None and not bus_fault:  # the phase is measured against the deadline (the cycle may have started early)
-            deadline_s = now_s - (t_ns - self.stats.deadline_ns) * 1e-9
-            self.loop.phase_adjust_ns = pl.update(deadline_s, float(self.ingest.store.rx_time_s.max()))
+        if pl is not None:
+            store = self.ingest.store
+            self._frames_at_cycle[:] = store.frames  # the frames this cycle used (none were received since)
+            if not bus_fault:  # the phase is measured against the deadline (the cycle may have started early)
+                deadline_s = now_s - (t_ns - self.stats.deadline_ns) * 1e-9
+                self.loop.phase_adjust_ns = pl.update(deadline_s, float(store.rx_time_s.max()))
         cmd = self.command
         if cmd is not None:
             cmd.cycle(t_ns, dt_s, p.builder.q_rad, not p.flags & _Q_INVALID, None if bus_fault else bus)
@@ -321,16 +326,19 @@ class Gateway:
     def _input_ready(self, deadline_ns: int) -> bool:
         """Called ``phase_lock.wait_us`` before each deadline (phase lock on): take the frames
         already waiting, then wait on the bus, handling frames as they arrive, until every joint
-        has a frame newer than those (true: start now), or the deadline (false), or the bus
-        fails (true: the cycle reports it).
+        has a frame newer than the last cycle's that landed after the previous deadline (true:
+        start now), or the deadline (false), or the bus fails (true: the cycle reports it).
 
-        Frames that were already waiting when the window opened arrived after the last cycle
-        began and before this window: they are this cycle's data if nothing newer comes, but
-        not a reason to start early.  Counting them as one (as this did until 2026-12-15)
-        has a second equilibrium the lock cannot see: each cycle starts at its window's
-        opening on the tick that landed just after the previous cycle had started, one
-        period late, while the lock's error, taken modulo the period, reads as locked
-        (measured: frame → publish 930 µs at p50 in one run of five)."""
+        A frame that landed before the previous deadline, yet after the last cycle began, is
+        this cycle's data if nothing newer comes, but no reason to start early: it belonged to
+        the previous window (the lock puts each tick ``margin_us`` before a deadline) and came
+        after that cycle had started.  Starting on it (as this did until 2026-12-15) has a
+        second equilibrium the lock cannot see: each cycle starts at its window's opening on
+        the tick that landed just after the previous cycle began, one period late, while the
+        lock's error, taken modulo the period, reads as locked (measured: frame → publish
+        930 µs at p50 in one benchmark run of five, ~1000 µs at p99 in all).  Frames of a
+        tick spread over the window's opening (a real bus takes ~0.1 ms per frame) still count.
+        Frame times are compared with the wall clock, as the staleness test does."""
         bus = self.bus
         if bus is None or self.bus_fault:
             return False
@@ -338,8 +346,14 @@ class Gateway:
         if ingest.drain(bus) < 0:  # type: ignore[arg-type]
             self.bus_fault = True
             return True
-        self._frames_at_window[:] = ingest.store.frames
-        got = ingest.wait_for(bus, deadline_ns, self._frames_at_window, self._busy_wait)  # type: ignore[arg-type]
+        store = ingest.store
+        previous_deadline_s = time.time() - (time.monotonic_ns() - deadline_ns + self.period_ns) * 1e-9
+        before = self._frames_before
+        before[:] = self._frames_at_cycle
+        landed_before = np.less_equal(store.rx_time_s, previous_deadline_s, out=self._landed_before)
+        if landed_before.any():
+            np.copyto(before, store.frames, where=landed_before)  # those joints need a newer frame
+        got = ingest.wait_for(bus, deadline_ns, before, self._busy_wait)  # type: ignore[arg-type]
         if got < 0:
             self.bus_fault = True
             return True

@@ -115,15 +115,19 @@ def test_the_daemon_locks_onto_the_embedded_simulators_frames() -> None:
 
 
 @pytest.mark.parametrize("busy", [False, True], ids=["asleep", "busy_wait"])
-def test_frames_already_waiting_when_the_window_opens_do_not_start_the_cycle(busy: bool) -> None:
-    """The daemon's wait before a deadline takes the frames that were already waiting (they are
-    the cycle's data if nothing newer comes) but starts the cycle early only on frames that
-    arrive in the window.  Counting the waiting ones as the trigger locked the daemon, in one
-    benchmark run of five, onto the tick before: each cycle started at its window's opening,
-    one period late, while the lock's error (modulo the period) read as locked."""
+def test_a_tick_that_landed_before_the_previous_deadline_does_not_start_the_cycle(busy: bool) -> None:
+    """The daemon's wait before a deadline takes the frames already waiting.  A tick that landed
+    before the previous deadline (after the last cycle had started) is the cycle's data if
+    nothing newer comes, but not a reason to start early; a tick spread over the window's
+    opening (some frames waiting, the rest arriving) starts it when its last frame is in.
+    Starting on the former locked the daemon, in one benchmark run of five, one period late:
+    each cycle started at its window's opening on the tick before, while the lock's error
+    (modulo the period) read as locked."""
     import threading
     import time
     from dataclasses import replace
+
+    import can
 
     from conftest import DEFAULT_YAML, free_port
     from drivers.bus import open_bus
@@ -135,29 +139,40 @@ def test_frames_already_waiting_when_the_window_opens_do_not_start_the_cycle(bus
     cfg = replace(cfg, gateway=replace(cfg.gateway, phase_lock=replace(cfg.gateway.phase_lock, enabled=True, busy_wait=busy)))
     gw = Gateway(cfg, listen=[f"tcp/127.0.0.1:{free_port()}"], embed_sim=False, status_sink=lambda line: None)
     channel = f"proprio-test-window-{busy}"
-    rx, tx = open_bus("virtual", channel), open_bus("virtual", channel)
+    rx = open_bus("virtual", channel)
+    tx = can.Bus(interface="virtual", channel=channel, preserve_timestamps=True)  # frames keep the times given here
     gw.bus = rx
     store = gw.ingest.store
+    period_s = gw.period_ns * 1e-9
+
+    def deadline_in(s: float) -> tuple[int, float]:
+        """A deadline ``s`` from now (monotonic ns) and the previous one's wall time."""
+        return time.monotonic_ns() + int(s * 1e9), time.time() + s - period_s
+
+    def send(joints: range, counter: int, t: float, delay_s: float = 0.0) -> None:
+        time.sleep(delay_s)
+        for j in joints:
+            tx.send(frame(gw.ingest, j, counter, t=t))
+
     try:
-        for j in range(6):  # a whole tick, landed before the window opened
-            tx.send(frame(gw.ingest, j, 1, t=time.time()))
+        # the slipped tick: landed 178 µs before the previous deadline -> the wait runs to the deadline
+        deadline, previous_s = deadline_in(0.1)
+        send(range(6), 1, previous_s - 178e-6)
         before = store.frames.copy()
         t0 = time.monotonic()
-        assert gw._input_ready(time.monotonic_ns() + 100_000_000) is False
-        assert time.monotonic() - t0 >= 0.099  # waited to the deadline
-        assert (store.frames == before + 1).all() and not gw._input_complete  # taken: the cycle drains nothing more and uses them
-
-        def next_tick() -> None:
-            time.sleep(0.03)
-            for j in range(6):
-                tx.send(frame(gw.ingest, j, 2, t=time.time()))
-
-        th = threading.Thread(target=next_tick)
+        assert gw._input_ready(deadline) is False
+        assert time.monotonic() - t0 >= 0.099
+        assert (store.frames == before + 1).all() and not gw._input_complete  # taken: the cycle uses them
+        gw._frames_at_cycle[:] = store.frames  # a cycle ran on them
+        # a spread tick: three frames landed after the previous deadline, three arrive in the window
+        deadline, previous_s = deadline_in(2.0)
+        send(range(3), 2, previous_s + 300e-6)
+        th = threading.Thread(target=send, args=(range(3, 6), 2, previous_s + 900e-6, 0.03))
         th.start()
         t0 = time.monotonic()
-        assert gw._input_ready(time.monotonic_ns() + 2_000_000_000) is True  # the tick in the window starts it
+        assert gw._input_ready(deadline) is True
         th.join()
-        assert 0.025 < time.monotonic() - t0 < 1.0
+        assert 0.025 < time.monotonic() - t0 < 1.0  # started by the last frame, long before the deadline
         assert (store.frames == before + 2).all() and gw._input_complete
     finally:
         tx.shutdown()
