@@ -11,10 +11,12 @@ on the machine is shown beside a baseline measured in the same run:
    wrench is computed from: its ``sample_time_ns``) to the wrench received by a Zenoh
    subscriber in this (another) process, against a bare Zenoh publisher → subscriber
    hop between two processes with the gateway's session settings and QoS.  Measured
-   on the daemon as deployed (no simulator thread in its process; a sensor thread
-   replays frames on its own clock, 100 ppm off the host's like a real one), with the
-   cycle's grid free-running and with ``gateway.phase_lock``; and with the simulator
-   embedded (``make run``).
+   on the daemon as deployed (no simulator thread in its process; a sensor process
+   replays frames on its own clock, 100 ppm off the host's like a real one, each frame no
+   earlier than its slot on a 1 Mbit/s bus, through the kernel with the kernel's receive
+   timestamp), with the cycle's grid free-running and with ``gateway.phase_lock`` (asleep
+   and busy-waiting); with the sensor as a thread of the daemon (frames back to back on
+   the virtual bus); and with the simulator embedded (``make run``).
 3. **Cycle timing** of the daemon at 1 kHz (lateness p50/p99, overruns) against a bare
    loop with the same scheduling (:mod:`bench.perf_peer`).
 4. **Ingest**: the highest frame rate the drivers decode with zero loss and without
@@ -280,13 +282,13 @@ def daemon_run(config: Path, cfg: Config, seconds: float, rss_every_s: float, sa
     return out
 
 
-def deployed_latency(config: Path, cfg: Config, seconds: float, say: Say, phase_lock: bool, sensor: str = "process", busy_wait: bool = False, sensor_ppm: float = 100.0) -> dict[str, Any]:
+def deployed_latency(config: Path, cfg: Config, seconds: float, say: Say, phase_lock: bool, sensor: str = "process", busy_wait: bool = False, sensor_ppm: float = 100.0, bitrate_bps: float = 1.0e6) -> dict[str, Any]:
     """Frame → subscriber latency of the daemon as deployed (no simulator thread in its
     process; a sensor replays frames on its own drifting clock: another process whose frames
     cross the kernel, or a thread on the virtual bus), with or without the phase lock; the
     subscriber is this process."""
     endpoint = f"tcp/127.0.0.1:{_free_port()}"
-    args = [sys.executable, "-m", "bench.perf_peer", "gateway", "--config", str(config), "--listen", endpoint, "--seconds", f"{seconds + 60:g}", "--sensor-ppm", f"{sensor_ppm:g}", "--sensor", sensor] + (["--phase-lock"] if phase_lock else []) + (["--busy-wait"] if busy_wait else [])
+    args = [sys.executable, "-m", "bench.perf_peer", "gateway", "--config", str(config), "--listen", endpoint, "--seconds", f"{seconds + 60:g}", "--sensor-ppm", f"{sensor_ppm:g}", "--sensor", sensor, "--bitrate", f"{bitrate_bps:g}"] + (["--phase-lock"] if phase_lock else []) + (["--busy-wait"] if busy_wait else [])
     p = subprocess.Popen(args, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         assert p.stdout is not None
@@ -308,7 +310,7 @@ def deployed_latency(config: Path, cfg: Config, seconds: float, say: Say, phase_
     lat = [(t_rx - w.sample_time_ns) / 1e3 for t_rx, w in wrenches if w.valid]
     pub = [(t_rx - w.publish_time_ns) / 1e3 for t_rx, w in wrenches if w.valid]
     wait = [(w.publish_time_ns - w.sample_time_ns) / 1e3 for _, w in wrenches if w.valid]
-    out = {"phase_lock": st.get("phase_lock", {}), "busy_wait": busy_wait, "sensor": sensor, "sensor_ppm": sensor_ppm, "seconds": seconds, "received": len(wrenches), "valid": len(lat),
+    out = {"phase_lock": st.get("phase_lock", {}), "busy_wait": busy_wait, "sensor": sensor, "sensor_ppm": sensor_ppm, "sensor_bitrate_bps": bitrate_bps if sensor == "process" else 0.0, "seconds": seconds, "received": len(wrenches), "valid": len(lat),
            "latency_frame_to_subscriber_us": _pct(lat), "latency_publish_to_subscriber_us": _pct(pub), "frame_to_publish_us": _pct(wait),
            "overrun_pct": 100.0 * st["overruns"] / max(st["cycles"], 1), "exit_code": rc}
     say(f"  daemon as deployed (sensor {sensor}, {sensor_ppm:g} ppm), phase lock {('on, busy wait' if busy_wait else 'on') if phase_lock else 'off'}: frame→subscriber p50 {out['latency_frame_to_subscriber_us']['p50']:.0f} µs, p99 {out['latency_frame_to_subscriber_us']['p99']:.0f} µs; frame→publish p50 {out['frame_to_publish_us']['p50']:.0f} µs; publish→subscriber p50 {out['latency_publish_to_subscriber_us']['p50']:.0f} µs")

@@ -7,7 +7,8 @@
 * ``gateway``: the daemon as deployed on a real bus — :class:`gateway.daemon.Gateway`
   without the simulator's physics thread — fed by a sensor that replays the simulated
   arm's frames (encoded beforehand) at 1 kHz on its own drifting clock, as a CAN node
-  delivers them: only ``bus.send`` runs in Python per period.  ``--sensor process``
+  delivers them (``--bitrate``: each frame no earlier than its slot on a bus of that bit
+  rate): only ``bus.send`` runs in Python per frame.  ``--sensor process``
   (the default): the ``sensor`` peer below, its frames crossing the kernel on a Unix
   datagram socket (:mod:`bench.dgram_bus`), as SocketCAN delivers them; ``--sensor
   thread``: a thread of the daemon's process on python-can's ``virtual`` bus, which
@@ -74,15 +75,34 @@ def _sensor_frames(cfg: "Config", seconds: float) -> list[list["can.Message"]]:
     return [[can.Message(arbitration_id=fid, data=data, is_extended_id=False) for fid, data in arm.tick()[0]] for _ in range(ticks)]
 
 
-def _sensor_loop(cfg: "Config", bus: "can.BusABC", seconds: float, sensor_ppm: float, stop: threading.Event) -> FixedRateLoop:
-    """A loop sending one tick of frames per sensor period; its clock runs ``sensor_ppm`` fast."""
+def wire_time_s(msg: "can.Message", bitrate_bps: float) -> float:
+    """The time a classic CAN data frame occupies the wire (s): 47 bits of framing (67 with a
+    29-bit id) plus 8 per data byte, bit stuffing not counted (so a lower bound)."""
+    return ((67 if msg.is_extended_id else 47) + 8 * msg.dlc) / bitrate_bps
+
+
+def _sensor_loop(cfg: "Config", bus: "can.BusABC", seconds: float, sensor_ppm: float, stop: threading.Event, bitrate_bps: float = 0.0) -> FixedRateLoop:
+    """A loop sending one tick of frames per sensor period; its clock runs ``sensor_ppm`` fast.
+    ``bitrate_bps`` > 0: each frame is sent no earlier than its slot on a bus of that bit rate
+    (the tick's first frame's send time plus the wire time of the frames before it), as a
+    CAN bus serializes a node's frames (a 6-joint tick of 8-byte frames takes ~0.67 ms at
+    1 Mbit/s).  Sleeps, not spins (a spinning sensor would take a core from the daemon on
+    this 2-core machine): a frame woken late leaves less than a wire time to the next.
+    0: the tick's frames back to back."""
     import can
 
     recorded = _sensor_frames(cfg, seconds)
+    tick0 = recorded[0]  # every tick has the same frames (ids, lengths)
+    offsets_s = [sum(wire_time_s(m, bitrate_bps) for m in tick0[:i]) if bitrate_bps > 0 else 0.0 for i in range(len(tick0))]
     k = [0]
+    monotonic = time.monotonic
 
     def send(t_ns: int, dt_s: float, late: bool) -> None:
-        for msg in recorded[k[0] % len(recorded)]:
+        t0 = monotonic()
+        for msg, off in zip(recorded[k[0] % len(recorded)], offsets_s):
+            wait = t0 + off - monotonic()
+            if wait > 0.0:
+                time.sleep(wait)  # never early; on this VM late by the wake-up (tens of µs)
             try:
                 bus.send(msg)
             except can.CanError:  # the daemon is gone (or its socket full): the frame is lost, as on a bus
@@ -94,7 +114,7 @@ def _sensor_loop(cfg: "Config", bus: "can.BusABC", seconds: float, sensor_ppm: f
     return loop
 
 
-def run_sensor(config: str, channel: str, seconds: float, sensor_ppm: float) -> None:
+def run_sensor(config: str, channel: str, seconds: float, sensor_ppm: float, bitrate_bps: float = 0.0) -> None:
     """The sensor as its own process: frames to the daemon's datagram socket at ``channel``."""
     from bench.dgram_bus import DatagramBus
     from gateway.config import load_config
@@ -103,7 +123,8 @@ def run_sensor(config: str, channel: str, seconds: float, sensor_ppm: float) -> 
     bus = DatagramBus(channel, bind=False)
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
-    loop = _sensor_loop(cfg, bus, seconds, sensor_ppm, stop)
+    set_thread_timer_slack(1000)  # its sleeps between frames: 1 µs slack, not the kernel's 50
+    loop = _sensor_loop(cfg, bus, seconds, sensor_ppm, stop, bitrate_bps)
     print("ready", flush=True)
     timer = threading.Timer(seconds, stop.set)
     timer.daemon = True
@@ -114,7 +135,7 @@ def run_sensor(config: str, channel: str, seconds: float, sensor_ppm: float) -> 
         bus.shutdown()
 
 
-def run_gateway(config: str, listen: str, seconds: float, phase_lock: bool, sensor_ppm: float, sensor: str, busy_wait: bool = False) -> None:
+def run_gateway(config: str, listen: str, seconds: float, phase_lock: bool, sensor_ppm: float, sensor: str, busy_wait: bool = False, bitrate_bps: float = 0.0) -> None:
     """The daemon (no simulator thread) and a replaying sensor: another process on a datagram
     socket, or a thread on the same virtual bus.  The sensor's clock runs ``sensor_ppm`` fast
     against the host's, as a real one drifts: over a run its frames slide through every phase
@@ -150,7 +171,7 @@ def run_gateway(config: str, listen: str, seconds: float, phase_lock: bool, sens
     peer: subprocess.Popen[str] | None = None
     th: threading.Thread | None = None
     if sensor == "process":
-        peer = subprocess.Popen([sys.executable, "-m", "bench.perf_peer", "sensor", "--config", config, "--channel", path, "--seconds", f"{seconds:g}", "--sensor-ppm", f"{sensor_ppm:g}"], stdout=subprocess.PIPE, text=True)
+        peer = subprocess.Popen([sys.executable, "-m", "bench.perf_peer", "sensor", "--config", config, "--channel", path, "--seconds", f"{seconds:g}", "--sensor-ppm", f"{sensor_ppm:g}", "--bitrate", f"{bitrate_bps:g}"], stdout=subprocess.PIPE, text=True)
         assert peer.stdout is not None
         if peer.stdout.readline().strip() != "ready":
             gw.close()
@@ -213,18 +234,20 @@ def main() -> None:
     p.add_argument("--sensor-ppm", type=float, default=100.0, help="the sensor clock's drift against the host's")
     p.add_argument("--busy-wait", action="store_true", help="gateway.phase_lock.busy_wait")
     p.add_argument("--sensor", choices=("process", "thread"), default="process", help="the sensor: its own process (frames through the kernel) or a thread on the virtual bus")
+    p.add_argument("--bitrate", type=float, default=0.0, help="the sensor process's frames spaced by their wire time at this bit rate (bit/s); 0: back to back")
     p = sub.add_parser("sensor")
     p.add_argument("--config", required=True)
     p.add_argument("--channel", required=True, help="the daemon's datagram socket")
     p.add_argument("--seconds", type=float, default=10.0)
     p.add_argument("--sensor-ppm", type=float, default=100.0)
+    p.add_argument("--bitrate", type=float, default=0.0, help="frames spaced by their wire time at this bit rate (bit/s); 0: back to back")
     a = ap.parse_args()
     if a.cmd == "pub":
         run_pub(a.listen, a.key, a.rate, a.seconds)
     elif a.cmd == "gateway":
-        run_gateway(a.config, a.listen, a.seconds, a.phase_lock, a.sensor_ppm, a.sensor, a.busy_wait)
+        run_gateway(a.config, a.listen, a.seconds, a.phase_lock, a.sensor_ppm, a.sensor, a.busy_wait, a.bitrate)
     elif a.cmd == "sensor":
-        run_sensor(a.config, a.channel, a.seconds, a.sensor_ppm)
+        run_sensor(a.config, a.channel, a.seconds, a.sensor_ppm, a.bitrate)
     else:
         run_loop(a.rate, a.spin_us, a.seconds, a.timer_slack_us)
 

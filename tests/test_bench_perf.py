@@ -103,3 +103,45 @@ def test_the_datagram_bus_carries_frames_across_the_kernel(tmp_path: Path) -> No
         rx.shutdown()
     assert not Path(path).exists()
     DatagramBus(path, bind=True).shutdown()  # a reopened bus binds the same path
+
+
+def test_the_benchmark_sensor_spaces_its_frames_by_their_wire_time() -> None:
+    """The latency benchmark's sensor sends each frame of a tick no earlier than its slot on a
+    CAN bus (the wire time of the frames before it: 47 + 8·dlc bits each, 67 + 8·dlc with a
+    29-bit id), one tick per period."""
+    import threading
+    import time
+
+    import can
+
+    from bench.perf_peer import _sensor_loop, wire_time_s
+    from gateway.config import load_config
+
+    assert wire_time_s(can.Message(arbitration_id=1, is_extended_id=False, data=bytes(8)), 1e6) == pytest.approx(111e-6)
+    assert wire_time_s(can.Message(arbitration_id=1, is_extended_id=True, data=bytes(2)), 500e3) == pytest.approx(166e-6)
+
+    class Recording(can.BusABC):
+        def __init__(self) -> None:
+            self.sent: list[tuple[float, can.Message]] = []
+            super().__init__(channel="recording")
+
+        def send(self, msg: can.Message, timeout: float | None = None) -> None:
+            self.sent.append((time.monotonic(), msg))
+
+        def _recv_internal(self, timeout: float | None) -> tuple[None, bool]:
+            return None, False
+
+    cfg = load_config(REPO / "configs" / "grips6.yaml")
+    bus = Recording()
+    loop = _sensor_loop(cfg, bus, 1.0, 0.0, threading.Event(), bitrate_bps=1e6)
+    loop.run(20)
+    bus.shutdown()
+    n = len(cfg.joints)
+    assert len(bus.sent) == 20 * n
+    for k in range(20):
+        tick = bus.sent[k * n : (k + 1) * n]
+        slot = 0.0
+        for (t, m) in tick:
+            assert t - tick[0][0] >= slot - 1e-6
+            slot += wire_time_s(m, 1e6)
+        assert tick[-1][0] - tick[0][0] >= (n - 1) * 111e-6 - 1e-6  # 8-byte frames: the tick spans the wire time
