@@ -498,8 +498,13 @@ def main(quick: bool, json_path: Path | None, say: Say = print) -> int:
     loop = bare_loop(base_s, g.gateway.rate_hz, g.gateway.spin_us, g.gateway.timer_slack_us, say)
     say("2. latency of the daemon as deployed: frames from a sensor process on its own (drifting) clock, through the kernel; the cycle free-running, then phase-locked; then the sensor as a thread of the daemon's process:")
     free = deployed_latency(configs["grips6"], g, base_s, say, phase_lock=False)
+    # the two target rows also get a bare hop measured just before them: this VM's hop moved
+    # between 93 and 235 µs p50 within an hour, more than the target
+    hop_locked = bare_zenoh(base_s / 2, g.gateway.rate_hz, say)
     locked = deployed_latency(configs["grips6"], g, base_s, say, phase_lock=True)
+    hop_busy = bare_zenoh(base_s / 2, g.gateway.rate_hz, say)
     locked_busy = deployed_latency(configs["grips6"], g, base_s, say, phase_lock=True, busy_wait=True)
+    locked["bare_zenoh_just_before"], locked_busy["bare_zenoh_just_before"] = hop_locked, hop_busy
     locked_thread = deployed_latency(configs["grips6"], g, base_s, say, phase_lock=True, sensor="thread")
     gw_lat = locked["latency_frame_to_subscriber_us"]
     result["latency_us"] = {
@@ -518,6 +523,8 @@ def main(quick: bool, json_path: Path | None, say: Say = print) -> int:
         "ratio_p50": gw_lat["p50"] / hop["p50"],
         "added_p50_us": gw_lat["p50"] - hop["p50"],
         "added_p50_us_free_running": free["latency_frame_to_subscriber_us"]["p50"] - hop["p50"],
+        "added_p50_us_vs_hop_just_before": gw_lat["p50"] - hop_locked["p50"],
+        "added_p50_us_busy_wait_vs_hop_just_before": locked_busy["latency_frame_to_subscriber_us"]["p50"] - hop_busy["p50"],
     }
     result["deployed_latency_runs"] = {"free_running": free, "phase_locked": locked, "phase_locked_busy_wait": locked_busy, "phase_locked_sensor_thread": locked_thread}
     result["jitter"] = {  # the daemon as deployed (no simulator thread in its process)
@@ -579,11 +586,11 @@ def summary_markdown(r: dict[str, Any]) -> str:
         "| measure | gateway | baseline (same run) | ratio / added | target |",
         "|---|---|---|---|---|",
         f"| estimator step, grips6 momentum (µs, p50 / p99) | {r['estimator_cpu_us']['grips6/momentum']['p50']:.1f} / {r['estimator_cpu_us']['grips6/momentum']['p99']:.1f} | — | — | ≤ 50 p50 |",
-        f"| frame → subscriber, as deployed, phase-locked (µs, p50 / p99 / max) | {lat['gateway']['p50']:.0f} / {lat['gateway']['p99']:.0f} / {lat['gateway']['max']:.0f} | bare Zenoh hop {lat['bare_zenoh']['p50']:.0f} / {lat['bare_zenoh']['p99']:.0f} / {lat['bare_zenoh']['max']:.0f} | ×{lat['ratio_p50']:.2f}, +{lat['added_p50_us']:.0f} µs p50 | ≤ +100 µs p50 |",
+        f"| frame → subscriber, as deployed, phase-locked (µs, p50 / p99 / max) | {lat['gateway']['p50']:.0f} / {lat['gateway']['p99']:.0f} / {lat['gateway']['max']:.0f} | bare Zenoh hop {lat['bare_zenoh']['p50']:.0f} / {lat['bare_zenoh']['p99']:.0f} / {lat['bare_zenoh']['max']:.0f} | ×{lat['ratio_p50']:.2f}, +{lat['added_p50_us']:.0f} µs p50 (+{lat['added_p50_us_vs_hop_just_before']:.0f} vs a hop measured just before: {r['deployed_latency_runs']['phase_locked']['bare_zenoh_just_before']['p50']:.0f}) | ≤ +100 µs p50 |",
         f"| frame → subscriber, as deployed, free-running grid (µs, p50 / p99) | {lat['gateway_free_running']['p50']:.0f} / {lat['gateway_free_running']['p99']:.0f} | bare Zenoh hop {lat['bare_zenoh']['p50']:.0f} / {lat['bare_zenoh']['p99']:.0f} | +{lat['added_p50_us_free_running']:.0f} µs p50 | — |",
         f"| frame → publish, phase-locked / busy wait / free-running (µs, p50) | {lat['gateway_frame_to_publish']['p50']:.0f} / {lat['gateway_busy_wait_frame_to_publish']['p50']:.0f} / {lat['gateway_free_running_frame_to_publish']['p50']:.0f} | — | — | — |",
         f"| pipeline step, grips6 (µs, p50): back to back / once per ms asleep between / busy between | {r['step_paced_us']['back_to_back']['p50']:.0f} / {r['step_paced_us']['paced_asleep']['p50']:.0f} / {r['step_paced_us']['paced_busy']['p50']:.0f} | — | — | — |",
-        f"| frame → subscriber, as deployed, phase-locked with `busy_wait` (µs, p50 / p99) | {lat['gateway_busy_wait']['p50']:.0f} / {lat['gateway_busy_wait']['p99']:.0f} | bare Zenoh hop {lat['bare_zenoh']['p50']:.0f} / {lat['bare_zenoh']['p99']:.0f} | +{lat['added_p50_us_busy_wait']:.0f} µs p50 | ≤ +100 µs p50 |",
+        f"| frame → subscriber, as deployed, phase-locked with `busy_wait` (µs, p50 / p99) | {lat['gateway_busy_wait']['p50']:.0f} / {lat['gateway_busy_wait']['p99']:.0f} | bare Zenoh hop {lat['bare_zenoh']['p50']:.0f} / {lat['bare_zenoh']['p99']:.0f} | +{lat['added_p50_us_busy_wait']:.0f} µs p50 (+{lat['added_p50_us_busy_wait_vs_hop_just_before']:.0f} vs a hop measured just before: {r['deployed_latency_runs']['phase_locked_busy_wait']['bare_zenoh_just_before']['p50']:.0f}) | ≤ +100 µs p50 |",
         f"| frame → subscriber, phase-locked, sensor a thread of the daemon's process (µs, p50 / p99) | {lat['gateway_sensor_thread']['p50']:.0f} / {lat['gateway_sensor_thread']['p99']:.0f} | bare Zenoh hop {lat['bare_zenoh']['p50']:.0f} / {lat['bare_zenoh']['p99']:.0f} | +{lat['gateway_sensor_thread']['p50'] - lat['bare_zenoh']['p50']:.0f} µs p50 | — |",
         f"| publish → subscriber, phase-locked (µs, p50 / p99) | {lat['gateway_publish_to_subscriber']['p50']:.0f} / {lat['gateway_publish_to_subscriber']['p99']:.0f} | bare Zenoh hop {lat['bare_zenoh']['p50']:.0f} / {lat['bare_zenoh']['p99']:.0f} | +{lat['gateway_publish_to_subscriber']['p50'] - lat['bare_zenoh']['p50']:.0f} µs p50 | — |",
         f"| frame → subscriber, simulator embedded (µs, p50 / p99) | {lat['gateway_embedded_sim']['p50']:.0f} / {lat['gateway_embedded_sim']['p99']:.0f} | — | — | — |",

@@ -84,7 +84,7 @@ def wire_time_s(msg: "can.Message", bitrate_bps: float) -> float:
 def _sensor_loop(cfg: "Config", bus: "can.BusABC", seconds: float, sensor_ppm: float, stop: threading.Event, bitrate_bps: float = 0.0) -> FixedRateLoop:
     """A loop sending one tick of frames per sensor period; its clock runs ``sensor_ppm`` fast.
     ``bitrate_bps`` > 0: each frame is sent no earlier than its slot on a bus of that bit rate
-    (the tick's first frame's send time plus the wire time of the frames before it), as a
+    (from when the tick's first frame was out, the wire time of the frames before it), as a
     CAN bus serializes a node's frames (a 6-joint tick of 8-byte frames takes ~0.67 ms at
     1 Mbit/s).  Sleeps, not spins (a spinning sensor would take a core from the daemon on
     this 2-core machine): a frame woken late leaves less than a wire time to the next.
@@ -98,15 +98,18 @@ def _sensor_loop(cfg: "Config", bus: "can.BusABC", seconds: float, sensor_ppm: f
     monotonic = time.monotonic
 
     def send(t_ns: int, dt_s: float, late: bool) -> None:
-        t0 = monotonic()
-        for msg, off in zip(recorded[k[0] % len(recorded)], offsets_s):
-            wait = t0 + off - monotonic()
-            if wait > 0.0:
-                time.sleep(wait)  # never early; on this VM late by the wake-up (tens of µs)
+        t0 = 0.0
+        for i, (msg, off) in enumerate(zip(recorded[k[0] % len(recorded)], offsets_s)):
+            if i > 0:
+                wait = t0 + off - monotonic()
+                if wait > 0.0:
+                    time.sleep(wait)  # never early; on this VM late by the wake-up (tens of µs)
             try:
                 bus.send(msg)
             except can.CanError:  # the daemon is gone (or its socket full): the frame is lost, as on a bus
                 pass
+            if i == 0:
+                t0 = monotonic()  # the others in their slots after the first is out
         k[0] += 1
 
     loop = FixedRateLoop(int(round(1e9 / cfg.simulator.frame_rate_hz / (1.0 + sensor_ppm * 1e-6))), WallClock(0), send)

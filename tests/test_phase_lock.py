@@ -159,9 +159,8 @@ def test_a_tick_that_landed_before_the_previous_deadline_does_not_start_the_cycl
         deadline, previous_s = deadline_in(0.1)
         send(range(6), 1, previous_s - 178e-6)
         before = store.frames.copy()
-        t0 = time.monotonic()
         assert gw._input_ready(deadline) is False
-        assert time.monotonic() - t0 >= 0.099
+        assert time.monotonic_ns() >= deadline  # it waited to the deadline
         assert (store.frames == before + 1).all() and not gw._input_complete  # taken: the cycle uses them
         gw._frames_at_cycle[:] = store.frames  # a cycle ran on them
         # a spread tick: three frames landed after the previous deadline, three arrive in the window
