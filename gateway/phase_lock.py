@@ -8,7 +8,9 @@ most of that wait, and the daemon then also starts a cycle as soon as every join
 frame is in, rather than at the deadline — the rest of the wait: from
 ``gateway.phase_lock.wait_us`` before each deadline the cycle thread waits on the bus
 (blocking: asleep in the bus's receive, woken by the frame, no CPU spent), so frames that
-arrive within their jitter of the margin are taken the moment the last one lands.  Each
+arrive within their jitter of the margin are taken the moment the last one lands (a
+frame that landed before the previous deadline does not start a cycle early: see
+``Gateway._input_ready``).  Each
 cycle measures the newest frame's age at its deadline,
 
     e = wrap(age − margin)   (wrapped into [−P/2, P/2): a frame that just missed a
