@@ -50,4 +50,4 @@ class JointStateBuilder:
         np.dot(hist, self.coeffs, out=self.dq_rad_s)
         self.dq_rad_s *= self.scale
         # on Python floats (indexing a numpy array yields a numpy scalar, ~10× slower in scalar math)
-        self.tau_m_nm[:] = [act.torque_nm(q, pa, pb, i) for act, q, pa, pb, i in zip(self.actuators, self.q_rad.tolist(), p_a_pa.tolist(), p_b_pa.tolist(), current_a.tolist())]
+        self.tau_m_nm[:] = [act.torque_nm(q, pa, pb, cur) for act, q, pa, pb, cur in zip(self.actuators, self.q_rad.tolist(), p_a_pa.tolist(), p_b_pa.tolist(), current_a.tolist())]
