@@ -27,15 +27,25 @@ INVALIDATING = (
 )
 
 
-_VALID = int(Flags.VALID)
+# every flag as a plain int, for the per-cycle code (IntFlag operators cost ~1 µs each there)
+VALID_BIT = int(Flags.VALID)
+STALE_JOINT_BIT = int(Flags.STALE_JOINT)
+BUS_FAULT_BIT = int(Flags.BUS_FAULT)
+NUMERIC_FAULT_BIT = int(Flags.NUMERIC_FAULT)
+ILL_CONDITIONED_BIT = int(Flags.ILL_CONDITIONED)
+WARMING_UP_BIT = int(Flags.WARMING_UP)
+SENSOR_FAULT_BIT = int(Flags.SENSOR_FAULT)
+NO_DATA_BIT = int(Flags.NO_DATA)
+TARED_BIT = int(Flags.TARED)
+LATE_BIT = int(Flags.LATE)
 _INVALIDATING = int(INVALIDATING)
 
 
 def finalize(flags: int) -> int:
-    """Set or clear VALID from the invalidating flags (on plain ints: IntFlag operators cost ~1 µs each)."""
-    flags &= ~_VALID
+    """Set or clear VALID from the invalidating flags (on plain ints)."""
+    flags &= ~VALID_BIT
     if not flags & _INVALIDATING:
-        flags |= _VALID
+        flags |= VALID_BIT
     return flags
 
 

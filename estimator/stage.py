@@ -12,14 +12,8 @@ from numpy.typing import NDArray
 from estimator.base import Estimator
 from estimator.model import RobotModel
 from estimator.numeric import all_finite
-from estimator.quality import Flags
+from estimator.quality import ILL_CONDITIONED_BIT, NUMERIC_FAULT_BIT, TARED_BIT, WARMING_UP_BIT
 from estimator.wrench import WrenchMap
-
-# the flags as plain ints (IntFlag operators cost ~1 µs each in the per-cycle code)
-_NUMERIC_FAULT_WARMING_UP = int(Flags.NUMERIC_FAULT | Flags.WARMING_UP)
-_ILL_CONDITIONED = int(Flags.ILL_CONDITIONED)
-_WARMING_UP = int(Flags.WARMING_UP)
-_TARED = int(Flags.TARED)
 
 
 class EstimationStage:
@@ -95,7 +89,7 @@ class EstimationStage:
                 self.reset(q_rad, dq_rad_s)
             else:
                 self.run_time_s = 0.0
-            return _NUMERIC_FAULT_WARMING_UP
+            return NUMERIC_FAULT_BIT | WARMING_UP_BIT
         np.subtract(self.wrench_map.wrench, self.tare_wrench, out=self.wrench)
         if self._tare_left > 0:
             self._tare_sum += self.wrench
@@ -105,12 +99,12 @@ class EstimationStage:
                 self.tare_wrench += self._tare_sum / self._tare_n
                 self.tared = True
         if self.wrench_map.condition > self.max_condition:
-            flags |= _ILL_CONDITIONED
+            flags |= ILL_CONDITIONED_BIT
         self.run_time_s += dt_s
         if self.run_time_s < self.warmup_s:
-            flags |= _WARMING_UP
+            flags |= WARMING_UP_BIT
         if self.tared:
-            flags |= _TARED
+            flags |= TARED_BIT
         return flags
 
     @property

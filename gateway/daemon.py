@@ -290,11 +290,12 @@ class Gateway:
         p.step(now_s, dt_s, late, bus_fault)
         pub_ns = time.time_ns()
         wrench = p.pack_wrench(pub_ns)
-        if wrench is not None and self.pub_wrench is not None:
+        publishing = wrench is not None and self.pub_wrench is not None
+        if publishing:
             self.pub_wrench.put(wrench)
         joint, tau = p.pack_rest(pub_ns)
         rec = self.recorder
-        if wrench is not None and self.pub_wrench is not None:
+        if publishing:
             self.pub_tau.put(tau)
             if rec is not None:
                 rec.wrench(wrench)
@@ -351,8 +352,7 @@ class Gateway:
         before = self._frames_before
         before[:] = self._frames_at_cycle
         landed_before = np.less_equal(store.rx_time_s, previous_deadline_s, out=self._landed_before)
-        if landed_before.any():
-            np.copyto(before, store.frames, where=landed_before)  # those joints need a newer frame
+        np.copyto(before, store.frames, where=landed_before)  # those joints need a newer frame
         got = ingest.wait_for(bus, deadline_ns, before, self._busy_wait)  # type: ignore[arg-type]
         if got < 0:
             self.bus_fault = True

@@ -9,28 +9,18 @@ the code that ran live.  Nothing here logs, raises or allocates beyond the final
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
 from drivers.ingest import FrameIngest
 from estimator.joint_state import JointStateBuilder
-from estimator.quality import Flags, finalize
+from estimator.numeric import all_finite
+from estimator.quality import BUS_FAULT_BIT, LATE_BIT, NO_DATA_BIT, SENSOR_FAULT_BIT, STALE_JOINT_BIT, VALID_BIT, WARMING_UP_BIT, finalize
 from estimator.stage import EstimationStage
 from gateway.tare import TareControl
 from gateway.wire import JointEncoder, WrenchEncoder
 
 
 FUTURE_TOLERANCE_S = 1.0  # a frame stamped further ahead of the cycle's clock than this has a broken timestamp
-
-# the flags as plain ints: the per-cycle code combines them without IntFlag's operators (~1 µs each)
-_LATE = int(Flags.LATE)
-_BUS_FAULT = int(Flags.BUS_FAULT)
-_NO_DATA = int(Flags.NO_DATA)
-_STALE_JOINT = int(Flags.STALE_JOINT)
-_SENSOR_FAULT = int(Flags.SENSOR_FAULT)
-_WARMING_UP = int(Flags.WARMING_UP)
-_VALID = int(Flags.VALID)
 
 
 class Pipeline:
@@ -60,7 +50,7 @@ class Pipeline:
         self.needs_reset = True
         self.dt_s = 0.0
         # the outputs of the last step (plain values, read by the monitor too)
-        self.flags = int(Flags.NO_DATA)
+        self.flags = NO_DATA_BIT
         self.mask = (1 << self.n) - 1
         self.newest_s = 0.0
         self.oldest_s = 0.0
@@ -79,7 +69,7 @@ class Pipeline:
         :param late: the previous cycle overran.  :param bus_fault: the bus is faulty or closed."""
         self.dt_s = dt_s
         store = self.ingest.store
-        flags = _LATE if late else 0
+        flags = LATE_BIT if late else 0
         ingest = self.ingest
         ef = ingest.counters.error_frames
         if ef != self._error_frames_seen:
@@ -88,12 +78,12 @@ class Pipeline:
         if ingest.bus_off or now_s < self._bus_error_until_s:
             bus_fault = True
         if bus_fault:
-            flags |= _BUS_FAULT
+            flags |= BUS_FAULT_BIT
         self.tare_applied = 0
         if not self._all_seen:
             seen = store.frames > 0
             if not seen.all():
-                self._out(flags | _NO_DATA, int(self._bit[~seen].sum()), now_s, now_s, self._zeros, float("inf"), False)
+                self._out(flags | NO_DATA_BIT, int(self._bit[~seen].sum()), now_s, now_s, self._zeros, float("inf"), False)
                 return
             self._all_seen = True
         b = self.builder
@@ -102,10 +92,9 @@ class Pipeline:
         rx_list = rx.tolist()
         newest = max(rx_list)
         oldest = min(rx_list)
-        # the common case in a few scalar tests: every timestamp finite (their sum is; a sum that
-        # overflows only takes the exact path), the oldest fresh, the newest not from the
-        # future, no sensor status bit; otherwise joint by joint below
-        if math.isfinite(sum(rx_list)) and now_s - oldest <= self.stale_after_s and newest - now_s <= FUTURE_TOLERANCE_S and not any(store.status_bits.tolist()):
+        # the common case in a few scalar tests: every timestamp finite, the oldest fresh, the
+        # newest not from the future, no sensor status bit; otherwise joint by joint below
+        if all_finite(rx) and now_s - oldest <= self.stale_after_s and newest - now_s <= FUTURE_TOLERANCE_S and not any(store.status_bits.tolist()):
             mask = 0
         else:
             age = now_s - rx
@@ -116,19 +105,19 @@ class Pipeline:
             faulty = stale | sensor_fault
             mask = int(self._bit[faulty].sum()) if faulty.any() else 0
             if stale.any():
-                flags |= _STALE_JOINT
+                flags |= STALE_JOINT_BIT
                 rx = np.where(np.isfinite(age) & (age >= -FUTURE_TOLERANCE_S), rx, now_s)  # only on a fault
             if sensor_fault.any():
-                flags |= _SENSOR_FAULT
+                flags |= SENSOR_FAULT_BIT
             newest = float(rx.max())
             oldest = float(rx.min())
         stage = self.stage
         if stage is None:  # the estimator runs in its own process: joint state only
             self._out(flags, mask, newest, oldest, None, 0.0, True)
             return
-        if flags & (_STALE_JOINT | _BUS_FAULT):
+        if flags & (STALE_JOINT_BIT | BUS_FAULT_BIT):
             self.needs_reset = True  # do not integrate frozen data; restart (with warm-up) when fresh
-            self._out(flags | _WARMING_UP, mask, newest, oldest, self._zeros, stage.condition, True)
+            self._out(flags | WARMING_UP_BIT, mask, newest, oldest, self._zeros, stage.condition, True)
             return
         if self.needs_reset:
             stage.reset(b.q_rad, b.dq_rad_s)
@@ -178,6 +167,6 @@ class Pipeline:
         joint = bytes(self.joint_enc.pack(flags, mask, sample_ns, publish_ns, dt_s, b.q_rad, b.dq_rad_s, b.tau_m_nm)) if self.publish_joint else None
         if self.wrench is None:
             return joint, None
-        tau_src = self.stage.tau_ext_nm if self.stage is not None and flags & _VALID else self._tau_zero
+        tau_src = self.stage.tau_ext_nm if self.stage is not None and flags & VALID_BIT else self._tau_zero
         tau = bytes(self.tau_enc.pack(flags, mask, sample_ns, publish_ns, dt_s, tau_src))
         return joint, tau
