@@ -8,7 +8,7 @@ STAMP   = $(VENV)/.installed
 
 .PHONY: run test venv bench clean
 
-$(STAMP): pyproject.toml
+$(STAMP): pyproject.toml estimator/_kernels.c
 	@command -v $(PYTHON) >/dev/null 2>&1 || { echo "error: $(PYTHON) not found (Python 3.11 is required)"; exit 1; }
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip

@@ -12,8 +12,21 @@ from typing import Sequence
 import numpy as np
 from numpy.typing import NDArray
 
-from estimator.actuators import Actuator
+from estimator import kernels
+from estimator.actuators import Actuator, Electric, LinearCylinder, RotaryVane
 from estimator.differentiation import causal_sg_coefficients
+
+
+def _kernel_actuator(act: Actuator) -> tuple[int, list[float]] | None:
+    """(kind code, 5 parameters) of an actuator the compiled kernel implements, else None."""
+    t = type(act)
+    if t is RotaryVane:
+        return 0, [act.d, 0.0, 0.0, 0.0, 0.0]  # type: ignore[attr-defined]
+    if t is LinearCylinder:
+        return 1, [act.area_a, act.area_b, act.a, act.b, act.theta0]  # type: ignore[attr-defined]
+    if t is Electric:
+        return 2, [act.k, 0.0, 0.0, 0.0, 0.0]  # type: ignore[attr-defined]
+    return None
 
 
 class JointStateBuilder:
@@ -25,7 +38,10 @@ class JointStateBuilder:
         velocity_window: int,
         velocity_polyorder: int,
         sample_period_s: float,
+        use_kernels: bool | None = None,
     ) -> None:
+        """:param use_kernels: compute in :mod:`estimator._kernels` (default: where built and not
+            disabled, see :mod:`estimator.kernels`); an actuator it does not know keeps Python."""
         n = len(actuators)
         self.actuators = list(actuators)
         self.scale = np.asarray(position_scale, dtype=float)
@@ -35,6 +51,17 @@ class JointStateBuilder:
         self.q_rad = np.zeros(n)
         self.dq_rad_s = np.zeros(n)
         self.tau_m_nm = np.zeros(n)
+        self._kernel = None
+        acts = [_kernel_actuator(a) for a in self.actuators]
+        if (kernels.enabled() if use_kernels is None else use_kernels) and kernels.kernels is not None and all(a is not None for a in acts):
+            self._kernel = kernels.kernels.JointStateKernel(
+                self.coeffs.tolist(), self.scale.tolist(), self.offset.tolist(), [a[0] for a in acts], [a[1] for a in acts], self.q_rad, self.dq_rad_s, self.tau_m_nm  # type: ignore[index]
+            )
+
+    @property
+    def compiled(self) -> bool:
+        """True if the compiled kernel (:mod:`estimator.kernels`) does this object's arithmetic."""
+        return self._kernel is not None
 
     def update(
         self,
@@ -44,6 +71,9 @@ class JointStateBuilder:
         current_a: NDArray[np.float64],
     ) -> None:
         """``position_history``: (n, ≥window) raw positions, newest last."""
+        if self._kernel is not None:
+            self._kernel.update(position_history, p_a_pa, p_b_pa, current_a)
+            return
         hist = position_history[:, -self.window :]
         np.multiply(hist[:, -1], self.scale, out=self.q_rad)
         self.q_rad += self.offset

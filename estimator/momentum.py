@@ -14,15 +14,18 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
+from estimator import kernels
 from estimator.friction import CoulombViscous
 from estimator.model import RobotModel
 from estimator.numeric import all_finite
 
 
 class MomentumObserver:
-    """:param gain_per_s: observer gain K (1/s), scalar or one per joint."""
+    """:param gain_per_s: observer gain K (1/s), scalar or one per joint.
+    :param use_kernels: the step after the dynamics in :mod:`estimator._kernels` (default: where
+        built and not disabled, see :mod:`estimator.kernels`)."""
 
-    def __init__(self, robot: RobotModel, friction: CoulombViscous, gain_per_s: float | NDArray[np.float64]) -> None:
+    def __init__(self, robot: RobotModel, friction: CoulombViscous, gain_per_s: float | NDArray[np.float64], use_kernels: bool | None = None) -> None:
         self.robot = robot
         self.data = robot.new_data()
         self.friction = friction
@@ -37,6 +40,15 @@ class MomentumObserver:
         self._zero = np.zeros(n)
         self._g = np.zeros(n)
         self._started = False
+        self._kernel = None
+        if (kernels.enabled() if use_kernels is None else use_kernels) and kernels.kernels is not None:
+            f = friction
+            self._kernel = kernels.kernels.MomentumKernel(self.k.tolist(), f.fc.tolist(), f.fv.tolist(), f.inv_vs.tolist(), self._integral, self._p0, self.tau_ext_nm)
+
+    @property
+    def compiled(self) -> bool:
+        """True if the compiled kernel (:mod:`estimator.kernels`) does this object's arithmetic."""
+        return self._kernel is not None
 
     def reset(self, q_rad: NDArray[np.float64], dq_rad_s: NDArray[np.float64]) -> None:
         self._momentum(q_rad, dq_rad_s, self._p0)
@@ -56,6 +68,10 @@ class MomentumObserver:
             return True
         robot, data = self.robot, self.data
         c = robot.coriolis(data, q_rad, dq_rad_s)
+        kernel = self._kernel
+        if kernel is not None:  # the same step, after the dynamics, in one call
+            g = robot.gravity(data, q_rad)
+            return kernel.update(c, g, robot.rnea(data, q_rad, self._zero, dq_rad_s), tau_m_nm, dq_rad_s, dt_s)  # type: ignore[no-any-return]
         g = self._g
         g[:] = robot.gravity(data, q_rad)  # a copy: the rnea below may reuse Pinocchio's buffers
         np.dot(c.T, dq_rad_s, out=self._beta)  # Cᵀq̇

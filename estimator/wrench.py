@@ -24,11 +24,15 @@ import math
 import numpy as np
 from numpy.typing import NDArray
 
+from estimator import kernels
 from estimator.model import RobotModel
 
 
 class WrenchMap:
-    def __init__(self, robot: RobotModel, max_damping: float, singular_threshold: float, mode: str = "wrench", joint_torque_std_nm: NDArray[np.float64] | None = None) -> None:
+    """:param use_kernels: ``mode="force"`` in :mod:`estimator._kernels` (default: where built and
+        not disabled, see :mod:`estimator.kernels`)."""
+
+    def __init__(self, robot: RobotModel, max_damping: float, singular_threshold: float, mode: str = "wrench", joint_torque_std_nm: NDArray[np.float64] | None = None, use_kernels: bool | None = None) -> None:
         if mode not in ("wrench", "force"):
             raise ValueError(f"unknown wrench map mode {mode!r}")
         self.rows = 6 if mode == "wrench" else 3
@@ -46,11 +50,25 @@ class WrenchMap:
         self.wrench = np.zeros(6)  # fx fy fz (N), tx ty tz (N·m)
         self.condition = float("inf")
         self.sigma_min = 0.0
+        self._kernel = None
+        if mode == "force" and (kernels.enabled() if use_kernels is None else use_kernels) and kernels.kernels is not None:
+            self._kernel = kernels.kernels.ForceMapKernel(self.w_sqrt.tolist(), self.lambda_max_sq, self.eps, self.wrench)
+
+    @property
+    def compiled(self) -> bool:
+        """True if the compiled kernel (:mod:`estimator.kernels`) does this object's arithmetic."""
+        return self._kernel is not None
 
     def update(self, q_rad: NDArray[np.float64], tau_ext_nm: NDArray[np.float64]) -> bool:
         """Fill ``wrench`` and ``condition``; False if the SVD failed or the result is not finite."""
         jac = self.robot.frame_jacobian(self.data, q_rad, self.tip)
         if self.mode == "force":
+            kernel = self._kernel
+            if kernel is not None:
+                ok: bool = kernel.update(jac, tau_ext_nm)
+                self.sigma_min = kernel.sigma_min
+                self.condition = kernel.condition
+                return ok
             return self._update_force(jac[:3], tau_ext_nm)
         try:
             u, s, vt = np.linalg.svd(jac, full_matrices=False)

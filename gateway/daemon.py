@@ -522,6 +522,7 @@ class Gateway:
         if self.recorder is not None:
             st["recorder"] = self.recorder.stats()
         if self.stage is not None:
+            st["estimator"]["compiled"] = {"joint_state": self.builder.compiled, "observer": bool(getattr(self.stage.estimator, "compiled", False)), "wrench_map": self.stage.wrench_map.compiled}
             st["estimator"].update({"numeric_faults": self.stage.numeric_faults, "divergences": self.stage.divergences, "tared": self.stage.tared, "tare_wrench": self.stage.tare_wrench.tolist(), "tare_requests": self.tare.count})
             st["wrench"] = {
                 "force_n": p.last_wrench[:3].tolist(),

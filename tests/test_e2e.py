@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from conftest import REPO, Proc, free_port, smooth_plant_overrides, wait_for, write_client_auth, write_usrpwd
+from estimator import kernels
 from gateway.client import GatewayClient
 from gateway.config import load_config
 from gateway.zenoh_io import NotReachable
@@ -139,6 +140,8 @@ def test_status_config_liveliness_and_joint_topics(spawn: Callable[..., Proc], e
     for k in ("unknown_id", "wrong_length", "duplicate", "counter_jumps", "frames_lost", "dropped"):
         assert k in st["frames"]
     assert st["estimator"]["kind"] == "momentum" and st["bus"]["fault"] is False
+    on = kernels.enabled()  # the daemon runs the compiled kernels where they are built (tests/test_kernels.py)
+    assert st["estimator"]["compiled"] == {"joint_state": on, "observer": on, "wrench_map": on}
     cfg = wait_for(client.config, 5.0, "the config queryable")
     assert cfg["gateway"]["rate_hz"] == 1000.0 and len(cfg["joints"]) == 6
     assert cfg["gateway"]["zenoh"]["key_prefix"] == KEY_PREFIX
