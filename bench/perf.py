@@ -18,7 +18,8 @@ on the machine is shown beside a baseline measured in the same run:
    and busy-waiting); with the sensor as a thread of the daemon (frames back to back on
    the virtual bus); and with the simulator embedded (``make run``).
 3. **Cycle timing** of the daemon at 1 kHz (lateness p50/p99, overruns) against a bare
-   loop with the same scheduling (:mod:`bench.perf_peer`).
+   loop with the same scheduling (:mod:`bench.perf_peer`), in alternating pairs (the
+   median pair's ratio is reported).
 4. **Ingest**: the highest frame rate the drivers decode with zero loss and without
    falling behind (python-can ``virtual`` bus, a sender thread, the ingest drained
    once per 1 ms cycle).
@@ -44,6 +45,7 @@ from typing import Any, Callable
 
 import numpy as np
 
+from estimator import kernels
 from gateway.config import load_config
 from gateway.config.schema import Config
 
@@ -136,7 +138,8 @@ def paced_step(cfg: Config, cycles: int, timer_slack_us: float) -> dict[str, Any
     """The pipeline step (grips6, the config's estimator) timed back to back, then once per
     millisecond with the thread asleep between steps (as the daemon's cycle runs), then once
     per millisecond busy-waiting between steps: what sleeping costs the next step (caches,
-    and on a VM the halted vCPU) — the daemon pays the paced figure, not the tight one."""
+    and on a VM the halted vCPU) — the daemon pays the paced figure, not the tight one;
+    and, as the compiled kernels' baseline, the Python reference back to back."""
     from gateway.loop import set_thread_timer_slack, thread_timer_slack_ns
 
     warm = 300
@@ -166,6 +169,19 @@ def paced_step(cfg: Config, cycles: int, timer_slack_us: float) -> dict[str, Any
                     pass
         if mode != "warm-up":
             out[mode] = _pct(us)
+    # the same-run baseline of the compiled kernels: the Python reference, back to back
+    with kernels.reference():
+        frames_py, pipe_py = _recorded_stretch(cfg, warm + cycles)
+    us = []
+    for k, fr in enumerate(frames_py):
+        for m in fr:
+            pipe_py.ingest.handle(m)
+        now = 1.8e9 + k * 1e-3 + 3e-4
+        t0 = clock()
+        pipe_py.step(now, 1e-3, False, False)
+        us.append((clock() - t0) / 1e3)
+    out["back_to_back_python_reference"] = _pct(us[warm:])
+    out["compiled"] = bool(pipe.builder.compiled and pipe.stage.wrench_map.compiled)  # the reference is not, by construction
     if slack_before_ns > 0:
         set_thread_timer_slack(slack_before_ns)  # the benchmark's later phases (and threads) keep their own
     return out
@@ -356,6 +372,12 @@ def bare_zenoh(seconds: float, rate_hz: float, say: Say) -> dict[str, Any]:
     return out
 
 
+def _median_pair(pairs: list[tuple[dict[str, Any], dict[str, Any]]]) -> tuple[dict[str, Any], dict[str, Any]]:
+    """The (daemon, bare loop) pair whose p99 lateness ratio is the median of the pairs'."""
+    ranked = sorted(pairs, key=lambda ab: ab[0]["lateness_us"]["p99"] / max(ab[1]["lateness_us"]["p99"], 1e-9))
+    return ranked[len(ranked) // 2]
+
+
 def bare_loop(seconds: float, rate_hz: float, spin_us: float, timer_slack_us: float, say: Say) -> dict[str, Any]:
     r = subprocess.run([sys.executable, "-m", "bench.perf_peer", "loop", "--rate", f"{rate_hz:g}", "--spin-us", f"{spin_us:g}", "--timer-slack-us", f"{timer_slack_us:g}", "--seconds", f"{seconds:g}"], cwd=REPO, capture_output=True, text=True, timeout=seconds + 60)
     if r.returncode != 0:
@@ -462,7 +484,7 @@ def machine() -> dict[str, Any]:
                 break
     except OSError:
         pass
-    return {"cpu": cpu, "cpus": os.cpu_count(), "python": platform.python_version(), "kernel": platform.release(), "load_avg_at_start": os.getloadavg()}
+    return {"cpu": cpu, "cpus": os.cpu_count(), "python": platform.python_version(), "kernel": platform.release(), "load_avg_at_start": os.getloadavg(), "compiled_kernels": kernels.enabled()}
 
 
 def main(quick: bool, json_path: Path | None, say: Say = print) -> int:
@@ -486,16 +508,20 @@ def main(quick: bool, json_path: Path | None, say: Say = print) -> int:
     result["estimator_cpu_breakdown_us"] = breakdown
     paced = paced_step(cfgs["grips6"], 500 if quick else 3000, cfgs["grips6"].gateway.timer_slack_us)
     result["step_paced_us"] = paced
-    say(f"  the pipeline step (grips6): back to back p50 {paced['back_to_back']['p50']:.1f} µs; once per ms, asleep between steps {paced['paced_asleep']['p50']:.1f}; busy between steps {paced['paced_busy']['p50']:.1f}")
+    say(f"  the pipeline step (grips6): back to back p50 {paced['back_to_back']['p50']:.1f} µs (compiled kernels: {'yes' if paced['compiled'] else 'NO'}; the Python reference {paced['back_to_back_python_reference']['p50']:.1f}); once per ms, asleep between steps {paced['paced_asleep']['p50']:.1f}; busy between steps {paced['paced_busy']['p50']:.1f}")
 
     g = cfgs["grips6"]
     run_s = 10.0 if quick else 180.0
     base_s = 5.0 if quick else 20.0
     say(f"2.–3., 6. the daemon at {g.gateway.rate_hz:g} Hz ({run_s:g} s), a subscriber in this process; the daemon without its embedded simulator; then the baselines:")
     d1 = daemon_run(configs["grips6"], g, run_s, 1.0 if quick else 5.0, say)
-    d0 = daemon_run(configs["grips6"], g, base_s, 5.0, say, embedded_sim=False)
+    # jitter: the daemon as deployed and the bare loop in alternating pairs (this VM's state
+    # changes within minutes: one pair read x0.27 and another x1.69 on the same code); the
+    # ratio is the median of the pairs' ratios, each pair's figures are kept
+    n_pairs = 1 if quick else 3
+    pairs = [(daemon_run(configs["grips6"], g, base_s / n_pairs, 5.0, say, embedded_sim=False), bare_loop(base_s / n_pairs, g.gateway.rate_hz, g.gateway.spin_us, g.gateway.timer_slack_us, say)) for _ in range(n_pairs)]
+    d0, loop = _median_pair(pairs)
     hop = bare_zenoh(base_s, g.gateway.rate_hz, say)
-    loop = bare_loop(base_s, g.gateway.rate_hz, g.gateway.spin_us, g.gateway.timer_slack_us, say)
     say("2. latency of the daemon as deployed: frames from a sensor process on its own (drifting) clock, through the kernel; the cycle free-running, then phase-locked; then the sensor as a thread of the daemon's process:")
     free = deployed_latency(configs["grips6"], g, base_s, say, phase_lock=False)
     # the two target rows also get a bare hop measured just before them: this VM's hop moved
@@ -527,14 +553,15 @@ def main(quick: bool, json_path: Path | None, say: Say = print) -> int:
         "added_p50_us_busy_wait_vs_hop_just_before": locked_busy["latency_frame_to_subscriber_us"]["p50"] - hop_busy["p50"],
     }
     result["deployed_latency_runs"] = {"free_running": free, "phase_locked": locked, "phase_locked_busy_wait": locked_busy, "phase_locked_sensor_thread": locked_thread}
-    result["jitter"] = {  # the daemon as deployed (no simulator thread in its process)
+    result["jitter"] = {  # the daemon as deployed (no simulator thread in its process): the median pair
         "gateway_p50_us": d0["lateness_us"]["p50"],
         "gateway_p99_us": d0["lateness_us"]["p99"],
         "bare_p50_us": loop["lateness_us"]["p50"],
         "bare_p99_us": loop["lateness_us"]["p99"],
         "ratio_p99": d0["lateness_us"]["p99"] / max(loop["lateness_us"]["p99"], 1e-9),
-        "gateway_overrun_pct": d0["overrun_pct"],
-        "bare_overrun_pct": loop["overrun_pct"],
+        "pairs": [{"gateway_p99_us": a["lateness_us"]["p99"], "bare_p99_us": b["lateness_us"]["p99"], "ratio_p99": a["lateness_us"]["p99"] / max(b["lateness_us"]["p99"], 1e-9), "gateway_overrun_pct": a["overrun_pct"], "bare_overrun_pct": b["overrun_pct"]} for a, b in pairs],
+        "gateway_overrun_pct": 100.0 * sum(a["overruns"] for a, _ in pairs) / max(sum(a["cycles"] for a, _ in pairs), 1),
+        "bare_overrun_pct": 100.0 * sum(b["overruns"] for _, b in pairs) / max(sum(b["cycles"] for _, b in pairs), 1),
         "with_embedded_sim_p50_us": d1["lateness_us"]["p50"],
         "with_embedded_sim_p99_us": d1["lateness_us"]["p99"],
         "with_embedded_sim_ratio_p99": d1["lateness_us"]["p99"] / max(loop["lateness_us"]["p99"], 1e-9),
@@ -552,7 +579,7 @@ def main(quick: bool, json_path: Path | None, say: Say = print) -> int:
 
     say("5. control rates (without and with the embedded simulator):")
     rates = [
-        {"rate_hz": g.gateway.rate_hz, "embedded_sim": False, "overrun_pct": d0["overrun_pct"], "lateness_us": d0["lateness_us"], "seconds": base_s},
+        {"rate_hz": g.gateway.rate_hz, "embedded_sim": False, "overrun_pct": result["jitter"]["gateway_overrun_pct"], "lateness_us": d0["lateness_us"], "seconds": base_s},
         {"rate_hz": g.gateway.rate_hz, "embedded_sim": True, "overrun_pct": d1["overrun_pct"], "lateness_us": d1["lateness_us"], "seconds": run_s},
     ]
     from dataclasses import replace
@@ -582,6 +609,7 @@ def main(quick: bool, json_path: Path | None, say: Say = print) -> int:
 
 def summary_markdown(r: dict[str, Any]) -> str:
     lat, jit = r["latency_us"], r["jitter"]
+    pairs_text = ", ".join(f"×{x['ratio_p99']:.2f}" for x in jit["pairs"])
     lines = [
         "| measure | gateway | baseline (same run) | ratio / added | target |",
         "|---|---|---|---|---|",
@@ -589,12 +617,12 @@ def summary_markdown(r: dict[str, Any]) -> str:
         f"| frame → subscriber, as deployed, phase-locked (µs, p50 / p99 / max) | {lat['gateway']['p50']:.0f} / {lat['gateway']['p99']:.0f} / {lat['gateway']['max']:.0f} | bare Zenoh hop {lat['bare_zenoh']['p50']:.0f} / {lat['bare_zenoh']['p99']:.0f} / {lat['bare_zenoh']['max']:.0f} | ×{lat['ratio_p50']:.2f}, +{lat['added_p50_us']:.0f} µs p50 (+{lat['added_p50_us_vs_hop_just_before']:.0f} vs a hop measured just before: {r['deployed_latency_runs']['phase_locked']['bare_zenoh_just_before']['p50']:.0f}) | ≤ +100 µs p50 |",
         f"| frame → subscriber, as deployed, free-running grid (µs, p50 / p99) | {lat['gateway_free_running']['p50']:.0f} / {lat['gateway_free_running']['p99']:.0f} | bare Zenoh hop {lat['bare_zenoh']['p50']:.0f} / {lat['bare_zenoh']['p99']:.0f} | +{lat['added_p50_us_free_running']:.0f} µs p50 | — |",
         f"| frame → publish, phase-locked / busy wait / free-running (µs, p50) | {lat['gateway_frame_to_publish']['p50']:.0f} / {lat['gateway_busy_wait_frame_to_publish']['p50']:.0f} / {lat['gateway_free_running_frame_to_publish']['p50']:.0f} | — | — | — |",
-        f"| pipeline step, grips6 (µs, p50): back to back / once per ms asleep between / busy between | {r['step_paced_us']['back_to_back']['p50']:.0f} / {r['step_paced_us']['paced_asleep']['p50']:.0f} / {r['step_paced_us']['paced_busy']['p50']:.0f} | — | — | — |",
+        f"| pipeline step, grips6 (µs, p50): back to back / once per ms asleep between / busy between | {r['step_paced_us']['back_to_back']['p50']:.0f} / {r['step_paced_us']['paced_asleep']['p50']:.0f} / {r['step_paced_us']['paced_busy']['p50']:.0f} | Python reference, back to back {r['step_paced_us']['back_to_back_python_reference']['p50']:.0f} | ×{r['step_paced_us']['back_to_back']['p50'] / r['step_paced_us']['back_to_back_python_reference']['p50']:.2f} | — |",
         f"| frame → subscriber, as deployed, phase-locked with `busy_wait` (µs, p50 / p99) | {lat['gateway_busy_wait']['p50']:.0f} / {lat['gateway_busy_wait']['p99']:.0f} | bare Zenoh hop {lat['bare_zenoh']['p50']:.0f} / {lat['bare_zenoh']['p99']:.0f} | +{lat['added_p50_us_busy_wait']:.0f} µs p50 (+{lat['added_p50_us_busy_wait_vs_hop_just_before']:.0f} vs a hop measured just before: {r['deployed_latency_runs']['phase_locked_busy_wait']['bare_zenoh_just_before']['p50']:.0f}) | ≤ +100 µs p50 |",
         f"| frame → subscriber, phase-locked, sensor a thread of the daemon's process (µs, p50 / p99) | {lat['gateway_sensor_thread']['p50']:.0f} / {lat['gateway_sensor_thread']['p99']:.0f} | bare Zenoh hop {lat['bare_zenoh']['p50']:.0f} / {lat['bare_zenoh']['p99']:.0f} | +{lat['gateway_sensor_thread']['p50'] - lat['bare_zenoh']['p50']:.0f} µs p50 | — |",
         f"| publish → subscriber, phase-locked (µs, p50 / p99) | {lat['gateway_publish_to_subscriber']['p50']:.0f} / {lat['gateway_publish_to_subscriber']['p99']:.0f} | bare Zenoh hop {lat['bare_zenoh']['p50']:.0f} / {lat['bare_zenoh']['p99']:.0f} | +{lat['gateway_publish_to_subscriber']['p50'] - lat['bare_zenoh']['p50']:.0f} µs p50 | — |",
         f"| frame → subscriber, simulator embedded (µs, p50 / p99) | {lat['gateway_embedded_sim']['p50']:.0f} / {lat['gateway_embedded_sim']['p99']:.0f} | — | — | — |",
-        f"| cycle lateness at 1 kHz, daemon as deployed (µs, p50 / p99) | {jit['gateway_p50_us']:.0f} / {jit['gateway_p99_us']:.0f} | bare loop {jit['bare_p50_us']:.0f} / {jit['bare_p99_us']:.0f} | ×{jit['ratio_p99']:.2f} p99 | ≤ ×1.3 p99 |",
+        f"| cycle lateness at 1 kHz, daemon as deployed (µs, p50 / p99) | {jit['gateway_p50_us']:.0f} / {jit['gateway_p99_us']:.0f} | bare loop {jit['bare_p50_us']:.0f} / {jit['bare_p99_us']:.0f} | ×{jit['ratio_p99']:.2f} p99, the median of {len(jit['pairs'])} alternating pairs ({pairs_text}) | ≤ ×1.3 p99 |",
         f"| cycle lateness at 1 kHz, simulator embedded (µs, p50 / p99) | {jit['with_embedded_sim_p50_us']:.0f} / {jit['with_embedded_sim_p99_us']:.0f} | bare loop {jit['bare_p50_us']:.0f} / {jit['bare_p99_us']:.0f} | ×{jit['with_embedded_sim_ratio_p99']:.2f} p99 | — |",
         f"| overruns at 1 kHz, as deployed / simulator embedded | {jit['gateway_overrun_pct']:.3f} % / {jit['with_embedded_sim_overrun_pct']:.3f} % | bare loop {jit['bare_overrun_pct']:.3f} % | — | < 0.1 % |",
         f"| zero-loss ingest (frames/s) | {r['ingest_max_fps']} | — | — | ≥ 8000 |",

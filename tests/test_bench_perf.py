@@ -17,6 +17,7 @@ from pathlib import Path
 import pytest
 
 from conftest import REPO
+from estimator import kernels
 
 
 @pytest.mark.slow
@@ -45,7 +46,8 @@ def test_bench_perf_quick_writes_the_documented_json(tmp_path: Path) -> None:
         assert hop["n"] > 500 and 0.0 < hop["p50"] <= hop["p99"], (k, hop)
     assert math.isclose(lat["added_p50_us_vs_hop_just_before"], lat["gateway"]["p50"] - runs["phase_locked"]["bare_zenoh_just_before"]["p50"])
     assert runs["phase_locked"]["sensor_bitrate_bps"] == 1e6 and runs["phase_locked_sensor_thread"]["sensor_bitrate_bps"] == 0.0
-    assert all(res["step_paced_us"][k]["n"] == 500 for k in ("back_to_back", "paced_asleep", "paced_busy"))
+    assert all(res["step_paced_us"][k]["n"] == 500 for k in ("back_to_back", "paced_asleep", "paced_busy", "back_to_back_python_reference"))
+    assert res["step_paced_us"]["compiled"] is kernels.enabled() and res["machine"]["compiled_kernels"] is kernels.enabled()
     for run in runs.values():
         # latency counts valid wrenches only; a loaded VM stalls the sensor past
         # can.stale_after_ms now and then (flagged stale, as it should be), so not all are:
@@ -54,6 +56,7 @@ def test_bench_perf_quick_writes_the_documented_json(tmp_path: Path) -> None:
         assert run["exit_code"] == 0 and run["received"] > 1000 and run["valid"] >= 100, run
     jit = res["jitter"]
     assert jit["gateway_p99_us"] > 0.0 and jit["bare_p99_us"] > 0.0 and math.isclose(jit["ratio_p99"], jit["gateway_p99_us"] / jit["bare_p99_us"])
+    assert len(jit["pairs"]) == 1 and jit["ratio_p99"] in [x["ratio_p99"] for x in jit["pairs"]]  # --quick: one pair
     # the lowest rate tried decodes every frame (a failure here is a decoding bug); whether the
     # drain also kept time (ingest_max_fps) depends on the machine: a full run on this VM under
     # a noisy neighbour had it at 1.4 % overruns at 2000 frames/s, so ingest_max_fps read 0
