@@ -4,7 +4,7 @@ For the latency benchmark only.  This host has no CAN in its kernel (no SocketCA
 and python-can's ``virtual`` bus is in-process: a sensor on it is a thread of the daemon's
 process that competes with the cycle for the GIL, which a real CAN node never does.  Here
 the sensor is its own process and each frame is one datagram through the kernel, received
-the way the daemon receives from SocketCAN (a non-blocking ``recv`` per frame).
+the way the daemon receives from SocketCAN (python-can's ``select`` then ``recvmsg`` per frame).
 
 The receive timestamp is the kernel's, as on SocketCAN (``SO_TIMESTAMPNS``: taken when
 the datagram is queued on the daemon's socket, as SocketCAN stamps a frame when it is
@@ -52,15 +52,14 @@ class DatagramBus(can.BusABC):
         return self._sock.fileno()
 
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        # as python-can's SocketCAN bus: select (a poll for timeout 0), then one recvmsg
+        ready, _, _ = select.select([self._sock], [], [], timeout)
+        if not ready:
+            return None, False
         try:
             raw, anc, _, _ = self._sock.recvmsg(_FRAME.size, _ANCILLARY_SIZE)
-        except BlockingIOError:
-            if timeout == 0.0:
-                return None, False
-            ready, _, _ = select.select([self._sock], [], [], timeout)
-            if not ready:
-                return None, False
-            raw, anc, _, _ = self._sock.recvmsg(_FRAME.size, _ANCILLARY_SIZE)
+        except BlockingIOError:  # another reader took it (there is none in the benchmark)
+            return None, False
         ts, fid, flags, dlc, data = _FRAME.unpack(raw)
         for level, kind, value in anc:
             if level == socket.SOL_SOCKET and kind == _SO_TIMESTAMPNS and len(value) >= _TIMESPEC.size:
