@@ -24,4 +24,4 @@ test: $(STAMP)
 	$(PY) tools/run_tests.py
 
 clean:
-	rm -rf $(VENV) build *.egg-info
+	rm -rf $(VENV) build *.egg-info estimator/_kernels*.so

@@ -122,6 +122,10 @@ static void jsk_dealloc(JointStateKernel *self)
 static int jsk_init(JointStateKernel *self, PyObject *args, PyObject *kw)
 {
     PyObject *coeffs, *scale, *offset, *kinds, *params, *q, *dq, *tau;
+    if (self->bound) {
+        PyErr_SetString(PyExc_TypeError, "already initialized");
+        return -1;
+    }
     if (!PyArg_ParseTuple(args, "OOOOOOOO", &coeffs, &scale, &offset, &kinds, &params, &q, &dq, &tau))
         return -1;
     Py_ssize_t n = PySequence_Size(scale);
@@ -293,6 +297,10 @@ static void mk_dealloc(MomentumKernel *self)
 static int mk_init(MomentumKernel *self, PyObject *args, PyObject *kw)
 {
     PyObject *k, *fc, *fv, *inv_vs, *integral, *p0, *tau_ext;
+    if (self->bound) {
+        PyErr_SetString(PyExc_TypeError, "already initialized");
+        return -1;
+    }
     if (!PyArg_ParseTuple(args, "OOOOOOO", &k, &fc, &fv, &inv_vs, &integral, &p0, &tau_ext))
         return -1;
     Py_ssize_t n = PySequence_Size(k);
@@ -410,6 +418,10 @@ static void fmk_dealloc(ForceMapKernel *self)
 static int fmk_init(ForceMapKernel *self, PyObject *args, PyObject *kw)
 {
     PyObject *w, *wrench;
+    if (self->bound) {
+        PyErr_SetString(PyExc_TypeError, "already initialized");
+        return -1;
+    }
     if (!PyArg_ParseTuple(args, "OddO", &w, &self->lambda_max_sq, &self->eps, &wrench))
         return -1;
     Py_ssize_t n = PySequence_Size(w);

@@ -6,6 +6,10 @@ Python implementations next to them are the reference, and run instead where the
 was not built (it is optional: a failed compile leaves the package working) or when the
 environment sets ``PROPRIO_NO_KERNELS=1`` (read once, at import).  ``tests/test_kernels.py``
 checks that both agree; ``proprio bench perf`` measures both in the same run.
+
+A kernel copies its object's parameters (gains, friction, calibration, actuator geometry,
+weights) at construction: they are fixed for the object's life, as the Python code treats
+them (a live reload builds a new stage).
 """
 
 from __future__ import annotations

@@ -144,6 +144,8 @@ def test_kernel_arguments_of_the_wrong_shape_or_type_raise() -> None:
         b.update(np.ones((3, 6), dtype=np.float32), np.zeros(3), np.zeros(3), np.zeros(3))
     with pytest.raises(ValueError):
         kernels.kernels.JointStateKernel([1.0], [1.0], [0.0], [7], [[0.0] * 5], np.zeros(1), np.zeros(1), np.zeros(1))  # unknown kind
+    with pytest.raises(TypeError):  # a kernel binds its arrays once
+        b._kernel.__init__([1.0] * 5, [1.0] * 3, [0.0] * 3, [0] * 3, [[1e-5] * 5] * 3, np.zeros(3), np.zeros(3), np.zeros(3))
     with pytest.raises(ValueError):  # outputs must be writable (numpy refuses a writable buffer)
         ro = np.zeros(1)
         ro.flags.writeable = False
