@@ -78,31 +78,60 @@ def test_run_publishes_at_rate_tracks_truth_and_stops_on_sigterm(spawn: Callable
     client = connect()
     wait_for(lambda: (w := client.latest()) is not None and w.valid, START_TIMEOUT_S, "a valid wrench", proc)
     # the scripted trajectory: hover until 1.5 s, press down by 3 s, push until 5 s, slide until 7.5 s
+    st0 = wait_for(client.status, 10.0, "status", proc)
     client.clear()
     t0 = time.monotonic()
     wait_for(lambda: push_and_free(client, 600, 300, 5000), 30.0, "samples in contact and in free space", proc, poll_s=0.25)
     wrenches, truths = client.snapshot()
     elapsed = time.monotonic() - t0
+    st1 = wait_for(client.status, 10.0, "status", proc)
 
+    # the rate: the daemon keeps its 1 kHz grid and accounts for every period, run or
+    # skipped after an overrun (how many it skips is the host's: with the simulator embedded
+    # a 2026-12-17 host published at 545-636 Hz, its physics thread holding the GIL 311 µs
+    # per tick), and the subscriber receives every cycle's wrench but for rare drops (the two
+    # rates cover windows up to a status period apart: 20 % slack)
+    wall_s = (st1["time_ns"] - st0["time_ns"]) * 1e-9
+    periods = (st1["cycles"] - st0["cycles"]) + (st1["missed_cycles"] - st0["missed_cycles"])
+    assert abs(periods - 1000.0 * wall_s) <= 0.03 * 1000.0 * wall_s + 5, (periods, wall_s)
     rate = len(wrenches) / elapsed
-    assert 700.0 < rate < 1100.0, f"wrench rate {rate:.0f} Hz, configured 1000"
+    cycle_rate = (st1["cycles"] - st0["cycles"]) / wall_s
+    assert 300.0 < rate < 1100.0 and rate > 0.8 * cycle_rate, f"wrench rate {rate:.0f} Hz, cycles {cycle_rate:.0f} Hz, configured 1000"
     seqs = np.array([s.seq for _, s in wrenches])
     # Publishing is CongestionControl.DROP (the issue asks for it: a late wrench is
     # worse than none), so a subscriber that lags on this shared 2-core machine may
     # lose a sample; what must hold is order, no repeats, and losses that are rare,
-    # short and visible in seq (a CI run saw 8 lost in 5010, in runs of 1-2: 0.16 %).
+    # short and visible in seq (a CI run saw 8 lost in 5010, in runs of 1-2: 0.16 %; the
+    # slower 2026-12-17 host, loaded, 38 in 5173, in runs of 1-4: 0.73 %).
     gaps = np.diff(seqs)
     assert np.all(gaps >= 1), "seq must increase strictly"
-    assert (gaps - 1).sum() <= 0.005 * len(seqs) and gaps.max() <= 10, f"seq gaps: {np.unique(gaps, return_counts=True)}"
+    assert (gaps - 1).sum() <= 0.02 * len(seqs) and gaps.max() <= 10, f"seq gaps: {np.unique(gaps, return_counts=True)}"
     # once warmed up every sample is valid, except where the machine stalled long enough
     # (this shared VM shows stalls of tens of ms) that a joint's data went stale: then the
-    # sample must say so (stale, then the estimator's restart with warm-up, ~105 ms per stall),
-    # and such samples must be rare
-    invalid = [s for _, s in wrenches[100:] if not s.valid]
+    # sample must say so (stale, then the estimator's restart with warm-up), and the warm-up
+    # after each stall must last no longer than estimator.warmup_ms.  How often the host
+    # stalls is the host's: a fixed share of invalid samples (5 % until 2026-12-17) failed on
+    # a host whose embedded simulator alone took 311 µs of the GIL per 1 ms tick (both this
+    # commit and the previous one: 350-882 invalid of ~5100); a floor on the valid share
+    # still catches an estimator that does not recover.
     from estimator.quality import Flags, describe
 
+    invalid = [s for _, s in wrenches[100:] if not s.valid]
     assert all(s.flags & (Flags.STALE_JOINT | Flags.WARMING_UP) for s in invalid), [describe(s.flags) for s in invalid[:5]]
-    assert len(invalid) <= 0.05 * len(wrenches), f"{len(invalid)} invalid samples: {[describe(s.flags) for s in invalid[:5]]}"
+    warmup_cycles = load_config(smooth_config).estimator.warmup_ms  # at 1 kHz, one per ms
+    run: list[Any] = []
+    for _, s in [*wrenches[100:], (0, None)]:  # maximal runs of consecutive invalid samples
+        if s is not None and not s.valid:
+            run.append(s)
+            continue
+        if run:
+            stale = [k for k, x in enumerate(run) if x.flags & Flags.STALE_JOINT]
+            tail = run[stale[-1] + 1 :] if stale else run  # the warm-up after the data came back
+            if tail:
+                span = tail[-1].seq - tail[0].seq + 1  # in cycles (seq counts every publish, also dropped ones)
+                assert span <= warmup_cycles + 10, f"warm-up of {span} cycles after a stall (warmup_ms {warmup_cycles:g}): {[describe(x.flags) for x in run[:3]]}"
+            run = []
+    assert len(invalid) <= 0.30 * len(wrenches), f"{len(invalid)} invalid samples: {[describe(s.flags) for s in invalid[:5]]}"
     assert client.malformed == 0
 
     f_est, f_true = match_truth(wrenches, truths)
