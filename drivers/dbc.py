@@ -62,6 +62,8 @@ class MessageCodec:
         self.plans = tuple(_plan(by_name[n], self.length) for n in signal_names)
         self._all_plans = tuple(_plan(s, self.length) for s in message.signals)
         self._needs_be = any(p.big_endian for p in self.plans)
+        # encoding, per signal of the message: (name, offset, scale, lowest raw, highest raw, mask, shift, big-endian)
+        self._encode_plan = tuple((p.name, p.offset, p.scale, -p.sign_bit if p.sign_bit else 0, p.sign_bit - 1 if p.sign_bit else p.mask, p.mask, p.shift, p.big_endian) for p in self._all_plans)
 
     def decode(self, data: bytes | bytearray) -> list[float]:
         """Physical values of the selected signals (scale and offset applied).
@@ -91,16 +93,15 @@ class MessageCodec:
             return bytes(self.message.encode(full, scaling=True, strict=False))
         le = 0
         be = 0
-        for p in self._all_plans:
-            raw = int(round((values.get(p.name, 0.0) - p.offset) / p.scale))
-            lo = -(p.sign_bit) if p.sign_bit else 0
-            hi = (p.sign_bit - 1) if p.sign_bit else p.mask
+        get = values.get
+        for name, offset, scale, lo, hi, mask, shift, big_endian in self._encode_plan:
+            raw = int(round((get(name, 0.0) - offset) / scale))
             raw = lo if raw < lo else hi if raw > hi else raw  # saturate like a sensor would
-            raw &= p.mask
-            if p.big_endian:
-                be |= raw << p.shift
+            raw &= mask
+            if big_endian:
+                be |= raw << shift
             else:
-                le |= raw << p.shift
+                le |= raw << shift
         data = le.to_bytes(self.length, "little")
         if be:
             data = bytes(x | y for x, y in zip(data, be.to_bytes(self.length, "big")))

@@ -17,7 +17,9 @@ import pinocchio as pin
 from numpy.typing import NDArray
 
 from drivers.dbc import MessageCodec
+from estimator.actuators import Actuator
 from estimator.model import RobotModel
+from estimator.numeric import all_finite
 from gateway.build import build_actuators, build_codecs, build_plant_robot
 from gateway.config.schema import Config
 from simulator.contact import FlatWall
@@ -109,7 +111,7 @@ class SimulatedArm:
         self.t_s = 0.0
         self.tau_act_nm = self.controller.torque(self.plant.q, self.plant.v, start.translation, np.zeros(3))
         self._counters = [0] * n
-        self._signal_names = [j.signals for j in cfg.joints]
+        self._sensing = _sensor_plan(cfg, self.codecs, self.actuators)
         self.extra_tau_nm = np.zeros(n)  # an unmodelled torque added to the plant (e.g. a payload); 0 by default
         # joint-space reference (identification runs): t → (q_d, q̇_d, q̈_d); replaces the Cartesian trajectory
         self.joint_reference: JointReference | None = None
@@ -154,22 +156,35 @@ class SimulatedArm:
     def sense(self) -> tuple[list[tuple[int, bytes]], Truth]:
         """Sample the sensors now: encoded frames (frame id, data) and the truth at this instant."""
         p = self.plant
-        sens = self.cfg.simulator.sensors
+        plan = self._sensing
+        q = p.q.tolist()
+        tau = self.tau_act_nm.tolist()
+        # one draw for the tick's noise, in the order joint by joint (chamber A, chamber B, current)
+        # that per-signal draws would take: the same stream (Generator.normal is loc + scale·z)
+        z = self.rng.standard_normal(plan.draws).tolist() if plan.draws else ()
+        k = 0
         frames = []
-        for i, (j, codec, act) in enumerate(zip(self.cfg.joints, self.codecs, self.actuators)):
-            s = j.signals
-            p_a, p_b, cur = act.signals_for_torque(float(p.q[i]), float(self.tau_act_nm[i]), sens.mean_pressure_pa)
-            values: dict[str, float] = {s.position: (float(p.q[i]) - j.position_offset_rad) / j.position_scale}
-            if s.pressure_a and s.pressure_b:
-                noise = self.rng.normal(0.0, sens.pressure_noise_pa, 2) if sens.pressure_noise_pa > 0 else (0.0, 0.0)
-                values[s.pressure_a] = p_a + float(noise[0])
-                values[s.pressure_b] = p_b + float(noise[1])
-            if s.current:
-                values[s.current] = cur + (float(self.rng.normal(0.0, sens.current_noise_a)) if sens.current_noise_a > 0 else 0.0)
-            if s.counter:
-                values[s.counter] = self._counters[i]
-                self._counters[i] = (self._counters[i] + 1) % 16
-            frames.append((codec.frame_id, codec.encode(values)))
+        counters = self._counters
+        mean_pa = plan.mean_pressure_pa
+        for i, js in enumerate(plan.joints):
+            p_a, p_b, cur = js.actuator.signals_for_torque(q[i], tau[i], mean_pa)
+            values: dict[str, float] = {js.position: (q[i] - js.offset_rad) / js.scale}
+            if js.pressure_a is not None:
+                if plan.pressure_noise_pa > 0:
+                    p_a += 0.0 + plan.pressure_noise_pa * z[k]
+                    p_b += 0.0 + plan.pressure_noise_pa * z[k + 1]
+                    k += 2
+                values[js.pressure_a] = p_a
+                values[js.pressure_b] = p_b  # type: ignore[index]
+            if js.current is not None:
+                if plan.current_noise_a > 0:
+                    cur += 0.0 + plan.current_noise_a * z[k]
+                    k += 1
+                values[js.current] = cur
+            if js.counter is not None:
+                values[js.counter] = counters[i]
+                counters[i] = (counters[i] + 1) % 16
+            frames.append((js.codec.frame_id, js.codec.encode(values)))
         truth = Truth(
             t_s=self.t_s,
             wrench_env=p.wrench_env.copy(),
@@ -178,7 +193,7 @@ class SimulatedArm:
             tau_act_nm=self.tau_act_nm.copy(),
             q_rad=p.q.copy(),
             dq_rad_s=p.v.copy(),
-            in_contact=bool(np.any(p.wall_force_n != 0.0)),
+            in_contact=bool(p.wall_force_n.any()),
         )
         return frames, truth
 
@@ -195,10 +210,46 @@ class SimulatedArm:
             self.tau_act_nm = self.controller.torque(p.q, p.v, x_d, xd_d)
         p.advance(self.tau_act_nm + self.extra_tau_nm, self.frame_period_s, self.substeps)
         self.t_s += self.frame_period_s
-        if not (np.isfinite(p.q).all() and np.isfinite(p.v).all()):
+        if not (all_finite(p.q) and all_finite(p.v)):
             raise FloatingPointError(f"the simulated plant diverged at t = {self.t_s:.3f} s: raise simulator.physics_rate_hz (now {self.cfg.simulator.physics_rate_hz:g}) or, at a low frame_rate_hz (the controller's update rate), lower the controller gains")
 
     def tick(self) -> tuple[list[tuple[int, bytes]], Truth]:
         frames, truth = self.sense()
         self.advance()
         return frames, truth
+
+
+@dataclass(frozen=True)
+class _JointSensors:
+    """What ``sense`` needs of one joint, looked up once."""
+
+    codec: MessageCodec
+    actuator: Actuator
+    position: str
+    offset_rad: float
+    scale: float
+    pressure_a: str | None  # both chamber signals, or None
+    pressure_b: str | None
+    current: str | None
+    counter: str | None
+
+
+@dataclass(frozen=True)
+class _SensorPlan:
+    joints: tuple[_JointSensors, ...]
+    draws: int  # noise samples per tick
+    pressure_noise_pa: float
+    current_noise_a: float
+    mean_pressure_pa: float
+
+
+def _sensor_plan(cfg: Config, codecs: list[MessageCodec], actuators: list[Actuator]) -> _SensorPlan:
+    sens = cfg.simulator.sensors
+    joints = []
+    draws = 0
+    for j, codec, act in zip(cfg.joints, codecs, actuators):
+        s = j.signals
+        hydraulic = bool(s.pressure_a and s.pressure_b)
+        joints.append(_JointSensors(codec, act, s.position, j.position_offset_rad, j.position_scale, s.pressure_a if hydraulic else None, s.pressure_b if hydraulic else None, s.current or None, s.counter or None))
+        draws += (2 if hydraulic and sens.pressure_noise_pa > 0 else 0) + (1 if s.current and sens.current_noise_a > 0 else 0)
+    return _SensorPlan(tuple(joints), draws, float(sens.pressure_noise_pa), float(sens.current_noise_a), float(sens.mean_pressure_pa))

@@ -24,17 +24,24 @@ class FlatWall:
         self.mu = float(friction_coefficient)
         self.v_eps = float(slip_velocity_m_s)
         self.force_n = np.zeros(3)
+        self._n = tuple(self.normal.tolist())
+        self._c = tuple(self.point.tolist())
 
     def force(self, tip_pos_m: NDArray[np.float64], tip_vel_m_s: NDArray[np.float64]) -> NDArray[np.float64]:
-        n = self.normal
-        depth = -float(np.dot(tip_pos_m - self.point, n))
+        """The force on the tool (N, world axes) at tip position ``tip_pos_m`` (m) and velocity
+        ``tip_vel_m_s`` (m/s); on Python floats (numpy's per-call cost dominates on 3-vectors)."""
+        nx, ny, nz = self._n
+        px, py, pz = tip_pos_m.tolist()
+        cx, cy, cz = self._c
+        depth = -((px - cx) * nx + (py - cy) * ny + (pz - cz) * nz)
         f = self.force_n
         if depth <= 0.0:
             f[:] = 0.0
             return f
-        vn = float(np.dot(tip_vel_m_s, n))
+        vx, vy, vz = tip_vel_m_s.tolist()
+        vn = vx * nx + vy * ny + vz * nz
         fn = max(0.0, self.k * depth - self.c * vn)
-        vt = tip_vel_m_s - vn * n
-        speed = math.sqrt(float(np.dot(vt, vt)) + self.v_eps * self.v_eps)
-        f[:] = fn * n - (self.mu * fn / speed) * vt
+        tx, ty, tz = vx - vn * nx, vy - vn * ny, vz - vn * nz
+        c = self.mu * fn / math.sqrt(tx * tx + ty * ty + tz * tz + self.v_eps * self.v_eps)
+        f[:] = (fn * nx - c * tx, fn * ny - c * ty, fn * nz - c * tz)
         return f

@@ -23,20 +23,24 @@ class ImpedanceController:
         self.joint_damping = np.asarray(joint_damping, dtype=float)
         self.rotation_target = np.asarray(rotation_target, dtype=float)
         self._task = np.zeros(6)
+        self._joint_damping = self.joint_damping.tolist()
 
     def torque(self, q: NDArray[np.float64], v: NDArray[np.float64], x_d: NDArray[np.float64], xd_d: NDArray[np.float64]) -> NDArray[np.float64]:
         robot, data = self.robot, self.data
         robot.forward_kinematics(data, q, v)
         jac = robot.frame_jacobian(data, q, self.tip)
         oMf = data.oMf[self.tip]
-        twist = jac @ v
+        # on Python floats: numpy's per-call cost dominates on 3-vectors (same arithmetic, same order)
+        tw = np.dot(jac, v).tolist()
+        x, xd, vd = oMf.translation.tolist(), x_d.tolist(), xd_d.tolist()
+        kp, kd, kr, dr = self.kp, self.kd, self.kr, self.dr
+        rot = pin.log3(self.rotation_target @ oMf.rotation.T).tolist()
         task = self._task
-        task[:3] = self.kp * (x_d - oMf.translation) + self.kd * (xd_d - twist[:3])
-        task[3:] = self.kr * pin.log3(self.rotation_target @ oMf.rotation.T) - self.dr * twist[3:]
-        tau = robot.gravity(data, q).copy()
-        tau += jac.T @ task
-        tau -= self.joint_damping * v
-        return tau
+        task[:] = [kp * (xd[0] - x[0]) + kd * (vd[0] - tw[0]), kp * (xd[1] - x[1]) + kd * (vd[1] - tw[1]), kp * (xd[2] - x[2]) + kd * (vd[2] - tw[2]),
+                   kr * rot[0] - dr * tw[3], kr * rot[1] - dr * tw[4], kr * rot[2] - dr * tw[5]]  # fmt: skip
+        g = robot.gravity(data, q).tolist()
+        jt = np.dot(jac.T, task).tolist()
+        return np.array([gi + ji - di * vi for gi, ji, di, vi in zip(g, jt, self._joint_damping, v.tolist())])
 
 
 class JointTrackingController:

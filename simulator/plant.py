@@ -15,11 +15,12 @@ from simulator.contact import FlatWall
 
 
 class PlantFriction(Protocol):
-    torque: NDArray[np.float64]
+    @property
+    def torque(self) -> NDArray[np.float64]: ...
 
     def reset(self) -> None: ...
 
-    def step(self, v: NDArray[np.float64], dt_s: float) -> NDArray[np.float64]: ...
+    def step(self, v: list[float], dt_s: float) -> list[float]: ...
 
 
 class Plant:
@@ -40,6 +41,9 @@ class Plant:
         self.extra_force_n = np.zeros(3)
         self.wall_force_n = np.zeros(3)
         self.tip_vel_m_s = np.zeros(3)
+        self._tau = np.zeros(robot.nv)  # the substep's joint torque (N·m)
+        self._dx = np.zeros(robot.nv)  # the substep's increment of v, then of q
+        self._tau_ext_list = [0.0] * robot.nv
         self._update_contact()
 
     def _update_contact(self) -> None:
@@ -47,23 +51,32 @@ class Plant:
         robot.forward_kinematics(data, self.q, self.v)
         self.tip_pos_m[:] = data.oMf[self.tip].translation
         jac = robot.frame_jacobian(data, self.q, self.tip)
-        self.tip_vel_m_s[:] = jac[:3] @ self.v
+        np.dot(jac[:3], self.v, out=self.tip_vel_m_s)
         if self.wall is None:
             self.wall_force_n[:] = 0.0
         else:
             self.wall_force_n[:] = self.wall.force(self.tip_pos_m, self.tip_vel_m_s)
         np.add(self.wall_force_n, self.extra_force_n, out=self.wrench_env[:3])
         self.wrench_env[3:] = 0.0
-        np.dot(jac.T, self.wrench_env, out=self.tau_ext_nm)
+        if self.wrench_env.any():
+            np.dot(jac.T, self.wrench_env, out=self.tau_ext_nm)
+            self._tau_ext_list = self.tau_ext_nm.tolist()
+        elif self._tau_ext_list[0] != 0.0 or any(self._tau_ext_list):
+            self.tau_ext_nm[:] = 0.0  # free space: Jᵀ·0
+            self._tau_ext_list = [0.0] * len(self._tau_ext_list)
 
     def advance(self, tau_act_nm: NDArray[np.float64], duration_s: float, substeps: int) -> None:
         """Hold ``tau_act_nm`` for ``duration_s``, integrated in ``substeps`` fixed steps."""
         dt = duration_s / substeps
+        tau_act = tau_act_nm.tolist()
+        tau, dx = self._tau, self._dx
         for _ in range(substeps):
-            tau_f = self.friction.step(self.v, dt)
-            tau = tau_act_nm - tau_f + self.tau_ext_nm
+            tau_f = self.friction.step(self.v.tolist(), dt)
+            tau[:] = [a - f + e for a, f, e in zip(tau_act, tau_f, self._tau_ext_list)]
             a = self.robot.aba(self.data, self.q, self.v, tau)
-            self.v += a * dt
-            self.q += self.v * dt
+            np.multiply(a, dt, out=dx)
+            self.v += dx
+            np.multiply(self.v, dt, out=dx)
+            self.q += dx
             self._update_contact()
         self.tau_friction_nm[:] = self.friction.torque

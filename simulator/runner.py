@@ -27,6 +27,33 @@ from simulator.arm import SimulatedArm
 log = logging.getLogger(__name__)
 
 
+class SentFrame(can.Message):
+    """A frame the simulator sends.  python-can's ``virtual`` bus hands every receiver a
+    ``copy.deepcopy`` of the sent message, and ``Message.__deepcopy__`` deep-copies each
+    field: 14 µs a frame on the 2026-12-17 host, 84 µs of every 1 ms tick for grips6's
+    six frames, in the daemon's process when the simulator is embedded.  This copy makes
+    the same independent frame (its own data buffer; the other fields are immutable) for
+    ~3 µs.  The receivers get plain ``can.Message`` objects."""
+
+    __slots__ = ()
+
+    def __deepcopy__(self, memo: dict[int, Any] | None) -> can.Message:
+        return can.Message(
+            timestamp=self.timestamp,
+            arbitration_id=self.arbitration_id,
+            is_extended_id=self.is_extended_id,
+            is_remote_frame=self.is_remote_frame,
+            is_error_frame=self.is_error_frame,
+            channel=self.channel,
+            dlc=self.dlc,
+            data=bytearray(self.data),
+            is_fd=self.is_fd,
+            is_rx=self.is_rx,
+            bitrate_switch=self.bitrate_switch,
+            error_state_indicator=self.error_state_indicator,
+        )
+
+
 class SimRunner:
     """:param bus: an open python-can bus to send on; :param truth_publisher: a Zenoh publisher or None.
     :param spin_us: busy-wait before each deadline; 0 by default, because a spinning
@@ -50,7 +77,7 @@ class SimRunner:
         self.paused_joints: set[int] = set()  # fault injection: joints whose frames are not sent
         period_ns = int(round(1e9 / cfg.simulator.frame_rate_hz))
         self.loop = FixedRateLoop(period_ns, WallClock(int(spin_us * 1000)), self._step, self.stats)
-        self._msgs = [can.Message(arbitration_id=c.frame_id, is_extended_id=c.is_extended, data=bytes(c.length)) for c in self.arm.codecs]
+        self._msgs = [SentFrame(arbitration_id=c.frame_id, is_extended_id=c.is_extended, data=bytes(c.length)) for c in self.arm.codecs]
         self.thread: threading.Thread | None = None
         self.error: BaseException | None = None
         self.truth_joint_pub = truth_joint_publisher

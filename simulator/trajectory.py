@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import bisect
 from typing import Sequence
 
 import numpy as np
@@ -19,6 +20,8 @@ class WaypointTrajectory:
         self.loop_period = float(self.times[-1] - self.loop_start)
         if loop and self.loop_period <= 0.0:
             self.loop = False
+        self._times = self.times.tolist()
+        self._steps = np.diff(self.points, axis=0)  # p1 − p0 of each segment (m)
 
     def sample(self, t_s: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """(position m, velocity m/s) at time ``t_s``."""
@@ -27,13 +30,14 @@ class WaypointTrajectory:
             if not self.loop:
                 return self.points[-1].copy(), np.zeros(3)
             t_s = self.loop_start + (t_s - t_end) % self.loop_period
-        i = int(np.searchsorted(self.times, t_s, side="right")) - 1
-        i = min(max(i, 0), len(self.times) - 2)
-        t0, t1 = self.times[i], self.times[i + 1]
-        p0, p1 = self.points[i], self.points[i + 1]
+        times = self._times
+        i = bisect.bisect_right(times, t_s) - 1
+        i = min(max(i, 0), len(times) - 2)
+        t0, t1 = times[i], times[i + 1]
+        step = self._steps[i]
         T = t1 - t0
         s = (t_s - t0) / T
         s = min(max(s, 0.0), 1.0)
         blend = 10 * s**3 - 15 * s**4 + 6 * s**5
         dblend = (30 * s**2 - 60 * s**3 + 30 * s**4) / T
-        return p0 + (p1 - p0) * blend, (p1 - p0) * dblend
+        return self.points[i] + step * blend, step * dblend
