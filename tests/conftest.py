@@ -119,6 +119,30 @@ def run_cycles(gw: Any, cycles: int, timeout_s: float = 60.0) -> dict[str, Any]:
         gw.close()
 
 
+def assert_invalid_only_after_stalls(samples: list[Any], warmup_cycles: float) -> list[Any]:
+    """Wrench samples (in order) that are invalid must be so because the host stalled: each is
+    flagged stale or warming up, and each warm-up after the data came back lasts at most
+    ``warmup_cycles`` + 10 cycles (seq counts every publish, also ones a subscriber lost).
+    How often this shared VM stalls is the host's, not the daemon's; returns the invalid ones."""
+    from estimator.quality import Flags, describe
+
+    invalid = [s for s in samples if not s.valid]
+    assert all(s.flags & (Flags.STALE_JOINT | Flags.WARMING_UP) for s in invalid), [describe(s.flags) for s in invalid[:5]]
+    run: list[Any] = []
+    for s in [*samples, None]:  # maximal runs of consecutive invalid samples
+        if s is not None and not s.valid:
+            run.append(s)
+            continue
+        if run:
+            stale = [k for k, x in enumerate(run) if x.flags & Flags.STALE_JOINT]
+            tail = run[stale[-1] + 1 :] if stale else run  # the warm-up after the data came back
+            if tail:
+                span = tail[-1].seq - tail[0].seq + 1
+                assert span <= warmup_cycles + 10, f"warm-up of {span} cycles after a stall (warmup_ms {warmup_cycles:g}): {[describe(x.flags) for x in run[:3]]}"
+            run = []
+    return invalid
+
+
 def wait_for(pred: Callable[[], Any], timeout_s: float, what: str, proc: Proc | None = None, poll_s: float = 0.05) -> Any:
     """Poll ``pred`` until it returns something truthy (returned), failing after ``timeout_s``
     or as soon as ``proc`` exits."""

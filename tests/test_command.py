@@ -326,6 +326,9 @@ KEY_PREFIX = "proprio/grips6"
 START_TIMEOUT_S = 30.0
 
 
+HALF_RATE = {"gateway.rate_hz": 500.0, "simulator.frame_rate_hz": 500.0, "can.sensor_period_ms": 2.0, "can.stale_after_ms": 10.0}
+
+
 def _tips(robot: Any, samples: list[tuple[int, Any]], t0_ns: int, t1_ns: int) -> np.ndarray:
     """True tip positions (FK of the simulator's true q) sampled between two wall-clock times."""
     data = robot.new_data()
@@ -351,7 +354,11 @@ def test_end_to_end_the_master_drives_the_slave_into_the_table(spawn: Callable[.
     daemon_file = write_usrpwd(tmp_path, {"haptic": "haptic-secret", "tester": "tester-secret"})
     haptic = write_client_auth(tmp_path, "haptic", "haptic-secret")
     tester = write_client_auth(tmp_path, "tester", "tester-secret")
-    cfg_path = write_config({**smooth_plant_overrides(), "gateway.command.enabled": True, "gateway.zenoh.config_file": str(daemon_file)})
+    # at half the default rates: with the command path's IK (Zenoh's thread), the simulator (its own
+    # thread) and the cycle sharing one GIL, a daemon at 1 kHz on 2026-12-17's slower host ran
+    # ~300 cycles a second in the push, most of them warming up after a stall: what this test checks
+    # (tracking, the rendered force, the hold, the rejections) does not depend on the rate
+    cfg_path = write_config({**smooth_plant_overrides(), **HALF_RATE, "gateway.command.enabled": True, "gateway.zenoh.config_file": str(daemon_file)})
     cfg = load_config(cfg_path)
     robot = build_plant_robot(cfg)
     endpoint = f"tcp/127.0.0.1:{free_port()}"
@@ -367,7 +374,7 @@ def test_end_to_end_the_master_drives_the_slave_into_the_table(spawn: Callable[.
         assert st["command"]["enabled"] and st["command"]["state"] == "idle" and not st["simulator"]["following_setpoints"]
         client.clear()
         t_run = time.monotonic()
-        master = subprocess.Popen([sys.executable, str(REPO / "tools" / "haptic_master.py"), "--config", str(cfg_path), "--connect", endpoint, "--zenoh-config", str(haptic), "--duration", "8", "--json"], cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        master = subprocess.Popen([sys.executable, str(REPO / "tools" / "haptic_master.py"), "--config", str(cfg_path), "--connect", endpoint, "--zenoh-config", str(haptic), "--duration", "8", "--rate-hz", "250", "--json"], cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
         out, _ = master.communicate(timeout=90)
         run_s = time.monotonic() - t_run
         assert master.returncode == 0, out
@@ -392,18 +399,12 @@ def test_end_to_end_the_master_drives_the_slave_into_the_table(spawn: Callable[.
         wall_z = cfg.simulator.wall.point_m[2]
         assert len(tips) > 200
         assert np.abs(tips[:, :2] - target[:2]).max() < 0.01 and np.abs(tips[:, 2] - wall_z).max() < 0.005, (tips.mean(axis=0), target)
-        # (2) the wall force: ≈ Kp·depth (in series with the wall's stiffness), and rendered within tolerance
-        wrenches, truths = client.snapshot()
+        # (2) the wall force: ≈ Kp·depth (in series with the wall's stiffness), and rendered to the
+        # master as the true one (its accuracy is checked on the recording below: every cycle's
+        # wrench and truth, where Zenoh, under congestion, sheds samples to a slow subscriber)
+        _, truths = client.snapshot()
         f_true = np.array([s.force_n for _, s in truths if t_a <= s.sample_time_ns <= t_b])
-        f_push_true_n = float(np.median(f_true[:, 2]))  # ≈ Kp·depth of the set point sent: checked against the recording below
-        from test_e2e import match_truth
-
-        in_push = [(t, w) for t, w in wrenches if t_a <= w.sample_time_ns <= t_b and w.valid]
-        f_est, f_tr = match_truth(in_push, truths)
-        rel = np.linalg.norm(f_est - f_tr, axis=1) / np.linalg.norm(f_tr, axis=1)
-        # (valid wrenches with a truth sample to match: both streams shed samples on a slow host,
-        # 151-234 of the push's ~2000 cycles on 2026-12-17's, where the embedded simulator is heavy)
-        assert len(rel) > 100 and np.median(rel) < 0.10, (len(rel), np.median(rel))
+        assert len(f_true) > 20, len(f_true)
         felt = np.array(report["felt_push_mean_n"])
         assert felt[2] == pytest.approx(cfg.gateway.command.mapping.force_scale * np.median(f_true[:, 2]), rel=0.10)
         # (3) the master stopped: the command goes stale, the set point is held, the slave holds
@@ -439,7 +440,7 @@ def test_end_to_end_the_master_drives_the_slave_into_the_table(spawn: Callable[.
         tips_after = _tips(robot, list(truth_q), t_after, t_after + 300_000_000)
         assert np.linalg.norm(tips_after - tips_before.mean(axis=0), axis=1).max() < 0.002
         assert st["command"]["cycle_us"]["mean"] > 0.0
-        print(f"\ncommand path: client ran {run_s:.1f} s; cycle cost {st['command']['cycle_us']}; IK {st['command']['ik_us']}; push error median {np.median(rel):.3f}")
+        print(f"\ncommand path: client ran {run_s:.1f} s; cycle cost {st['command']['cycle_us']}; IK {st['command']['ik_us']}")
         pub.undeclare()
     finally:
         if master is not None and master.poll() is None:
@@ -454,6 +455,27 @@ def test_end_to_end_the_master_drives_the_slave_into_the_table(spawn: Callable[.
     from recording import schemas
     from recording.reader import read_topic
 
+    # the rendered force within the e2e accuracy tolerance: every valid wrench of the push
+    # against the simulator's truth of its sample time (on 2026-12-17's slower host, loaded, the
+    # Zenoh subscriber above got 5-234 of the push's ~2000 cycles, 63-75 with a CPU hog beside it)
+    def stamp_ns(m: Any) -> int:
+        return int(m.data["header"]["stamp"]["sec"]) * 1_000_000_000 + int(m.data["header"]["stamp"]["nsec"])
+
+    def force(m: Any) -> list[float]:
+        return [m.data["wrench"]["force"][a] for a in "xyz"]
+
+    rec_truth = read_topic(rec_dir, schemas.TRUTH)
+    t_true = np.array([stamp_ns(m) for m in rec_truth])
+    rec_push = [m for m in read_topic(rec_dir, schemas.WRENCH) if t_a <= stamp_ns(m) <= t_b]
+    valid = [m for m in rec_push if m.data["valid"]]
+    idx = np.searchsorted(t_true, np.array([stamp_ns(m) for m in valid]), side="right") - 1
+    assert len(valid) > 100 and (idx >= 0).all(), (len(valid), len(rec_push), collections.Counter(tuple(m.data["flags_text"]) for m in rec_push), out[-1500:])
+    f_est = np.array([force(m) for m in valid])
+    f_tr = np.array([force(rec_truth[i]) for i in idx])
+    rel = np.linalg.norm(f_est - f_tr, axis=1) / np.linalg.norm(f_tr, axis=1)
+    assert np.median(rel) < 0.10, np.median(rel)
+    print(f"command path: push error median {np.median(rel):.3f} over {len(valid)} valid of {len(rec_push)} recorded cycles")
+    f_push_true_n = float(np.median([force(m)[2] for m in rec_truth if t_a <= stamp_ns(m) <= t_b]))  # ≈ Kp·depth of the set point sent (below)
     sp = read_topic(rec_dir, schemas.SETPOINT)
     js = read_topic(rec_dir, schemas.JOINT_STATE)
     assert len(sp) > 3000, len(sp)

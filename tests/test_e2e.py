@@ -11,7 +11,7 @@ from typing import Any, Callable, Iterator
 import numpy as np
 import pytest
 
-from conftest import REPO, Proc, free_port, smooth_plant_overrides, wait_for, write_client_auth, write_usrpwd
+from conftest import REPO, Proc, assert_invalid_only_after_stalls, free_port, smooth_plant_overrides, wait_for, write_client_auth, write_usrpwd
 from estimator import kernels
 from gateway.client import GatewayClient
 from gateway.config import load_config
@@ -114,23 +114,9 @@ def test_run_publishes_at_rate_tracks_truth_and_stops_on_sigterm(spawn: Callable
     # a host whose embedded simulator alone took 311 µs of the GIL per 1 ms tick (both this
     # commit and the previous one: 350-882 invalid of ~5100); a floor on the valid share
     # still catches an estimator that does not recover.
-    from estimator.quality import Flags, describe
+    from estimator.quality import describe
 
-    invalid = [s for _, s in wrenches[100:] if not s.valid]
-    assert all(s.flags & (Flags.STALE_JOINT | Flags.WARMING_UP) for s in invalid), [describe(s.flags) for s in invalid[:5]]
-    warmup_cycles = load_config(smooth_config).estimator.warmup_ms  # at 1 kHz, one per ms
-    run: list[Any] = []
-    for _, s in [*wrenches[100:], (0, None)]:  # maximal runs of consecutive invalid samples
-        if s is not None and not s.valid:
-            run.append(s)
-            continue
-        if run:
-            stale = [k for k, x in enumerate(run) if x.flags & Flags.STALE_JOINT]
-            tail = run[stale[-1] + 1 :] if stale else run  # the warm-up after the data came back
-            if tail:
-                span = tail[-1].seq - tail[0].seq + 1  # in cycles (seq counts every publish, also dropped ones)
-                assert span <= warmup_cycles + 10, f"warm-up of {span} cycles after a stall (warmup_ms {warmup_cycles:g}): {[describe(x.flags) for x in run[:3]]}"
-            run = []
+    invalid = assert_invalid_only_after_stalls([s for _, s in wrenches[100:]], load_config(smooth_config).estimator.warmup_ms)  # at 1 kHz, a cycle per ms
     assert len(invalid) <= 0.30 * len(wrenches), f"{len(invalid)} invalid samples: {[describe(s.flags) for s in invalid[:5]]}"
     assert client.malformed == 0
 

@@ -6,6 +6,7 @@ from __future__ import annotations
 import subprocess
 import sys
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 import pinocchio as pin
@@ -225,9 +226,14 @@ def _config_with(tmp_path: Path, params: Path) -> Path:
 
 
 @pytest.mark.slow
-def test_run_excite_records_what_identify_reads(tmp_path: Path) -> None:
+def test_run_excite_records_what_identify_reads(tmp_path: Path, write_config: Callable[..., Path]) -> None:
     """`proprio run --excite FILE --record DIR` plays an excitation on the embedded simulator
-    (live, over the bus path) and records it; `proprio identify --data DIR` identifies from it."""
+    (live, over the bus path) and records it; `proprio identify --data DIR` identifies from it.
+
+    At a 500 Hz sensor and cycle: at 1 kHz on 2026-12-17's slower host the embedded simulator,
+    sharing the daemon's GIL with the cycle, the recorder and Zenoh, ran at ~74 % of real time
+    and its stalls of 14+ ms, read through the 4-bit rolling counter, were taken for 16 lost
+    frames (joint 4's validation error 44-70 % of range; 7 % at 500 Hz in the same session)."""
     import json
     import signal
     import time
@@ -236,7 +242,8 @@ def test_run_excite_records_what_identify_reads(tmp_path: Path) -> None:
     from gateway.client import GatewayClient
     from identification.run import model_for
 
-    cfg = load_config(DEFAULT)
+    cfg_path = write_config({"gateway.rate_hz": 500.0, "simulator.frame_rate_hz": 500.0, "can.sensor_period_ms": 2.0, "can.stale_after_ms": 10.0})
+    cfg = load_config(cfg_path)
     idm = model_for(cfg)
     base = base_parameters(idm)
     tr, _ = design(idm, base, Limits.of(idm), harmonics=4, f0_hz=0.25, candidates=8, refine_evals=30)
@@ -244,22 +251,22 @@ def test_run_excite_records_what_identify_reads(tmp_path: Path) -> None:
     exc.write_text(json.dumps({"identification": tr.to_dict()}))
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     rec_dir = tmp_path / "rec"
-    proc = Proc(["run", "--excite", str(exc), "--record", str(rec_dir), "--listen", endpoint])
+    proc = Proc(["run", "--config", str(cfg_path), "--excite", str(exc), "--record", str(rec_dir), "--listen", endpoint])
     try:
         with GatewayClient([endpoint], "proprio/grips6", joints=True, connect_timeout_s=30.0) as client:
             deadline = time.monotonic() + 60.0
-            while len(client.joint_states) < 15000 and time.monotonic() < deadline:  # 15 s: 3.75 periods
+            while len(client.joint_states) < 7500 and time.monotonic() < deadline:  # 15 s at 500 Hz: 3.75 periods
                 assert proc.p.poll() is None, proc.p.stdout.read() if proc.p.stdout else ""
                 time.sleep(0.2)
             js = list(client.joint_states)
-        assert len(js) >= 15000
-        q = np.array([s.arrays[0] for s in js[-4000:]])
+        assert len(js) >= 7500
+        q = np.array([s.arrays[0] for s in js[-2000:]])
         assert (q.max(axis=0) - q.min(axis=0) > 0.05).all(), "every joint is excited"
     finally:
         rc, _, out = proc.stop(signal.SIGTERM, 15.0)
     assert rc == 0, out
     out_dir = tmp_path / "ident"
-    r = subprocess.run([sys.executable, "-m", "gateway.cli", "identify", "--data", str(rec_dir), "--out", str(out_dir)], cwd=REPO, capture_output=True, text=True, timeout=300)
+    r = subprocess.run([sys.executable, "-m", "gateway.cli", "identify", "--config", str(cfg_path), "--data", str(rec_dir), "--out", str(out_dir)], cwd=REPO, capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stdout + r.stderr
     report = json.loads((out_dir / "identification.json").read_text())
     assert report["samples"] > 500
@@ -282,7 +289,7 @@ def test_run_excite_records_what_identify_reads(tmp_path: Path) -> None:
         for c in mcap_cycles(recording_files([rec_dir]), []):
             for m in c.frames:
                 writer.on_message_received(m)
-    r = subprocess.run([sys.executable, "-m", "gateway.cli", "identify", "--data", str(log), "--out", str(tmp_path / "from_log")], cwd=REPO, capture_output=True, text=True, timeout=300)
+    r = subprocess.run([sys.executable, "-m", "gateway.cli", "identify", "--config", str(cfg_path), "--data", str(log), "--out", str(tmp_path / "from_log")], cwd=REPO, capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stdout + r.stderr
     pct_log = json.loads((tmp_path / "from_log" / "identification.json").read_text())["validation"]["rms_pct_of_range"]
     assert max(pct_log) < 20.0, pct_log
