@@ -134,6 +134,27 @@ def estimator_cpu(cfg: Config, kind: str, cycles: int) -> dict[str, Any]:
     return out
 
 
+def _timed_steps(pipe: Any, frames: list[list[Any]], first: int, count: int, between: Callable[[], None] | None, pack: bool = True) -> list[float]:
+    """Ticks ``first`` … ``first + count − 1`` of a recorded stretch: each tick's frames handled,
+    then ``pipe.step`` timed (µs, returned), then the messages packed (``pack``) and
+    ``between()`` run before the next tick (None: straight on)."""
+    clock = time.perf_counter_ns
+    ingest = pipe.ingest
+    us = []
+    for k in range(first, first + count):
+        for m in frames[k]:
+            ingest.handle(m)
+        now = 1.8e9 + k * 1e-3 + 3e-4
+        t0 = clock()
+        pipe.step(now, 1e-3, False, False)
+        us.append((clock() - t0) / 1e3)
+        if pack:
+            pipe.pack(int(now * 1e9))
+        if between is not None:
+            between()
+    return us
+
+
 def paced_step(cfg: Config, cycles: int, timer_slack_us: float) -> dict[str, Any]:
     """The pipeline step (grips6, the config's estimator) timed back to back, then once per
     millisecond with the thread asleep between steps (as the daemon's cycle runs), then once
@@ -148,39 +169,26 @@ def paced_step(cfg: Config, cycles: int, timer_slack_us: float) -> dict[str, Any
     slack_before_ns = thread_timer_slack_ns()
     set_thread_timer_slack(int(round(timer_slack_us * 1e3)))  # as the daemon's cycle thread; restored below
     clock = time.perf_counter_ns
+
+    def asleep() -> None:
+        time.sleep(0.0009)
+
+    def busy() -> None:
+        until = clock() + 900_000
+        while clock() < until:
+            pass
+
     out: dict[str, Any] = {}
     k = 0
-    for mode, count in (("warm-up", warm), ("back_to_back", cycles), ("paced_asleep", cycles), ("paced_busy", cycles)):
-        us = []
-        for _ in range(count):
-            for m in frames[k]:
-                ingest.handle(m)
-            now = 1.8e9 + k * 1e-3 + 3e-4
-            t0 = clock()
-            pipe.step(now, 1e-3, False, False)
-            us.append((clock() - t0) / 1e3)
-            pipe.pack(int(now * 1e9))
-            k += 1
-            if mode == "paced_asleep":
-                time.sleep(0.0009)
-            elif mode == "paced_busy":
-                until = clock() + 900_000
-                while clock() < until:
-                    pass
+    for mode, count, between in (("warm-up", warm, None), ("back_to_back", cycles, None), ("paced_asleep", cycles, asleep), ("paced_busy", cycles, busy)):
+        us = _timed_steps(pipe, frames, k, count, between)
+        k += count
         if mode != "warm-up":
             out[mode] = _pct(us)
     # the same-run baseline of the compiled kernels: the Python reference, back to back
     with kernels.reference():
         frames_py, pipe_py = _recorded_stretch(cfg, warm + cycles)
-    us = []
-    for k, fr in enumerate(frames_py):
-        for m in fr:
-            pipe_py.ingest.handle(m)
-        now = 1.8e9 + k * 1e-3 + 3e-4
-        t0 = clock()
-        pipe_py.step(now, 1e-3, False, False)
-        us.append((clock() - t0) / 1e3)
-    out["back_to_back_python_reference"] = _pct(us[warm:])
+    out["back_to_back_python_reference"] = _pct(_timed_steps(pipe_py, frames_py, 0, warm + cycles, None, pack=False)[warm:])
     out["compiled"] = bool(pipe.builder.compiled and pipe.stage.wrench_map.compiled)  # the reference is not, by construction
     if slack_before_ns > 0:
         set_thread_timer_slack(slack_before_ns)  # the benchmark's later phases (and threads) keep their own
@@ -372,9 +380,14 @@ def bare_zenoh(seconds: float, rate_hz: float, say: Say) -> dict[str, Any]:
     return out
 
 
+def _ratio_p99(a: dict[str, Any], b: dict[str, Any]) -> float:
+    """Run ``a``'s p99 cycle lateness over run ``b``'s."""
+    return float(a["lateness_us"]["p99"] / max(b["lateness_us"]["p99"], 1e-9))
+
+
 def _median_pair(pairs: list[tuple[dict[str, Any], dict[str, Any]]]) -> tuple[dict[str, Any], dict[str, Any]]:
     """The (daemon, bare loop) pair whose p99 lateness ratio is the median of the pairs'."""
-    ranked = sorted(pairs, key=lambda ab: ab[0]["lateness_us"]["p99"] / max(ab[1]["lateness_us"]["p99"], 1e-9))
+    ranked = sorted(pairs, key=lambda ab: _ratio_p99(*ab))
     return ranked[len(ranked) // 2]
 
 
@@ -558,13 +571,13 @@ def main(quick: bool, json_path: Path | None, say: Say = print) -> int:
         "gateway_p99_us": d0["lateness_us"]["p99"],
         "bare_p50_us": loop["lateness_us"]["p50"],
         "bare_p99_us": loop["lateness_us"]["p99"],
-        "ratio_p99": d0["lateness_us"]["p99"] / max(loop["lateness_us"]["p99"], 1e-9),
-        "pairs": [{"gateway_p99_us": a["lateness_us"]["p99"], "bare_p99_us": b["lateness_us"]["p99"], "ratio_p99": a["lateness_us"]["p99"] / max(b["lateness_us"]["p99"], 1e-9), "gateway_overrun_pct": a["overrun_pct"], "bare_overrun_pct": b["overrun_pct"]} for a, b in pairs],
+        "ratio_p99": _ratio_p99(d0, loop),
+        "pairs": [{"gateway_p99_us": a["lateness_us"]["p99"], "bare_p99_us": b["lateness_us"]["p99"], "ratio_p99": _ratio_p99(a, b), "gateway_overrun_pct": a["overrun_pct"], "bare_overrun_pct": b["overrun_pct"]} for a, b in pairs],
         "gateway_overrun_pct": 100.0 * sum(a["overruns"] for a, _ in pairs) / max(sum(a["cycles"] for a, _ in pairs), 1),
         "bare_overrun_pct": 100.0 * sum(b["overruns"] for _, b in pairs) / max(sum(b["cycles"] for _, b in pairs), 1),
         "with_embedded_sim_p50_us": d1["lateness_us"]["p50"],
         "with_embedded_sim_p99_us": d1["lateness_us"]["p99"],
-        "with_embedded_sim_ratio_p99": d1["lateness_us"]["p99"] / max(loop["lateness_us"]["p99"], 1e-9),
+        "with_embedded_sim_ratio_p99": _ratio_p99(d1, loop),
         "with_embedded_sim_overrun_pct": d1["overrun_pct"],
     }
     result["rss_mb"] = d1["rss_mb"]

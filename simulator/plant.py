@@ -61,7 +61,7 @@ class Plant:
         if self.wrench_env.any():
             np.dot(jac.T, self.wrench_env, out=self.tau_ext_nm)
             self._tau_ext_list = self.tau_ext_nm.tolist()
-        elif self._tau_ext_list[0] != 0.0 or any(self._tau_ext_list):
+        elif any(self._tau_ext_list):
             self.tau_ext_nm[:] = 0.0  # free space: Jᵀ·0
             self._tau_ext_list = [0.0] * len(self._tau_ext_list)
 
