@@ -142,7 +142,7 @@ class Gateway:
         self.reloads = 0
         self.last_reload: dict[str, Any] = {}
         self.notifier = notifier if notifier is not None else SystemdNotifier()
-        self.realtime: dict[str, Any] = {"priority": 0, "affinity": None, "timer_slack_us": None, "error": None}
+        self.realtime: dict[str, Any] = {"priority": 0, "affinity": None, "timer_slack_us": None, "gil_switch_interval_s": None, "error": None}
 
     @property
     def last_flags(self) -> int:
@@ -220,6 +220,7 @@ class Gateway:
         interval_s = 0.0002 if self.sim is not None else 0.001
         if sys.getswitchinterval() > interval_s:
             sys.setswitchinterval(interval_s)
+        self.realtime["gil_switch_interval_s"] = sys.getswitchinterval()
         self._apply_realtime()
         self.loop.run(max_cycles)
 
