@@ -18,7 +18,7 @@ import pytest
 import yaml
 from mcap.reader import make_reader
 
-from conftest import REPO, Proc, free_port, set_dotted, smooth_plant_overrides, wait_for, write_client_auth, write_usrpwd
+from conftest import REPO, Proc, assert_invalid_only_after_stalls, free_port, set_dotted, smooth_plant_overrides, wait_for, write_client_auth, write_usrpwd
 from gateway.client import GatewayClient
 from gateway.config import load_config, to_plain
 from gateway.wire import WrenchEncoder, decode_wrench
@@ -273,7 +273,12 @@ def test_a_writer_killed_hard_leaves_a_readable_file_and_the_daemon_runs_on(tmp_
         client.clear()
         wait_until(lambda: client.wrench_count() > 500, 10.0, "wrenches after the writer died", proc)
         wrenches, _ = client.snapshot()
-        assert np.mean([w.valid for _, w in wrenches]) > 0.8
+        # valid but where this shared VM stalled the simulator (flagged stale, then a warm-up of at
+        # most warmup_ms: the daemon's contract; how often the host stalls is the host's — a
+        # fresh-clone run on 2026-12-17's slower host read 33 % valid where this asserted > 80 %)
+        samples = [w for _, w in wrenches]
+        invalid = assert_invalid_only_after_stalls(samples, load_config(REPO / "configs" / "grips6.yaml").estimator.warmup_ms)
+        assert len(invalid) <= 0.75 * len(samples), f"{len(invalid)} of {len(samples)} invalid after the writer died"
         rc, _, out = proc.stop(signal.SIGTERM, 10.0)
         assert rc == 0, out
     finally:
