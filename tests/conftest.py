@@ -54,6 +54,11 @@ def smooth_plant_overrides() -> dict[str, Any]:
     }
 
 
+# the embedded simulator's tests at half rate: on 2026-12-17's slower host a 1 kHz daemon sharing
+# its process with the simulator skipped most of its periods (README, Limits)
+HALF_RATE: dict[str, Any] = {"gateway.rate_hz": 500.0, "simulator.frame_rate_hz": 500.0, "can.sensor_period_ms": 2.0, "can.stale_after_ms": 10.0}
+
+
 @pytest.fixture
 def write_config(tmp_path: Path) -> Callable[..., Path]:
     """Write a variant of the default config: ``write_config({"gateway.rate_hz": 500})``."""

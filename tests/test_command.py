@@ -20,7 +20,7 @@ import can
 import numpy as np
 import pytest
 
-from conftest import REPO, Proc, free_port, smooth_plant_overrides, wait_for, write_client_auth, write_usrpwd
+from conftest import HALF_RATE, REPO, Proc, free_port, smooth_plant_overrides, wait_for, write_client_auth, write_usrpwd
 from gateway.build import build_plant_robot
 from gateway.command import HOLDING, IDLE, REASONS, TRACKING, CommandPath, build_setpoint_frames, mapping_from_config
 from gateway.config import load_config
@@ -326,9 +326,6 @@ KEY_PREFIX = "proprio/grips6"
 START_TIMEOUT_S = 30.0
 
 
-HALF_RATE = {"gateway.rate_hz": 500.0, "simulator.frame_rate_hz": 500.0, "can.sensor_period_ms": 2.0, "can.stale_after_ms": 10.0}
-
-
 def _tips(robot: Any, samples: list[tuple[int, Any]], t0_ns: int, t1_ns: int) -> np.ndarray:
     """True tip positions (FK of the simulator's true q) sampled between two wall-clock times."""
     data = robot.new_data()
@@ -456,26 +453,22 @@ def test_end_to_end_the_master_drives_the_slave_into_the_table(spawn: Callable[.
     from recording.reader import read_topic
 
     # the rendered force within the e2e accuracy tolerance: every valid wrench of the push
-    # against the simulator's truth of its sample time (on 2026-12-17's slower host, loaded, the
-    # Zenoh subscriber above got 5-234 of the push's ~2000 cycles, 63-75 with a CPU hog beside it)
+    # against the simulator's truth of its sample time (read from the recording, which holds
+    # every cycle: on 2026-12-17's slower host, loaded, the Zenoh subscriber above got 5-234 of
+    # the push window's ~1000 cycles at 1 kHz, 63-75 with a CPU hog beside it)
+    from test_recording import match_truth
+
     def stamp_ns(m: Any) -> int:
         return int(m.data["header"]["stamp"]["sec"]) * 1_000_000_000 + int(m.data["header"]["stamp"]["nsec"])
 
-    def force(m: Any) -> list[float]:
-        return [m.data["wrench"]["force"][a] for a in "xyz"]
-
     rec_truth = read_topic(rec_dir, schemas.TRUTH)
-    t_true = np.array([stamp_ns(m) for m in rec_truth])
     rec_push = [m for m in read_topic(rec_dir, schemas.WRENCH) if t_a <= stamp_ns(m) <= t_b]
-    valid = [m for m in rec_push if m.data["valid"]]
-    idx = np.searchsorted(t_true, np.array([stamp_ns(m) for m in valid]), side="right") - 1
-    assert len(valid) > 100 and (idx >= 0).all(), (len(valid), len(rec_push), collections.Counter(tuple(m.data["flags_text"]) for m in rec_push), out[-1500:])
-    f_est = np.array([force(m) for m in valid])
-    f_tr = np.array([force(rec_truth[i]) for i in idx])
-    rel = np.linalg.norm(f_est - f_tr, axis=1) / np.linalg.norm(f_tr, axis=1)
+    f_est, f_tr, valid = match_truth([m.data for m in rec_push], [m.data for m in rec_truth])
+    assert len(f_est) == len(rec_push) and valid.sum() > 100, (int(valid.sum()), len(f_est), len(rec_push), collections.Counter(tuple(m.data["flags_text"]) for m in rec_push), out[-1500:])
+    rel = np.linalg.norm(f_est[valid] - f_tr[valid], axis=1) / np.linalg.norm(f_tr[valid], axis=1)
     assert np.median(rel) < 0.10, np.median(rel)
-    print(f"command path: push error median {np.median(rel):.3f} over {len(valid)} valid of {len(rec_push)} recorded cycles")
-    f_push_true_n = float(np.median([force(m)[2] for m in rec_truth if t_a <= stamp_ns(m) <= t_b]))  # ≈ Kp·depth of the set point sent (below)
+    print(f"command path: push error median {np.median(rel):.3f} over {int(valid.sum())} valid of {len(rec_push)} recorded cycles")
+    f_push_true_n = float(np.median([m.data["wrench"]["force"]["z"] for m in rec_truth if t_a <= stamp_ns(m) <= t_b]))  # ≈ Kp·depth of the set point sent (below)
     sp = read_topic(rec_dir, schemas.SETPOINT)
     js = read_topic(rec_dir, schemas.JOINT_STATE)
     assert len(sp) > 3000, len(sp)

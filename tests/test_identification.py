@@ -12,7 +12,7 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from conftest import REPO
+from conftest import HALF_RATE, REPO
 from estimator.friction import CoulombViscous
 from estimator.model import RobotModel
 from gateway.build import build_friction, build_plant_robot, build_robot, build_stage
@@ -242,7 +242,7 @@ def test_run_excite_records_what_identify_reads(tmp_path: Path, write_config: Ca
     from gateway.client import GatewayClient
     from identification.run import model_for
 
-    cfg_path = write_config({"gateway.rate_hz": 500.0, "simulator.frame_rate_hz": 500.0, "can.sensor_period_ms": 2.0, "can.stale_after_ms": 10.0})
+    cfg_path = write_config(HALF_RATE)
     cfg = load_config(cfg_path)
     idm = model_for(cfg)
     base = base_parameters(idm)
