@@ -11,6 +11,7 @@ torque) for every configured joint, e.g. ``t_s,q_j1,q_j2,tau_j1,tau_j2``.
 from __future__ import annotations
 
 import csv
+import math
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Iterable, Iterator, Sequence
@@ -71,6 +72,13 @@ def from_mcap(paths: Sequence[str | Path], joint_names: Sequence[str]) -> JointD
 # a starved machine: 8–13 ms seen) is not mistaken for lost frames unless it stalls longer than
 # (modulo − this) periods
 _RX_JITTER_PERIODS = 2.0
+# a gap long enough to hold a wrap is taken as whole lost moduli only if the receive times say
+# so to within this (periods): a sensor on time after an outage does; one that stalled about
+# a modulo's worth (the simulator on a loaded host: 14+ ms at 1 kHz) does not, and its gap is
+# ambiguous — the samples before and after it go into separate stretches (CUT_S apart on the
+# time axis, so prepare_segments cuts there) rather than onto a guessed time axis
+_WRAP_MATCH_PERIODS = 0.5
+CUT_S = 1.0
 
 
 def from_frames(frames: Iterable[Any], cfg: Config, source: str) -> JointData:
@@ -79,7 +87,9 @@ def from_frames(frames: Iterable[Any], cfg: Config, source: str) -> JointData:
     counter (lost frames leave gaps), so the bus's receive-time jitter does not enter the
     derivatives; the receive times only tell how many times the counter wrapped in an
     outage (a gap of (c + m·modulo) frames, m from the receive times with
-    ``_RX_JITTER_PERIODS`` of tolerance).  Without a counter signal the receive timestamps are used.
+    ``_RX_JITTER_PERIODS`` of tolerance), and where they do not match m wraps to within
+    ``_WRAP_MATCH_PERIODS`` the data is cut there (``CUT_S`` on the time axis): a stall and an
+    outage cannot be told apart.  Without a counter signal the receive timestamps are used.
 
     A tick in which some other joint sent no new frame (lost on the bus, or in a recording the
     recorder dropped a cycle's frames: a tick's frames may straddle two cycles) gives no sample:
@@ -111,7 +121,11 @@ def from_frames(frames: Iterable[Any], cfg: Config, source: str) -> JointData:
             ctr = int(store.counter[last])
             gap = 1 if prev_ctr < 0 else max((ctr - prev_ctr) % modulo, 1)
             if prev_ts is not None:  # the counter wrapped (a whole modulo of frames lost) only if the receive times prove it
-                gap += modulo * max(0, int((ts - prev_ts - gap * period + _RX_JITTER_PERIODS * period) // (modulo * period)))
+                wraps = max(0, int((ts - prev_ts - gap * period + _RX_JITTER_PERIODS * period) // (modulo * period)))
+                if wraps:
+                    gap += modulo * wraps
+                    if abs(ts - prev_ts - gap * period) > _WRAP_MATCH_PERIODS * period:
+                        gap += int(math.ceil(CUT_S / period))  # ambiguous: a stall or lost moduli; cut here
             k += gap
             prev_ctr, prev_ts = ctr, ts
             now = k * period

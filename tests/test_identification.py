@@ -295,6 +295,34 @@ def test_run_excite_records_what_identify_reads(tmp_path: Path, write_config: Ca
     assert max(pct_log) < 20.0, pct_log
 
 
+def test_a_stall_about_a_counter_modulo_long_cuts_the_data_instead_of_inventing_lost_ticks() -> None:
+    """A sensor that stalls ~16 periods (the simulator on a loaded host) and goes on counting
+    looks like 16 lost frames to a 4-bit counter; the receive times (16 periods, not the 17
+    an outage of 16 frames would take) cannot tell, so the stretches before and after it are cut apart
+    — each on its own ticks — rather than joined on a time axis 16 ticks wrong.  An outage
+    whose times do match (tested above) is still counted."""
+    import can
+
+    from simulator.arm import SimulatedArm
+
+    cfg = load_config(DEFAULT)
+    arm = SimulatedArm(cfg)
+    period_s = cfg.can.sensor_period_ms * 1e-3
+    frames = []
+    for k in range(400):
+        tick, _ = arm.tick()
+        stall_s = 0.015 if k >= 200 else 0.0  # before tick 200 the sensor stalled 15 ms more than a period
+        for fid, data in tick:
+            frames.append(can.Message(arbitration_id=fid, data=data, is_extended_id=False, timestamp=k * period_s + stall_s))
+    d = iddata.from_frames(frames, cfg, "test")
+    steps = np.diff(d.t_s) / period_s
+    cut = np.nonzero(steps > 2.0)[0]
+    assert len(cut) == 1 and steps[cut[0]] * period_s >= iddata.CUT_S, steps[cut]  # one cut, at the stall
+    assert cut[0] == 199 and np.allclose(np.delete(steps, cut), 1.0), np.unique(np.round(steps, 3))
+    prep = iddata.prepare_segments(d, min_segment_s=0.1, decimate_to_hz=200.0, trim_s=0.01)
+    assert np.all(np.diff(prep.t_s)[np.diff(prep.t_s) < 0.5] > 0)  # two stretches, each on its own uniform grid
+
+
 @pytest.mark.slow
 def test_identification_through_the_closed_chain(tmp_path: Path) -> None:
     """The palletizer: the regressor is Gᵀ·Y_tree, parameters of every tree body (bars too)."""
