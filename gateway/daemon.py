@@ -214,8 +214,8 @@ class Gateway:
     def run(self, max_cycles: int | None = None) -> None:
         """Run the cycle in the calling thread until :meth:`request_stop` (or ``max_cycles``)."""
         # bound how long another thread can hold the GIL from the cycle.  The embedded simulator's
-        # physics thread is CPU-bound for most of each tick (311 µs of the 1 ms on 2026-12-17's
-        # host): there 0.2 ms halved the overruns at 1 kHz (1 ms: 41 and 38 %, 0.2 ms: 21 and
+        # physics thread is CPU-bound for much of each tick (311 µs of the 1 ms on 2026-12-17's
+        # host; 182 µs since its tick runs on Python floats): there 0.2 ms halved the overruns at 1 kHz (1 ms: 41 and 38 %, 0.2 ms: 21 and
         # 18 %, 0.1 ms: 29 and 27 %, alternating 15 s runs on a loaded host)
         interval_s = 0.0002 if self.sim is not None else 0.001
         if sys.getswitchinterval() > interval_s:
