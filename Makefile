@@ -3,6 +3,7 @@
 #   make test  - venv + install + the whole test suite
 PYTHON ?= python3.11
 VENV   ?= .venv
+RUN_ARGS ?=
 PY      = $(VENV)/bin/python
 STAMP   = $(VENV)/.installed
 
@@ -18,7 +19,7 @@ $(STAMP): pyproject.toml estimator/_kernels.c
 venv: $(STAMP)
 
 run: $(STAMP)
-	$(VENV)/bin/proprio run
+	$(VENV)/bin/proprio run $(RUN_ARGS)
 
 test: $(STAMP)
 	$(PY) tools/run_tests.py

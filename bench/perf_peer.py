@@ -10,7 +10,7 @@
   delivers them (``--bitrate``: each frame no earlier than its slot on a bus of that bit
   rate): only ``bus.send`` runs in Python per frame.  ``--sensor process``
   (the default): the ``sensor`` peer below, its frames crossing the kernel on a Unix
-  datagram socket (:mod:`bench.dgram_bus`), as SocketCAN delivers them; ``--sensor
+  datagram socket (:mod:`drivers.dgram_bus`), as SocketCAN delivers them; ``--sensor
   thread``: a thread of the daemon's process on python-can's ``virtual`` bus, which
   competes with the cycle for the GIL (as the embedded simulator does).  The frame →
   subscriber latency of the deployed daemon, with or without ``gateway.phase_lock``.
@@ -119,7 +119,7 @@ def _sensor_loop(cfg: "Config", bus: "can.BusABC", seconds: float, sensor_ppm: f
 
 def run_sensor(config: str, channel: str, seconds: float, sensor_ppm: float, bitrate_bps: float = 0.0) -> None:
     """The sensor as its own process: frames to the daemon's datagram socket at ``channel``."""
-    from bench.dgram_bus import DatagramBus
+    from drivers.dgram_bus import DatagramBus
     from gateway.config import load_config
 
     cfg = load_config(config)
@@ -158,7 +158,7 @@ def run_gateway(config: str, listen: str, seconds: float, phase_lock: bool, sens
     stop = threading.Event()
     tmp = tempfile.TemporaryDirectory(prefix="proprio-perf-")
     if sensor == "process":
-        from bench.dgram_bus import DatagramBus
+        from drivers.dgram_bus import DatagramBus
 
         path = str(Path(tmp.name) / "can.sock")
         gw = Gateway(cfg, listen=[listen], embed_sim=False, status_sink=lambda line: None)

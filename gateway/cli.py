@@ -246,6 +246,7 @@ def cmd_sim(args: argparse.Namespace) -> int:
         print(f"proprio sim: playing an excitation trajectory ({excite.period_s:g} s period, wall removed)", flush=True)
     _install_stop(runner.loop.stop)
     print(f"proprio sim: {cfg.robot.name} on {cfg.can.interface}:{cfg.can.channel} at {cfg.simulator.frame_rate_hz:g} frames/s per joint; Ctrl-C to stop", flush=True)
+    runner.apply_realtime()
     try:
         runner.loop.run()
     finally:

@@ -3,8 +3,9 @@ with ``gateway.command`` also the master's set points → CAN (gateway.command).
 
 Threads: the main thread runs the control cycle (and receives signals); a monitor
 thread assembles status once per status period, prints it, publishes it and reopens
-a faulty bus with backoff; with the embedded simulator, a third thread plays the
-arm on the same in-process virtual bus.  Nothing in the cycle logs, raises or
+a faulty bus with backoff; with the embedded simulator, the arm plays in a child process
+(simulator.process: frames over a Unix datagram socket pair, received as SocketCAN
+frames are) and a link thread publishes the child's ground truth.  Nothing in the cycle logs, raises or
 blocks; faults become flags and counters.
 """
 
@@ -41,6 +42,7 @@ from recording.pipe import PipeRecorder
 log = logging.getLogger(__name__)
 
 BUS_REOPEN_BACKOFF_S = (0.1, 0.2, 0.5, 1.0, 2.0)
+SIM_START_TIMEOUT_S = 60.0  # how long start() waits for the embedded simulator's process to play
 _Q_INVALID = int(Flags.NO_DATA | Flags.STALE_JOINT | Flags.SENSOR_FAULT | Flags.BUS_FAULT)  # measured q not to engage from
 
 
@@ -57,7 +59,8 @@ class _Tee:
 
 class Gateway:
     """:param listen, connect: override the config's Zenoh endpoints (tests use free ports).
-    :param embed_sim: run the simulator in-process (default: ``simulator.enabled`` and a virtual bus).
+    :param embed_sim: run the simulator as a child process on a socket pair (default:
+        ``simulator.enabled`` and a virtual bus).
     :param status_sink: called with each one-line status (default: print to stdout).
     :param record_dir: record an MCAP session into this directory (default: ``recording.directory``).
     :param excite: an identification excitation (FourierTrajectory) for the embedded simulator to play.
@@ -129,8 +132,7 @@ class Gateway:
 
         self.session: Any = None
         self.bus: can.BusABC | None = None
-        self.sim: Any = None
-        self._sim_bus: can.BusABC | None = None
+        self.sim: Any = None  # simulator.process.SimProcess
         self._monitor: threading.Thread | None = None
         self._stop = threading.Event()
         self._status_json = "{}"
@@ -161,6 +163,10 @@ class Gateway:
         self.pub_joint = realtime_publisher(s, k.joint_state, express=not self.in_process)
         self.pub_status = s.declare_publisher(k.status)
         self._config_json = json.dumps(to_plain(cfg))
+        if self.record_dir:
+            self._start_recorder(self.record_dir)
+        if self.embed_sim:
+            self._start_sim()  # waits for it to play: the first status and its rates start from there
         self._status_json = to_json(self.status())  # answer queries before the first monitor period
         self.q_status = s.declare_queryable(k.status, lambda q: q.reply(k.status, self._status_json))
         self.q_config = s.declare_queryable(k.config, lambda q: q.reply(k.config, self._config_json))
@@ -174,24 +180,30 @@ class Gateway:
             log.warning("CAN bus %s:%s could not be opened (%s); publishing invalid (bus fault) until it opens", cfg.can.interface, cfg.can.channel, e)
             self.bus = None
             self.bus_fault = True
-        if self.record_dir:
-            self._start_recorder(self.record_dir)
-        if self.embed_sim:
-            from simulator.runner import SimRunner
-
-            self._sim_bus = open_bus(cfg.can.interface, cfg.can.channel, cfg.can.bitrate)
-            truth_pub: Any = realtime_publisher(s, k.sub(cfg.simulator.truth_key), express=False)
-            if self.recorder is not None:
-                truth_pub = _Tee(truth_pub, self.recorder.truth)  # simulated sessions record their ground truth
-            truth_joint = realtime_publisher(s, k.sub("truth/joint_state"), express=False) if self.command is not None else None
-            self.sim = SimRunner(cfg, self._sim_bus, truth_pub, truth_joint_publisher=truth_joint, follow_setpoints=self.command is not None)
-            if self.excite is not None:
-                from identification.simulate import excite
-
-                excite(self.sim.arm, self.excite)
-            self.sim.start()
         self._monitor = threading.Thread(target=self._monitor_loop, name="proprio-monitor", daemon=True)
         self._monitor.start()
+
+    def _start_sim(self) -> None:
+        """The simulated arm as a child process; its ground truth published (and recorded) here."""
+        from simulator.process import SimProcess
+
+        cfg, s, k = self.cfg, self.session, self.keys
+        truth_pub: Any = realtime_publisher(s, k.sub(cfg.simulator.truth_key), express=False)
+        if self.recorder is not None:
+            truth_pub = _Tee(truth_pub, self.recorder.truth)  # simulated sessions record their ground truth
+        truth_joint = realtime_publisher(s, k.sub("truth/joint_state"), express=False) if self.command is not None else None
+        self.sim = SimProcess(cfg, truth_pub, truth_joint, follow_setpoints=self.command is not None, excite=self.excite)
+        try:
+            self.sim.start()
+        except OSError as e:  # no process or socket pair to be had: the daemon runs on, bus fault, the error in status
+            self.sim.error = f"the simulator process could not be started: {e}"
+            log.error("%s", self.sim.error)
+            return
+        # the cycle starts with the plant playing, as it would on a live arm (the child imports
+        # Pinocchio and builds the arm: 1-4 s here); one that fails or is slower is reported, and
+        # the daemon runs on (no_data until its frames come)
+        if not self.sim.wait_ready(SIM_START_TIMEOUT_S):
+            log.error("the simulator process is not playing after %g s: %s", SIM_START_TIMEOUT_S, self.sim.error or "still starting")
 
     def _start_recorder(self, directory: str) -> None:
         """Record this session (raises OSError if the directory cannot be written: before the cycle starts)."""
@@ -208,16 +220,19 @@ class Gateway:
         self._cycle_frames.append(msg)
 
     def _open_bus(self) -> can.BusABC:
+        if self.sim is not None:
+            return self.sim.open_bus()
         c = self.cfg.can
         return open_bus(c.interface, c.channel, c.bitrate, self.ingest.can_filters() if c.kernel_filters else None)
 
     def run(self, max_cycles: int | None = None) -> None:
         """Run the cycle in the calling thread until :meth:`request_stop` (or ``max_cycles``)."""
-        # bound how long another thread can hold the GIL from the cycle.  The embedded simulator's
-        # physics thread is CPU-bound for much of each tick (311 µs of the 1 ms on 2026-12-17's
-        # host; 182 µs since its tick runs on Python floats): there 0.2 ms halved the overruns at 1 kHz (1 ms: 41 and 38 %, 0.2 ms: 21 and
-        # 18 %, 0.1 ms: 29 and 27 %, alternating 15 s runs on a loaded host)
-        interval_s = 0.0002 if self.sim is not None else 0.001
+        # bound how long another thread can hold the GIL from the cycle (1 ms; Python's default is
+        # 5).  Until the simulator became a child process (2026-12-17) its physics thread held the
+        # GIL for most of each tick and 0.2 ms was used with it embedded; with the simulator in its
+        # own process, 0.2 and 1 ms read the same (overruns at 1 kHz 0.9-2.4 % against 1.2-3.2 %,
+        # alternating 12 s runs): the threads left here hold the GIL for µs at a time
+        interval_s = 0.001
         if sys.getswitchinterval() > interval_s:
             sys.setswitchinterval(interval_s)
         self.realtime["gil_switch_interval_s"] = sys.getswitchinterval()
@@ -263,12 +278,11 @@ class Gateway:
         if self.recorder is not None:
             self.ingest.tap = None
             self.recorder.close()
-        for b in (self.bus, self._sim_bus):
-            if b is not None:
-                try:
-                    b.shutdown()
-                except Exception:  # shutting down: nothing more to do with a broken bus
-                    pass
+        if self.bus is not None:
+            try:
+                self.bus.shutdown()
+            except Exception:  # shutting down: nothing more to do with a broken bus
+                pass
         if self.session is not None:
             try:
                 self.token.undeclare()
@@ -539,7 +553,8 @@ class Gateway:
             }
         st["command"] = self.command.status() if self.command is not None else {"enabled": False}
         if self.sim is not None:
-            st["simulator"] = {"frames_sent": self.sim.frames_sent, "send_errors": self.sim.send_errors, "t_s": self.sim.arm.t_s, "error": repr(self.sim.error) if self.sim.error else None, "following_setpoints": self.sim.arm.following, "setpoint_frames": self.sim.setpoint_frames}
+            st["simulator"] = self.sim.status()
+            st["bus"]["transport"] = "unix datagram socket pair to the simulator process"
         return st
 
 

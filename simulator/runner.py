@@ -12,6 +12,7 @@ Used in its own thread by ``proprio run`` (embedded) and alone by ``proprio sim`
 from __future__ import annotations
 
 import logging
+import os
 import threading
 import time
 from typing import Any
@@ -86,6 +87,7 @@ class SimRunner:
         self._setpoint_codecs = _setpoint_decoders(cfg) if follow_setpoints else {}
         self.setpoint_frames = 0
         self.setpoint_errors = 0
+        self.realtime: dict[str, Any] = {"priority": 0, "error": None}  # what apply_realtime() got
 
     def _receive_setpoints(self) -> None:
         """Drain the bus (non-blocking): decode set point frames, ignore anything else."""
@@ -137,8 +139,22 @@ class SimRunner:
         if self.truth_joint_pub is not None:
             self.truth_joint_pub.put(bytes(self.joint_encoder.pack(1, 0, send_ns, time.time_ns(), self.arm.frame_period_s, truth.q_rad, truth.dq_rad_s, truth.tau_act_nm)))
 
+    def apply_realtime(self) -> None:
+        """For the calling thread (the one that runs the loop): ``simulator.realtime_priority``
+        as SCHED_FIFO.  Denied is kept in :attr:`realtime` and logged, not raised."""
+        prio = self.cfg.simulator.realtime_priority
+        if prio <= 0:
+            return
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(prio))
+            self.realtime["priority"] = prio
+        except (OSError, ValueError) as e:
+            self.realtime["error"] = f"{type(e).__name__}: {e}"
+            log.warning("simulator: real-time priority not applied (%s): running with normal scheduling", e)
+
     def _run(self) -> None:
         try:
+            self.apply_realtime()
             self.loop.run()
         except BaseException as e:  # a crashed plant must be visible, not silent
             self.error = e

@@ -74,14 +74,14 @@ def test_bench_perf_quick_writes_the_documented_json(tmp_path: Path) -> None:
 
 
 def test_the_datagram_bus_carries_frames_across_the_kernel(tmp_path: Path) -> None:
-    """bench.dgram_bus (the latency benchmark's stand-in for SocketCAN): every field of a frame
+    """drivers.dgram_bus (the latency benchmark's stand-in for SocketCAN): every field of a frame
     arrives, stamped by the kernel when it was queued (after the sender's call began, before the
     receiver got it, in send order); a receive times out empty; the path is freed at shutdown."""
     import time
 
     import can
 
-    from bench.dgram_bus import DatagramBus
+    from drivers.dgram_bus import DatagramBus
 
     path = str(tmp_path / "can.sock")
     rx = DatagramBus(path, bind=True)
@@ -100,7 +100,7 @@ def test_the_datagram_bus_carries_frames_across_the_kernel(tmp_path: Path) -> No
         # not when received 50 ms later
         import socket
 
-        from bench.dgram_bus import _FRAME
+        from drivers.dgram_bus import _FRAME
 
         raw = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
         t_sent = time.time()

@@ -53,6 +53,7 @@ CASES: list[tuple[str, dict[str, Any], str, str]] = [
     ("missing Zenoh config file", {"gateway.zenoh.config_file": "/nonexistent/zenoh.json5"}, "gateway.zenoh.config_file", "file not found"),
     ("phase lock waits less than its margin", {"gateway.phase_lock.enabled": True, "gateway.phase_lock.margin_us": 300.0, "gateway.phase_lock.wait_us": 200.0}, "gateway.phase_lock.wait_us", "above margin_us"),
     ("phase lock waits a whole period", {"gateway.phase_lock.enabled": True, "gateway.rate_hz": 4000.0, "gateway.phase_lock.wait_us": 400.0}, "gateway.phase_lock.wait_us", "below the period"),
+    ("plant above the cycle's priority", {"simulator.realtime_priority": 40}, "simulator.realtime_priority", "below gateway.realtime_priority"),
 ]
 
 

@@ -272,7 +272,7 @@ def test_realtime_settings_denied_are_reported_not_fatal(tmp_path: Path) -> None
         wait_for(lambda: gw.stats.cycles > 100, 30.0, "cycles")
         rt = gw.status()["realtime"]
         assert rt["affinity"] == [0]
-        assert rt["gil_switch_interval_s"] <= 0.0002 + 1e-9, rt  # the default config embeds the simulator
+        assert 0.0 < rt["gil_switch_interval_s"] <= 0.001 + 1e-9, rt  # bounded below Python's 5 ms default
         if os.geteuid() == 0:  # root may: SCHED_FIFO granted (CI runs as root)
             assert rt["priority"] == 50 and rt["error"] is None, rt
         else:

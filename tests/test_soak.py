@@ -17,7 +17,9 @@ def test_short_soak_on_the_virtual_bus(tmp_path: Path) -> None:
     res = json.loads(out.read_text())
     assert res["ok"] and res["exceptions"] == 0 and res["exit_codes"] == {"gateway": 0}
     f = res["frames"]
-    assert f["sent"] > 6 * 1000 * 4 and abs(f["unaccounted"]) <= 24
+    # sent, as the simulator process last reported it (every 0.1 s), less what the gateway counted
+    # after it: at most the 4 frames per joint in flight; at least -0.2 s of frames (sent since)
+    assert f["sent"] > 6 * 1000 * 4 and -(1200 + 24) <= f["unaccounted"] <= 24
     assert f["frames_lost"] == 0 and f["dropped"] == 0
     assert res["published"]["cycles"] > 4000
     assert res["rss_mb"]["max"] < 400

@@ -127,6 +127,9 @@ def urdf_joint_names(urdf: Path) -> tuple[list[str], set[str]]:
 
 
 def _cross_check(cfg: Config) -> None:
+    sim_prio, gw_prio = cfg.simulator.realtime_priority, cfg.gateway.realtime_priority
+    if sim_prio > 0 and sim_prio >= gw_prio:
+        raise ConfigError("simulator.realtime_priority", f"{sim_prio} must be below gateway.realtime_priority ({gw_prio}): a plant that preempts the daemon's cycle would make the daemon late")
     movable, frames = urdf_joint_names(cfg.robot.urdf)
     if cfg.robot.tip_frame not in frames:
         raise ConfigError("robot.tip_frame", f"frame {cfg.robot.tip_frame!r} is not a link or joint of {cfg.robot.urdf.name}")

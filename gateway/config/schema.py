@@ -117,7 +117,7 @@ class JointConfig:
 @dataclass(frozen=True)
 class CanConfig:
     dbc: Path = documented(doc="the CAN signal map (relative to the config file)")
-    interface: str = documented("virtual", "python-can interface: `virtual` (in-process), `socketcan` (Linux), ...")
+    interface: str = documented("virtual", "python-can interface: `virtual` (in-process; with `simulator.enabled`, the embedded simulator), `socketcan` (Linux), ...")
     channel: str = documented("proprio0", "python-can channel, e.g. `vcan0`, `can0`")
     bitrate: int | None = num(None, gt=0, doc="bit/s, for interfaces that set it (not virtual/socketcan)")
     stale_after_ms: float = num(5.0, gt=0.0, le=1000.0, doc="a joint whose newest frame is older is stale")
@@ -347,7 +347,7 @@ class SensorNoiseConfig:
 
 @dataclass(frozen=True)
 class SimulatorConfig:
-    enabled: bool = documented(True, "`proprio run` embeds the simulator when the interface is `virtual`")
+    enabled: bool = documented(True, "`proprio run` embeds the simulator when the interface is `virtual`: the arm plays in a child process, its frames crossing a Unix datagram socket pair (received as SocketCAN frames are)")
     physics_rate_hz: float = num(2000.0, ge=100.0, le=20000.0, doc="plant integration rate (a multiple of frame_rate_hz; ≥ 1 kHz with the stiff wall)")
     frame_rate_hz: float = num(1000.0, ge=10.0, le=4000.0)
     seed: int = documented(0, "seed of the sensor noise")
@@ -358,6 +358,7 @@ class SimulatorConfig:
     sensors: SensorNoiseConfig = SensorNoiseConfig()
     friction: dict[str, PlantFrictionConfig] = field(default_factory=dict, metadata={"doc": "the plant's true friction per joint name (default: the estimator's model)"})
     truth_key: str = documented("truth/wrench", "key under the prefix for the true wrench")
+    realtime_priority: int = num(0, ge=0, le=99, doc="SCHED_FIFO priority of the simulator's loop (`proprio sim`, and the embedded simulator's process); below `gateway.realtime_priority`, so the cycle preempts the plant (needs CAP_SYS_NICE; 0 = normal scheduling; denied = reported in status, not an error)")
 
 
 # --------------------------------------------------------------------- root

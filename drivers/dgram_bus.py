@@ -1,10 +1,12 @@
 """A python-can bus over a Unix datagram socket: frames that cross the kernel from another process.
 
-For the latency benchmark only.  This host has no CAN in its kernel (no SocketCAN, no vcan)
-and python-can's ``virtual`` bus is in-process: a sensor on it is a thread of the daemon's
-process that competes with the cycle for the GIL, which a real CAN node never does.  Here
-the sensor is its own process and each frame is one datagram through the kernel, received
-the way the daemon receives from SocketCAN (python-can's ``select`` then ``recvmsg`` per frame).
+Two users: the embedded simulator, which runs as a child process of ``proprio run`` and
+talks to it over a socket pair (``sock=``; frames both ways: sensor frames to the daemon,
+set point frames to the arm), and the latency benchmark's sensor process (a socket bound at
+a path).  python-can's ``virtual`` bus is in-process only: a simulator or sensor on it is a
+thread of the daemon's process that competes with the cycle for the GIL, which a real CAN
+node never does.  Here each frame is one datagram through the kernel, received the way the
+daemon receives from SocketCAN (python-can's ``select`` then ``recvmsg`` per frame).
 
 The receive timestamp is the kernel's, as on SocketCAN (``SO_TIMESTAMPNS``: taken when
 the datagram is queued on the daemon's socket, as SocketCAN stamps a frame when it is
@@ -33,18 +35,25 @@ _ERROR = 2
 
 
 class DatagramBus(can.BusABC):
-    """:param path: the socket's filesystem path; ``bind=True`` for the receiving side (the
-    daemon), ``False`` for the sender (the sensor process), which sends to ``path``."""
+    """:param channel: the socket's filesystem path; ``bind=True`` for the receiving side (the
+        daemon), ``False`` for the sender (the sensor process), which sends to ``channel``.
+    :param sock: instead of a path, one end of a connected ``AF_UNIX``/``SOCK_DGRAM`` socket
+        pair (``socket.socketpair``), owned by the bus from here: it receives and sends
+        (``channel`` is then only a name)."""
 
-    def __init__(self, channel: str, bind: bool = True, **kwargs: Any) -> None:
+    def __init__(self, channel: str, bind: bool = True, sock: socket.socket | None = None, **kwargs: Any) -> None:
         self.channel_info = f"unix datagram {channel}"
         self._path = channel
-        self._sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
-        self._bound = bind
-        if bind:
+        self._connected = sock is not None
+        self._sock = sock if sock is not None else socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+        self._bound = bind and sock is None
+        if self._bound:
             self._sock.bind(channel)
+        if self._bound or self._connected:
             self._sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
             self._sock.setsockopt(socket.SOL_SOCKET, _SO_TIMESTAMPNS, 1)
+        if self._connected:  # a pair's datagrams in flight are charged to the sender: ~2700 frames (~0.45 s at 6000/s), not ~280
+            self._sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, 1 << 20)
         self._sock.setblocking(False)
         super().__init__(channel, **kwargs)
 
@@ -58,7 +67,7 @@ class DatagramBus(can.BusABC):
             return None, False
         try:
             raw, anc, _, _ = self._sock.recvmsg(_FRAME.size, _ANCILLARY_SIZE)
-        except BlockingIOError:  # another reader took it (there is none in the benchmark)
+        except BlockingIOError:  # another reader took it (there is none here)
             return None, False
         ts, fid, flags, dlc, data = _FRAME.unpack(raw)
         for level, kind, value in anc:
@@ -72,7 +81,10 @@ class DatagramBus(can.BusABC):
         flags = (_EXTENDED if msg.is_extended_id else 0) | (_ERROR if msg.is_error_frame else 0)
         payload = _FRAME.pack(time.time(), msg.arbitration_id, flags, msg.dlc, bytes(msg.data))
         try:
-            self._sock.sendto(payload, self._path)
+            if self._connected:
+                self._sock.send(payload)
+            else:
+                self._sock.sendto(payload, self._path)
         except OSError as e:  # the receiver is gone or its buffer is full: as a bus error
             raise can.CanOperationError(str(e)) from e
 
