@@ -6,14 +6,13 @@ frame per joint on the bus and publishes the true tip wrench on Zenoh
 (``P/truth/wrench``, the wrench wire format, sample time = the frames' send time) so
 accuracy can be checked against ground truth, and optionally the true joint state
 (``P/truth/joint_state``, the joint-state layout: q, q̇, actuator torque).
-Used in its own thread by ``proprio run`` (embedded) and alone by ``proprio sim``.
+Run by ``proprio sim``, and by the embedded simulator's process (simulator.process) for ``proprio run``.
 """
 
 from __future__ import annotations
 
 import logging
 import os
-import threading
 import time
 from typing import Any
 
@@ -57,9 +56,9 @@ class SentFrame(can.Message):
 
 class SimRunner:
     """:param bus: an open python-can bus to send on; :param truth_publisher: a Zenoh publisher or None.
-    :param spin_us: busy-wait before each deadline; 0 by default, because a spinning
-        simulator thread holds the GIL that the gateway's cycle needs (measured: it
-        multiplied the embedded daemon's overruns), and the plant's send jitter is
+    :param spin_us: busy-wait before each deadline; 0 by default: a spinning plant takes a
+        core from the daemon on a small host (when it was a thread of the daemon it also held
+        the cycle's GIL, measured: it multiplied the overruns), and the plant's send jitter is
         harmless (frames carry their own timestamps).
     :param truth_joint_publisher: a Zenoh publisher for the true joint state, or None.
     :param follow_setpoints: read set point frames from the bus and follow them (when every
@@ -79,8 +78,6 @@ class SimRunner:
         period_ns = int(round(1e9 / cfg.simulator.frame_rate_hz))
         self.loop = FixedRateLoop(period_ns, WallClock(int(spin_us * 1000)), self._step, self.stats)
         self._msgs = [SentFrame(arbitration_id=c.frame_id, is_extended_id=c.is_extended, data=bytes(c.length)) for c in self.arm.codecs]
-        self.thread: threading.Thread | None = None
-        self.error: BaseException | None = None
         self.truth_joint_pub = truth_joint_publisher
         self.joint_encoder = JointEncoder(len(cfg.joints), 3)
         # set point frames (sender GATEWAY): frame id → [(joint index, decoder of the signal)]
@@ -151,23 +148,6 @@ class SimRunner:
         except (OSError, ValueError) as e:
             self.realtime["error"] = f"{type(e).__name__}: {e}"
             log.warning("simulator: real-time priority not applied (%s): running with normal scheduling", e)
-
-    def _run(self) -> None:
-        try:
-            self.apply_realtime()
-            self.loop.run()
-        except BaseException as e:  # a crashed plant must be visible, not silent
-            self.error = e
-            log.exception("simulator stopped by an error")
-
-    def start(self) -> None:
-        self.thread = threading.Thread(target=self._run, name="proprio-sim", daemon=True)
-        self.thread.start()
-
-    def stop(self, timeout_s: float = 1.0) -> None:
-        self.loop.stop()
-        if self.thread is not None:
-            self.thread.join(timeout_s)
 
 
 def _setpoint_decoders(cfg: Config) -> dict[int, tuple[MessageCodec, list[tuple[int, float, float]]]]:
