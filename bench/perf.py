@@ -205,16 +205,29 @@ class Daemon:
         self.proc = subprocess.Popen(args, cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
 
     def rss_mb(self) -> float:
+        """The daemon's own resident memory (MB)."""
+        return _rss_mb(self.proc.pid)
+
+    def children_rss_mb(self) -> float:
+        """The resident memory of the daemon's children (MB): the embedded simulator's process."""
         try:
-            for line in Path(f"/proc/{self.proc.pid}/status").read_text().splitlines():
-                if line.startswith("VmRSS:"):
-                    return int(line.split()[1]) / 1024.0
+            kids = Path(f"/proc/{self.proc.pid}/task/{self.proc.pid}/children").read_text().split()
         except OSError:
-            pass
-        return float("nan")
+            return float("nan")
+        return float(sum(_rss_mb(int(k)) for k in kids))
 
     def stop(self) -> int | None:
         return stop_process(self.proc, 15.0)
+
+
+def _rss_mb(pid: int) -> float:
+    try:
+        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1]) / 1024.0
+    except OSError:
+        pass
+    return float("nan")
 
 
 def stop_process(p: subprocess.Popen[str], timeout_s: float = 10.0) -> int | None:
@@ -247,15 +260,19 @@ def _wait(pred: Callable[[], Any], timeout_s: float, what: str, proc: subprocess
     raise TimeoutError(f"timed out after {timeout_s:g} s waiting for {what}")
 
 
-def daemon_run(config: Path, cfg: Config, seconds: float, rss_every_s: float, say: Say, embedded_sim: bool = True, phase_lock: bool = False) -> dict[str, Any]:
+def daemon_run(config: Path, cfg: Config, seconds: float, rss_every_s: float, say: Say, embedded_sim: bool = True, phase_lock: bool = False, realtime: tuple[int, int] | None = None) -> dict[str, Any]:
     """One daemon at its configured rate: end-to-end latency, cycle timing, RSS over time.
 
     ``embedded_sim=False``: the daemon as deployed on a real bus, without the simulator's
-    physics thread in its process (on the host's in-process bus no frames then arrive:
-    every sample is flagged no_data; the cycle, the drain, packing and publishing run)."""
+    process (on the host's in-process bus no frames then arrive: every sample is flagged
+    no_data; the cycle, the drain, packing and publishing run).  ``realtime``: SCHED_FIFO
+    priorities (the cycle's, the simulator's), where the benchmark may grant them (root)."""
     extra = ([] if embedded_sim else ["--no-sim"]) + (["--set", "gateway.phase_lock.enabled=true"] if phase_lock else [])
+    if realtime is not None:
+        extra += ["--set", f"gateway.realtime_priority={realtime[0]}", "--set", f"simulator.realtime_priority={realtime[1]}"]
     d = Daemon(config, cfg.gateway.rate_hz, extra)
     rss: list[tuple[float, float]] = []
+    rss_children: list[float] = []
     try:
         with _client(d.endpoint, cfg.gateway.zenoh.key_prefix) as client:
             if embedded_sim:
@@ -271,6 +288,7 @@ def daemon_run(config: Path, cfg: Config, seconds: float, rss_every_s: float, sa
                     raise RuntimeError(f"the daemon exited: {d.proc.stderr.read() if d.proc.stderr else ''}")
                 if time.monotonic() >= next_rss:
                     rss.append((time.monotonic() - t0, d.rss_mb()))
+                    rss_children.append(d.children_rss_mb())
                     next_rss += rss_every_s
                 time.sleep(0.05)
             st1 = _wait(lambda: client.status(), 10.0, "status", d.proc)
@@ -288,6 +306,8 @@ def daemon_run(config: Path, cfg: Config, seconds: float, rss_every_s: float, sa
     out = {
         "rate_hz": cfg.gateway.rate_hz,
         "embedded_sim": embedded_sim,
+        "realtime": st1.get("realtime", {}),
+        "simulator": st1.get("simulator", {}),
         "phase_lock": st1.get("phase_lock", {"enabled": False}),
         "seconds": seconds,
         "received": len(wrenches),
@@ -300,6 +320,7 @@ def daemon_run(config: Path, cfg: Config, seconds: float, rss_every_s: float, sa
         "rss_mb": float(np.median(m[half])) if half.any() else float("nan"),
         "rss_slope_mb_per_min": slope,
         "rss_samples": [[float(a), float(b)] for a, b in rss],
+        "rss_children_mb": float(np.median(np.array(rss_children)[half])) if half.any() else float("nan"),  # the simulator's process
         "exit_code": rc,
     }
     say(f"  daemon at {cfg.gateway.rate_hz:g} Hz {'with' if embedded_sim else 'without'} the embedded simulator for {seconds:g} s: frame→subscriber p50 {out['latency_frame_to_subscriber_us']['p50']:.0f} µs, lateness p99 {out['lateness_us']['p99']:.0f} µs, overruns {out['overrun_pct']:.3f} %, RSS {out['rss_mb']:.1f} MB")
@@ -580,8 +601,16 @@ def main(quick: bool, json_path: Path | None, say: Say = print) -> int:
         "with_embedded_sim_ratio_p99": _ratio_p99(d1, loop),
         "with_embedded_sim_overrun_pct": d1["overrun_pct"],
     }
+    # the same with SCHED_FIFO for the cycle (50) and the simulator's process (40): what the
+    # scheduler's wake-up latency costs when the plant is a busy process beside the daemon
+    d1rt = daemon_run(configs["grips6"], g, 5.0 if quick else 30.0, 5.0, say, realtime=(50, 40))
+    result["jitter"]["with_embedded_sim_realtime_p99_us"] = d1rt["lateness_us"]["p99"]
+    result["jitter"]["with_embedded_sim_realtime_overrun_pct"] = d1rt["overrun_pct"]
+    result["daemon_1khz_realtime"] = d1rt
     result["rss_mb"] = d1["rss_mb"]
     result["rss_slope_mb_per_min"] = d1["rss_slope_mb_per_min"]
+    result["rss_simulator_process_mb"] = d1["rss_children_mb"]
+    result["rss_mb_as_deployed"] = d0["rss_mb"]
     result["daemon_1khz"] = d1
     result["daemon_1khz_without_sim"] = d0
 
@@ -620,6 +649,12 @@ def main(quick: bool, json_path: Path | None, say: Say = print) -> int:
     return 0
 
 
+def _rt_text(run: dict[str, Any]) -> str:
+    """Whether a run's real-time priorities were granted (the daemon's and its simulator's status)."""
+    got = (run.get("realtime", {}).get("priority", 0), run.get("simulator", {}).get("realtime", {}).get("priority", 0))
+    return "granted" if all(got) else f"denied: {run.get('realtime', {}).get('error') or run.get('simulator', {}).get('realtime', {}).get('error')}"
+
+
 def summary_markdown(r: dict[str, Any]) -> str:
     lat, jit = r["latency_us"], r["jitter"]
     pairs_text = ", ".join(f"×{x['ratio_p99']:.2f}" for x in jit["pairs"])
@@ -638,9 +673,10 @@ def summary_markdown(r: dict[str, Any]) -> str:
         f"| cycle lateness at 1 kHz, daemon as deployed (µs, p50 / p99) | {jit['gateway_p50_us']:.0f} / {jit['gateway_p99_us']:.0f} | bare loop {jit['bare_p50_us']:.0f} / {jit['bare_p99_us']:.0f} | ×{jit['ratio_p99']:.2f} p99, the median of {len(jit['pairs'])} alternating pairs ({pairs_text}) | ≤ ×1.3 p99 |",
         f"| cycle lateness at 1 kHz, simulator embedded (µs, p50 / p99) | {jit['with_embedded_sim_p50_us']:.0f} / {jit['with_embedded_sim_p99_us']:.0f} | bare loop {jit['bare_p50_us']:.0f} / {jit['bare_p99_us']:.0f} | ×{jit['with_embedded_sim_ratio_p99']:.2f} p99 | — |",
         f"| overruns at 1 kHz, as deployed / simulator embedded | {jit['gateway_overrun_pct']:.3f} % / {jit['with_embedded_sim_overrun_pct']:.3f} % | bare loop {jit['bare_overrun_pct']:.3f} % | — | < 0.1 % |",
+        f"| simulator embedded, SCHED_FIFO cycle 50 / plant 40 ({_rt_text(r['daemon_1khz_realtime'])}): overruns, lateness p99 | {jit['with_embedded_sim_realtime_overrun_pct']:.3f} %, {jit['with_embedded_sim_realtime_p99_us']:.0f} µs | bare loop {jit['bare_overrun_pct']:.3f} %, {jit['bare_p99_us']:.0f} µs | — | — |",
         f"| zero-loss ingest (frames/s) | {r['ingest_max_fps']} | — | — | ≥ 8000 |",
         f"| highest rate with < 0.1 % overruns, as deployed / simulator embedded | {r['max_rate_hz']:g} Hz / {r['max_rate_hz_with_embedded_sim']:g} Hz | — | — | 1 kHz; say what 2 and 4 do |",
-        f"| RSS (MB) / slope (MB/min) | {r['rss_mb']:.1f} / {r['rss_slope_mb_per_min']:+.3f} | — | — | ≤ 200, flat |",
+        f"| RSS (MB) / slope (MB/min): the daemon; beside it the simulator's process, and the daemon as deployed | {r['rss_mb']:.1f} / {r['rss_slope_mb_per_min']:+.3f} | simulator process {r['rss_simulator_process_mb']:.1f}; as deployed {r['rss_mb_as_deployed']:.1f} | — | ≤ 200, flat |",
         "",
         "| estimator | grips6 p50 / p99 µs | pallet4 p50 / p99 µs |",
         "|---|---|---|",

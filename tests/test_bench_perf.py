@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import math
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -69,7 +70,14 @@ def test_bench_perf_quick_writes_the_documented_json(tmp_path: Path) -> None:
     assert {(x["rate_hz"], x["embedded_sim"]) for x in res["rates"]} == {(hz, sim) for hz in (1000.0, 2000.0, 4000.0) for sim in (False, True)}
     assert res["max_rate_hz"] in (0.0, 1000.0, 2000.0, 4000.0)
     assert 50.0 < res["rss_mb"] < 1000.0 and math.isfinite(res["rss_slope_mb_per_min"])
+    assert 50.0 < res["rss_simulator_process_mb"] < 1000.0 and 50.0 < res["rss_mb_as_deployed"] < 1000.0  # the child is measured apart
     assert res["daemon_1khz"]["exit_code"] == 0 and res["daemon_1khz_without_sim"]["exit_code"] == 0
+    # the real-time run asked for SCHED_FIFO; the daemon and its simulator report what they got
+    rt = res["daemon_1khz_realtime"]
+    assert rt["exit_code"] == 0 and rt["cycles"] > 1000 and rt["simulator"]["process"]["running"], rt
+    if os.geteuid() == 0:  # CI runs as root: granted
+        assert rt["realtime"]["priority"] == 50 and rt["simulator"]["realtime"] == {"priority": 40, "error": None}, (rt["realtime"], rt["simulator"])
+    assert 0.0 <= res["jitter"]["with_embedded_sim_realtime_overrun_pct"] <= 100.0
     assert "| measure | gateway | baseline (same run) |" in r.stdout
 
 
