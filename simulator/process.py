@@ -102,6 +102,7 @@ class SimProcess:
             self.proc = subprocess.Popen(
                 [sys.executable, "-m", "simulator.process", str(can_child.fileno()), str(link_child.fileno())],
                 stdin=subprocess.PIPE, pass_fds=(can_child.fileno(), link_child.fileno()), env=env,
+                start_new_session=True,  # a Ctrl-C at the terminal stops the daemon, which then stops the child
             )
             assert self.proc.stdin is not None
             self.proc.stdin.write(pickle.dumps(self.spec))
