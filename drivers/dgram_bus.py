@@ -34,12 +34,33 @@ _EXTENDED = 1
 _ERROR = 2
 
 
+def frame_socket_pair() -> tuple[socket.socket, socket.socket]:
+    """A connected pair for frames both ways, each end stamping what it receives from the start.
+
+    The kernel stamps a datagram when it is queued only if the receiving socket asked for
+    stamps by then; one queued before gets the time it is *read* (later), so a backlog read
+    after the flag was set would carry later stamps than the frames sent after it (seen: a
+    recording whose first frames were such a backlog; python-can's ASC writer, whose times
+    are relative to the first frame, wrote the earlier-stamped frames as absolute times, and
+    replaying that log ran through hours of empty cycles).  So both ends ask before either
+    process sends anything."""
+    a, b = socket.socketpair(socket.AF_UNIX, socket.SOCK_DGRAM)
+    for s in (a, b):
+        _configure(s)
+    return a, b
+
+
+def _configure(s: socket.socket) -> None:
+    s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
+    s.setsockopt(socket.SOL_SOCKET, _SO_TIMESTAMPNS, 1)
+
+
 class DatagramBus(can.BusABC):
     """:param channel: the socket's filesystem path; ``bind=True`` for the receiving side (the
         daemon), ``False`` for the sender (the sensor process), which sends to ``channel``.
     :param sock: instead of a path, one end of a connected ``AF_UNIX``/``SOCK_DGRAM`` socket
-        pair (``socket.socketpair``), owned by the bus from here: it receives and sends
-        (``channel`` is then only a name)."""
+        pair (from :func:`frame_socket_pair`), owned by the bus from here: it receives and
+        sends (``channel`` is then only a name)."""
 
     def __init__(self, channel: str, bind: bool = True, sock: socket.socket | None = None, **kwargs: Any) -> None:
         self.channel_info = f"unix datagram {channel}"
@@ -50,8 +71,7 @@ class DatagramBus(can.BusABC):
         if self._bound:
             self._sock.bind(channel)
         if self._bound or self._connected:
-            self._sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
-            self._sock.setsockopt(socket.SOL_SOCKET, _SO_TIMESTAMPNS, 1)
+            _configure(self._sock)
         if self._connected:  # a pair's datagrams in flight are charged to the sender: ~2700 frames (~0.45 s at 6000/s), not ~280
             self._sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, 1 << 20)
         self._sock.setblocking(False)

@@ -35,7 +35,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable
 
-from drivers.dgram_bus import DatagramBus
+from drivers.dgram_bus import DatagramBus, frame_socket_pair
 
 log = logging.getLogger(__name__)
 
@@ -90,7 +90,7 @@ class SimProcess:
     # ------------------------------------------------------------------ the daemon's side
     def start(self) -> None:
         """Start the child (returns at once; frames flow once it has built the arm)."""
-        can_mine, can_child = socket.socketpair(socket.AF_UNIX, socket.SOCK_DGRAM)
+        can_mine, can_child = frame_socket_pair()
         link_mine, link_child = socket.socketpair(socket.AF_UNIX, socket.SOCK_DGRAM)
         self._can, self._link = can_mine, link_mine  # closed by stop(), whatever happens below
         for s in (link_mine, link_child):

@@ -204,3 +204,33 @@ def test_the_childs_realtime_priority_is_applied_or_reported() -> None:
         assert sim.status()["process"]["running"]
     finally:
         sim.stop()
+
+
+def test_frames_queued_before_the_daemon_reads_keep_their_send_stamps() -> None:
+    """The child plays before the daemon opens its bus: the backlog must carry the kernel's
+    stamps of when each frame was queued, in order with what follows.  (Stamped when read
+    instead, as when the receiving end asked for stamps only on opening its bus, the backlog's
+    stamps came after those of the frames sent next: a python-can ASC log of such a recording
+    then replayed through hours of empty cycles.)"""
+    cfg = load_config(DEFAULT_YAML)
+    sim = SimProcess(cfg, None, None, follow_setpoints=False)
+    sim.start()
+    try:
+        assert sim.wait_ready(60.0), sim.error
+        wait_for(lambda: sim.report.get("frames_sent", 0) >= 300, 10.0, "a backlog of frames")
+        bus = sim.open_bus()
+        t_open = time.time()
+        stamps = []
+        try:
+            deadline = time.monotonic() + 20.0
+            while len(stamps) < 3000 and time.monotonic() < deadline:
+                msg = bus.recv(0.5)
+                if msg is not None:
+                    stamps.append(msg.timestamp)
+        finally:
+            bus.shutdown()
+    finally:
+        sim.stop()
+    ts = np.array(stamps)
+    assert len(ts) >= 3000 and np.all(np.diff(ts) >= 0.0), np.diff(ts).min()
+    assert ts[0] < t_open - 0.05  # the backlog's first frame: stamped when sent, well before the bus opened
