@@ -231,7 +231,7 @@ class Gateway:
         # 5).  Until the simulator became a child process (2026-12-17) its physics thread held the
         # GIL for most of each tick and 0.2 ms was used with it embedded; with the simulator in its
         # own process, 0.2 and 1 ms read the same (overruns at 1 kHz 0.9-2.4 % against 1.2-3.2 %,
-        # alternating 12 s runs): the threads left here hold the GIL for µs at a time
+        # alternating 12 s runs on a loaded host): the threads left here hold the GIL for µs at a time
         interval_s = 0.001
         if sys.getswitchinterval() > interval_s:
             sys.setswitchinterval(interval_s)
