@@ -78,6 +78,8 @@ _RX_JITTER_PERIODS = 2.0
 # ambiguous — the samples before and after it go into separate stretches (CUT_S apart on the
 # time axis, so prepare_segments cuts there) rather than onto a guessed time axis
 _WRAP_MATCH_PERIODS = 0.5
+# the step put on the time axis at such a cut (s): it works as a cut only while it is longer
+# than any gap prepare_segments joins over (its max_gap_s, 0.05 s by default; a test holds it)
 CUT_S = 1.0
 
 

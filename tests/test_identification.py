@@ -3,6 +3,7 @@ friction sweeps, the parameter file, and identify → estimate on the simulator.
 
 from __future__ import annotations
 
+import inspect
 import subprocess
 import sys
 from pathlib import Path
@@ -319,8 +320,12 @@ def test_a_stall_about_a_counter_modulo_long_cuts_the_data_instead_of_inventing_
     cut = np.nonzero(steps > 2.0)[0]
     assert len(cut) == 1 and steps[cut[0]] * period_s >= iddata.CUT_S, steps[cut]  # one cut, at the stall
     assert cut[0] == 199 and np.allclose(np.delete(steps, cut), 1.0), np.unique(np.round(steps, 3))
+    # the cut is one only while CUT_S is over the gaps prepare_segments joins across
+    max_gap_s = inspect.signature(iddata.prepare_segments).parameters["max_gap_s"].default
+    assert iddata.CUT_S > max_gap_s
     prep = iddata.prepare_segments(d, min_segment_s=0.1, decimate_to_hz=200.0, trim_s=0.01)
-    assert np.all(np.diff(prep.t_s)[np.diff(prep.t_s) < 0.5] > 0)  # two stretches, each on its own uniform grid
+    prep_steps_s = np.diff(prep.t_s)
+    assert np.sum(prep_steps_s > max_gap_s) == 1 and np.all(prep_steps_s > 0)  # two stretches, each on its own grid
 
 
 @pytest.mark.slow

@@ -277,7 +277,7 @@ def test_a_writer_killed_hard_leaves_a_readable_file_and_the_daemon_runs_on(tmp_
         # most warmup_ms: the daemon's contract; how often the host stalls is the host's — a
         # fresh-clone run on 2026-12-17's slower host read 33 % valid where this asserted > 80 %)
         samples = [w for _, w in wrenches]
-        invalid = assert_invalid_only_after_stalls(samples, load_config(REPO / "configs" / "grips6.yaml").estimator.warmup_ms)
+        invalid = assert_invalid_only_after_stalls(samples, load_config(tmp_path / "cfg.yaml").estimator.warmup_ms)  # the config smooth_config wrote
         assert len(invalid) <= 0.75 * len(samples), f"{len(invalid)} of {len(samples)} invalid after the writer died"
         rc, _, out = proc.stop(signal.SIGTERM, 10.0)
         assert rc == 0, out
