@@ -86,9 +86,11 @@ class DatagramBus(can.BusABC):
         if not ready:
             return None, False
         try:
-            raw, anc, _, _ = self._sock.recvmsg(_FRAME.size, _ANCILLARY_SIZE)
+            raw, anc, msg_flags, _ = self._sock.recvmsg(_FRAME.size, _ANCILLARY_SIZE)
         except BlockingIOError:  # another reader took it (there is none here)
             return None, False
+        if len(raw) != _FRAME.size or msg_flags & socket.MSG_TRUNC:  # not a frame (a broken peer): a receive error, as the compiled ingest counts it
+            raise can.CanOperationError(f"{self.channel_info}: a datagram of {len(raw)} bytes, not a {_FRAME.size}-byte frame")
         ts, fid, flags, dlc, data = _FRAME.unpack(raw)
         for level, kind, value in anc:
             if level == socket.SOL_SOCKET and kind == _SO_TIMESTAMPNS and len(value) >= _TIMESPEC.size:

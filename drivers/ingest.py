@@ -13,13 +13,14 @@ from __future__ import annotations
 
 import os
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any, Callable, Sequence
 
 import can
 import numpy as np
 
 from drivers.dbc import MessageCodec
+from drivers.kernel import kernel_module, kernels_disabled
 from drivers.store import JointSampleStore
 
 COUNTER_MODULO_DEFAULT = 16
@@ -28,28 +29,55 @@ CAN_ERR_BUSOFF = 0x40
 CAN_ERR_RESTARTED = 0x100
 
 
-@dataclass
-class IngestCounters:
-    """Frame counters since start (all monotonic)."""
+COUNTER_NAMES = (
+    "frames_received", "frames_decoded", "unknown_id", "wrong_length", "duplicate", "counter_jumps",
+    "frames_lost", "error_frames", "remote_frames", "decode_errors", "bus_errors", "bus_off_events",
+)  # the order drivers/_ingest.c counts them in
 
-    frames_received: int = 0
-    frames_decoded: int = 0
-    unknown_id: int = 0
-    wrong_length: int = 0
-    duplicate: int = 0
-    counter_jumps: int = 0
-    frames_lost: int = 0
-    error_frames: int = 0
-    remote_frames: int = 0
-    decode_errors: int = 0
-    bus_errors: int = 0
-    bus_off_events: int = 0
+
+class IngestCounters:
+    """Frame counters since start (all monotonic), one int64 each in :attr:`values` (which the
+    compiled ingest writes in place); read and written as attributes."""
+
+    __slots__ = ("values",)
+    frames_received: int
+    frames_decoded: int
+    unknown_id: int
+    wrong_length: int
+    duplicate: int
+    counter_jumps: int
+    frames_lost: int
+    error_frames: int
+    remote_frames: int
+    decode_errors: int
+    bus_errors: int
+    bus_off_events: int
+
+    def __init__(self) -> None:
+        self.values = np.zeros(len(COUNTER_NAMES), dtype=np.int64)
 
     def dropped(self) -> int:
         return self.unknown_id + self.wrong_length + self.duplicate + self.error_frames + self.remote_frames + self.decode_errors
 
     def as_dict(self) -> dict[str, int]:
-        return dict(self.__dict__)
+        return dict(zip(COUNTER_NAMES, map(int, self.values)))
+
+    def __repr__(self) -> str:
+        return f"IngestCounters({', '.join(f'{k}={v}' for k, v in self.as_dict().items())})"
+
+
+def _counter_property(i: int) -> property:
+    def get(self: IngestCounters) -> int:
+        return int(self.values[i])
+
+    def set_(self: IngestCounters, value: int) -> None:
+        self.values[i] = value
+
+    return property(get, set_)
+
+
+for _i, _name in enumerate(COUNTER_NAMES):
+    setattr(IngestCounters, _name, _counter_property(_i))
 
 
 @dataclass(frozen=True)
@@ -66,18 +94,57 @@ class JointFrameSpec:
     counter_modulo: int = COUNTER_MODULO_DEFAULT
 
 
-@dataclass
 class FrameIngest:
-    specs: Sequence[JointFrameSpec]
-    store: JointSampleStore
-    counters: IngestCounters = field(default_factory=IngestCounters)
-    max_frames_per_drain: int = 10_000
-    tap: Callable[[can.Message], None] | None = None  # sees every frame drained (the recorder)
-    bus_off: bool = False  # a bus-off error frame was seen, and neither a restart nor data since
+    """The frames of the configured joints into ``store``; every other frame counted by reason.
 
-    def __post_init__(self) -> None:
+    ``compiled``: use :mod:`drivers._ingest` (C) for the per-frame work — ``None`` (default)
+    where it was built, ``PROPRIO_NO_KERNELS`` is unset and every message is one its plan
+    decodes (no float or multiplexed signals, at most 8 bytes, counters and status within
+    ±2⁵³); ``False`` the Python implementation here, the reference.  With the kernel, a
+    SocketCAN bus (python-can's ``socketcan``) or a :class:`~drivers.dgram_bus.DatagramBus`
+    is read straight from its socket, no ``can.Message`` made per frame, unless a ``tap``
+    wants the messages; any other bus is read through python-can and each message decoded
+    by the kernel."""
+
+    def __init__(self, specs: Sequence[JointFrameSpec], store: JointSampleStore, max_frames_per_drain: int = 10_000,
+                 tap: Callable[[can.Message], None] | None = None, compiled: bool | None = None) -> None:
+        self.specs = specs
+        self.store = store
+        self.counters = IngestCounters()
+        self.max_frames_per_drain = max_frames_per_drain
+        self.tap = tap  # sees every frame drained (the recorder)
         self._by_id: dict[int, JointFrameSpec] = {s.codec.frame_id: s for s in self.specs}
         self._waiting = np.zeros(len(self.store.frames), dtype=bool)  # wait_for's scratch
+        self._state = np.zeros(1, dtype=np.int64)  # [0]: a bus-off error frame was seen, and neither a restart nor data since
+        self._kernel: Any = None
+        if compiled is None:
+            compiled = kernel_module is not None and not kernels_disabled() and all(map(_kernel_can_decode, self.specs))
+        if compiled:
+            if kernel_module is None:
+                raise RuntimeError("the compiled ingest (drivers._ingest) was not built")
+            bad = [s.codec.name for s in self.specs if not _kernel_can_decode(s)]
+            if bad:
+                raise ValueError(f"the compiled ingest cannot decode {', '.join(bad)} (float or multiplexed signals, over 8 bytes, or counters past 2**53)")
+            st = store
+            self._kernel = kernel_module.IngestKernel(
+                [_kernel_spec(s) for s in self.specs], st.position_history, st.p_a_pa, st.p_b_pa, st.current_a,
+                st.rx_time_s, st.counter, st.frames, st.status_bits, self.counters.values, self._state)
+            self.handle = self._handle_compiled  # type: ignore[method-assign]
+        self._socket: tuple[Any, tuple[Callable[[], int], int] | None] = (None, None)  # the bus last read, and how (one store: atomic)
+
+    @property
+    def compiled(self) -> bool:
+        """True if the per-frame work runs in :mod:`drivers._ingest`."""
+        return self._kernel is not None
+
+    @property
+    def bus_off(self) -> bool:
+        """A bus-off error frame was seen, and neither a "restarted" error frame nor data since."""
+        return bool(self._state[0])
+
+    @bus_off.setter
+    def bus_off(self, value: bool) -> None:
+        self._state[0] = int(bool(value))
 
     @property
     def frame_ids(self) -> list[int]:
@@ -90,12 +157,30 @@ class FrameIngest:
             for s in self.specs
         ]
 
+    def reads_socket(self, bus: can.BusABC | None) -> bool:
+        """True if :meth:`drain` and :meth:`wait_for` read ``bus``'s socket in C (no tap, a bus the kernel knows)."""
+        return bus is not None and self._kernel is not None and self.tap is None and _bus_socket(bus) is not None
+
+    def _socket_of(self, bus: can.BusABC) -> tuple[Callable[[], int], int] | None:
+        """(its socket's ``fileno``, wire format) to read ``bus`` with the kernel, or None (through
+        python-can).  The descriptor is asked for at every call: a closed socket's is -1 (a bus
+        error), never a number the process may have reused since."""
+        cached_bus, how = self._socket
+        if bus is not cached_bus:
+            how = _bus_socket(bus)
+            self._socket = (bus, how)
+        return how
+
     def drain(self, bus: can.BusABC) -> int:
         """Read every frame already waiting (non-blocking); return how many were read.
 
         A bus that raises counts a bus error and stops the drain; the caller decides
         about reopening.  Returns -1 in that case.
         """
+        if self._kernel is not None and self.tap is None:
+            sock = self._socket_of(bus)
+            if sock is not None:
+                return int(self._kernel.drain(sock[0](), sock[1], self.max_frames_per_drain))
         n = 0
         recv = bus.recv
         handle = self.handle
@@ -118,11 +203,16 @@ class FrameIngest:
         """Receive, handling each frame as it arrives, until every joint has more frames than
         ``frames_before`` (1), until ``until_ns`` on ``time.monotonic_ns`` (0), or until the bus
         raises (-1, a bus error counted).  ``busy=False``: the thread sleeps in the bus's receive
-        (select on SocketCAN) and the kernel wakes it on a frame — no CPU, but a wake-up costs
-        tens of µs (on a VM, a halted vCPU: up to ~100); ``busy=True``: it polls (non-blocking
-        receives, ``sched_yield`` between polls — not ``sleep(0)``, a timed sleep that waits out
-        the timer slack) — a core's time, the frame taken within µs.
+        (select on SocketCAN; ``ppoll`` in the kernel, the GIL released) and the kernel wakes it
+        on a frame — no CPU, but a wake-up costs tens of µs (on a VM, a halted vCPU: up to
+        ~100); ``busy=True``: it polls (non-blocking receives, ``sched_yield`` between polls —
+        not ``sleep(0)``, a timed sleep that waits out the timer slack) — a core's time, the
+        frame taken within µs.
         At most ``max_frames_per_drain`` frames: a flood returns 0 and lets the cycle run."""
+        if self._kernel is not None and self.tap is None:
+            sock = self._socket_of(bus)
+            if sock is not None:
+                return int(self._kernel.wait_for(sock[0](), sock[1], until_ns, frames_before, busy, self.max_frames_per_drain))
         recv = bus.recv
         handle = self.handle
         tap = self.tap
@@ -156,8 +246,13 @@ class FrameIngest:
             n += 1
         return 0
 
+    def _handle_compiled(self, msg: can.Message) -> int:
+        """:meth:`handle` by the kernel."""
+        return int(self._kernel.handle(msg.timestamp, msg.arbitration_id, msg.is_extended_id, msg.is_error_frame, msg.is_remote_frame, msg.data))
+
     def handle(self, msg: can.Message) -> int:
-        """Decode one frame into the store; returns the joint it updated, or -1 (counted: why)."""
+        """Decode one frame into the store; returns the joint it updated, or -1 (counted: why).
+        The reference for the kernel's (which replaces this method where it runs)."""
         c = self.counters
         c.frames_received += 1
         if msg.is_error_frame:
@@ -221,3 +316,40 @@ class FrameIngest:
         if self.bus_off:  # data flows again: the controller has recovered
             self.bus_off = False
         return j
+
+
+_EXACT_INT = float(2**53)  # a counter or status value the kernel's int64 holds exactly, as Python's int()
+
+
+def _kernel_can_decode(spec: JointFrameSpec) -> bool:
+    """The kernel's plan decodes this message exactly as :class:`MessageCodec` does."""
+    c = spec.codec
+    if c.fallback or c.length > 8 or spec.counter_modulo < 1:
+        return False
+    ints = c.plans[1 + 2 * spec.has_pressures + spec.has_current:]  # the counter and status signals
+    return all(abs(p.offset) + abs(p.scale) * float(p.mask) < _EXACT_INT for p in ints)
+
+
+def _kernel_spec(spec: JointFrameSpec) -> tuple[Any, ...]:
+    c = spec.codec
+    plans = tuple((p.shift, p.mask, p.sign_bit, float(p.scale), float(p.offset), int(p.big_endian)) for p in c.plans)
+    return (c.frame_id, int(c.is_extended), c.length, spec.joint_index, int(spec.has_pressures), int(spec.has_current),
+            int(spec.has_counter), int(spec.has_status), spec.counter_modulo, plans)
+
+
+def _bus_socket(bus: can.BusABC) -> tuple[Callable[[], int], int] | None:
+    """The ``fileno`` of the socket the kernel can read ``bus`` from, and its wire format; None
+    for any other bus."""
+    if kernel_module is None:
+        return None
+    from drivers.dgram_bus import DatagramBus
+
+    if isinstance(bus, DatagramBus):
+        return bus.fileno, int(kernel_module.FMT_DGRAM)
+    try:
+        from can.interfaces.socketcan import SocketcanBus
+    except ImportError:  # not Linux
+        return None
+    if isinstance(bus, SocketcanBus):
+        return bus.socket.fileno, int(kernel_module.FMT_SOCKETCAN)
+    return None

@@ -47,6 +47,8 @@ from gateway.wire import DT, HEADER, WRENCH, JointEncoder, WrenchEncoder, decode
 
 CONFIGS = REPO / "configs"
 PROJECT_CONFIGS = ("grips6", "pallet4")
+# each ingest rig as built (compiled where it was built) and in its Python reference
+INGEST_RIGS = (*PROJECT_CONFIGS, *(f"{c}:python" for c in PROJECT_CONFIGS))
 
 # error classes in a Linux CAN error frame's id (linux/can/error.h): the reference model's own copy
 ERR_BUSOFF = 0x40
@@ -93,6 +95,9 @@ class Rig:
 
 
 def _project_rig(name: str) -> Rig:
+    """A shipped config's ingest; ``NAME:python`` its Python implementation (the kernel's
+    reference), ``NAME`` as the daemon builds it (the compiled ingest where it was built)."""
+    name, _, impl = name.partition(":")
     cfg = load_config(CONFIGS / f"{name}.yaml")
     base = build.build_ingest(cfg)
     db = cantools.database.load_file(str(cfg.can.dbc), strict=True)
@@ -103,7 +108,8 @@ def _project_rig(name: str) -> Rig:
         modulo = 1 << msg.get_signal_by_name(sig["counter"]).length if sig["counter"] else 16
         joints.append(JointRef(i, msg, sig, modulo))
     n, h = base.store.n, base.store.position_history.shape[1]
-    return Rig(name, lambda: FrameIngest(specs=base.specs, store=JointSampleStore(n, h)), joints, h)
+    compiled = False if impl == "python" else None
+    return Rig(name, lambda: FrameIngest(specs=base.specs, store=JointSampleStore(n, h), compiled=compiled), joints, h)
 
 
 # A DBC the shipped configs do not use: a float signal and a multiplexed (extended-id) message,
@@ -291,7 +297,7 @@ def _delta(before: dict[str, int], after: dict[str, int]) -> dict[str, int]:
     return {k: after[k] - before[k] for k in after if after[k] != before[k]}
 
 
-@pytest.mark.parametrize("rig_name", [*PROJECT_CONFIGS, "fallback"])
+@pytest.mark.parametrize("rig_name", [*INGEST_RIGS, "fallback"])
 @fast(200)
 @given(data=st.data())
 def test_every_frame_is_decoded_or_dropped_for_exactly_one_reason(rig_name: str, data: st.DataObject) -> None:
@@ -337,7 +343,7 @@ def good_or_garbage(draw: st.DrawFn, r: Rig) -> tuple[str, int, dict[str, int], 
     return kind, j, raws, ts, draw(st.integers(0, 2**32))
 
 
-@pytest.mark.parametrize("rig_name", PROJECT_CONFIGS)
+@pytest.mark.parametrize("rig_name", INGEST_RIGS)
 @fast(200)
 @given(data=st.data())
 def test_good_frames_survive_interleaved_garbage(rig_name: str, data: st.DataObject) -> None:

@@ -181,6 +181,63 @@ def test_flood_of_unrelated_ids_does_not_stall_decoding(cfg: Config, vcan: str) 
     assert c.frames_decoded == 300 and c.frames_lost == 0 and c.unknown_id == 0, c
 
 
+def test_the_compiled_ingest_reads_socketcan_as_the_python_reference_does(cfg: Config, vcan: str) -> None:
+    """Two ingests on their own sockets of vcan0 see the same frames: one reading its socket in
+    C (drivers/_ingest.c: struct can_frame, the SO_TIMESTAMPNS stamp), one through python-can
+    in Python.  Joint frames, lost and repeated counters, unknown, 29-bit, short, remote and
+    error frames: the store, the counters and bus_off are equal (the receive stamps to 1 ms:
+    each socket reads its own copy of the frame)."""
+    from drivers import kernel
+    from drivers.ingest import CAN_ERR_BUSOFF, CAN_ERR_RESTARTED
+
+    if kernel.kernel_module is None:
+        pytest.skip("drivers._ingest not built")
+    base = build.build_ingest(cfg)
+    ings = {c: FrameIngest(specs=base.specs, store=type(base.store)(base.store.n, base.store.position_history.shape[1]), compiled=c) for c in (True, False)}
+    buses = {c: open_bus("socketcan", vcan) for c in ings}  # no kernel filters: every frame reaches both
+    tx = open_bus("socketcan", vcan)
+    try:
+        arm = SimulatedArm(cfg)
+        rng = np.random.default_rng(3)
+        sent = 0
+        for k in range(60):
+            tick, _ = arm.tick()
+            for fid, data in tick:
+                r = rng.random()
+                if r < 0.05:
+                    continue  # lost
+                msgs = [can.Message(arbitration_id=fid, is_extended_id=False, data=data)]
+                if r < 0.10:
+                    msgs.append(msgs[0])  # duplicate
+                elif r < 0.15:
+                    msgs.append(can.Message(arbitration_id=fid, is_extended_id=False, data=data[:5]))
+                elif r < 0.20:
+                    msgs.append(can.Message(arbitration_id=fid, is_extended_id=True, data=data))
+                elif r < 0.25:
+                    msgs.append(can.Message(arbitration_id=fid, is_extended_id=False, is_remote_frame=True, dlc=8))
+                elif r < 0.30:
+                    msgs.append(can.Message(arbitration_id=0x6F0, is_extended_id=False, data=bytes(8)))
+                for m in msgs:
+                    tx.send(m)
+                sent += len(msgs)
+            if k in (20, 40):
+                tx.send(can.Message(arbitration_id=CAN_ERR_BUSOFF if k == 20 else CAN_ERR_RESTARTED, is_error_frame=True, data=bytes(8)))
+                sent += 1
+            for c, ing in ings.items():
+                drain_until(ing, buses[c], sent)
+            a, b = ings[True], ings[False]
+            assert a.counters.as_dict() == b.counters.as_dict() and a.bus_off == b.bus_off, (a.counters, b.counters)
+            for f in ("position_history", "p_a_pa", "p_b_pa", "current_a", "counter", "frames", "status_bits"):
+                np.testing.assert_array_equal(getattr(a.store, f), getattr(b.store, f), err_msg=f)
+            np.testing.assert_allclose(a.store.rx_time_s, b.store.rx_time_s, rtol=0, atol=1e-3)
+        c = ings[True].counters
+        assert c.frames_received == sent and c.frames_decoded > 250
+        assert min(c.duplicate, c.counter_jumps, c.wrong_length, c.unknown_id, c.remote_frames, c.error_frames, c.bus_off_events) > 0, c
+    finally:
+        for bus in (*buses.values(), tx):
+            bus.shutdown()
+
+
 def _ip(*args: str) -> None:
     subprocess.run(["ip", "link", "set", *args], check=True)
 

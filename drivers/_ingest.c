@@ -1,0 +1,706 @@
+/* The per-frame work of the ingest, in C: receive, decode, check, store.
+ *
+ * Measured on 2026-12-17's host, each sensor frame cost the cycle ~26 us of Python: ~16 us
+ * to receive it through python-can (select, recvmsg, a can.Message) and ~10 us to decode it
+ * and write it into the store (drivers.ingest.FrameIngest.handle) -- six frames per 1 kHz
+ * tick for the reference arm, and the newest frame's share of that is latency.  This module
+ * does the same work per frame in one pass without Python objects:
+ *
+ *   IngestKernel.handle(...)    one frame given by its fields (any python-can bus)
+ *   IngestKernel.drain(...)     every frame waiting on a socket, non-blocking
+ *   IngestKernel.wait_for(...)  frames as they arrive until every joint has a new one
+ *
+ * The sockets are a SocketCAN raw socket (python-can's socketcan bus: struct can_frame or
+ * canfd_frame, the kernel's SO_TIMESTAMPNS stamp) or the Unix datagram link of
+ * drivers.dgram_bus (its 22-byte record).  drivers.ingest.FrameIngest keeps the Python
+ * implementation as the reference (it runs where this module was not built, with
+ * PROPRIO_NO_KERNELS=1, and for a DBC message this plan cannot decode); tests/test_ingest_kernel.py
+ * checks that both give the same store and counters, frame by frame.
+ *
+ * Only the Python C API and the buffer protocol are used (no numpy headers).  The store's
+ * arrays and the counters are bound at construction and held for the kernel's life; nothing
+ * is allocated per frame, and nothing raises for any frame: a frame that is not used is
+ * counted by its reason; a socket error, or a datagram that is no frame, is counted as a bus
+ * error (-1), as in Python.
+ */
+#define PY_SSIZE_T_CLEAN
+#include <Python.h>
+#include <errno.h>
+#include <math.h>
+#include <poll.h>
+#include <sched.h>
+#include <stdint.h>
+#include <string.h>
+#include <sys/socket.h>
+#include <sys/uio.h>
+#include <time.h>
+
+/* the counters, in drivers.ingest.COUNTER_NAMES' order */
+enum {
+    C_FRAMES_RECEIVED, C_FRAMES_DECODED, C_UNKNOWN_ID, C_WRONG_LENGTH, C_DUPLICATE, C_COUNTER_JUMPS,
+    C_FRAMES_LOST, C_ERROR_FRAMES, C_REMOTE_FRAMES, C_DECODE_ERRORS, C_BUS_ERRORS, C_BUS_OFF_EVENTS, N_COUNTERS
+};
+
+/* wire formats */
+enum { FMT_SOCKETCAN = 0, FMT_DGRAM = 1 };
+
+/* linux/can.h, linux/can/error.h */
+#define CAN_EFF_FLAG 0x80000000U
+#define CAN_RTR_FLAG 0x40000000U
+#define CAN_ERR_FLAG 0x20000000U
+#define CAN_EFF_MASK 0x1FFFFFFFU
+#define CAN_SFF_MASK 0x000007FFU
+#define CAN_MTU 16
+#define CANFD_MTU 72
+#define CAN_ERR_BUSOFF 0x40U
+#define CAN_ERR_RESTARTED 0x100U
+/* drivers.dgram_bus: "<dIBB8s" (timestamp, id, flags: bit 0 extended, bit 1 error, dlc, data) */
+#define DGRAM_SIZE 22
+#define DGRAM_EXTENDED 1
+#define DGRAM_ERROR 2
+
+#define MAX_SIGNALS 8
+#define MAX_DATA 64
+
+typedef struct {
+    int shift, big_endian;
+    uint64_t mask, sign_bit;
+    double scale, offset;
+} Plan;
+
+typedef struct {
+    uint32_t frame_id;
+    int is_extended, length, joint, has_pressures, has_current, has_counter, has_status, n_plans, needs_be;
+    int64_t counter_modulo;
+    Plan plans[MAX_SIGNALS];
+} Spec;
+
+typedef struct {
+    double timestamp_s;
+    uint32_t id;
+    int is_extended, is_error, is_remote, length;
+    unsigned char data[MAX_DATA];
+} Frame;
+
+typedef struct {
+    PyObject_HEAD
+    Py_ssize_t n_specs, n_joints, history;
+    Spec *specs;
+    char *waiting; /* wait_for's scratch, one per joint */
+    Py_buffer hist, p_a, p_b, cur, rx_time, counter, frames, status, counts, state;
+    int bound;
+} IngestKernel;
+
+/* ------------------------------------------------------------------ buffers */
+
+static int get_buf(PyObject *obj, Py_buffer *b, char kind, int ndim, Py_ssize_t d0, const char *what)
+{
+    if (PyObject_GetBuffer(obj, b, PyBUF_STRIDES | PyBUF_FORMAT | PyBUF_WRITABLE) < 0)
+        return -1;
+    const char *f = b->format ? b->format : "B";
+    size_t fl = strlen(f);
+    char c = fl ? f[fl - 1] : 0;
+    int ok_prefix = fl == 1 || (fl == 2 && (f[0] == '<' || f[0] == '=' || f[0] == '@'));
+    int ok_kind = kind == 'd' ? c == 'd' : (c == 'q' || c == 'l'); /* int64: 'l' on LP64 */
+    if (b->itemsize != 8 || !ok_prefix || !ok_kind) {
+        PyErr_Format(PyExc_TypeError, "%s: expected %s, got format '%s'", what, kind == 'd' ? "float64" : "int64", f);
+        goto fail;
+    }
+    if (b->ndim != ndim || b->shape[0] != d0) {
+        PyErr_Format(PyExc_ValueError, "%s: expected %d dimension(s) of first length %zd", what, ndim, d0);
+        goto fail;
+    }
+    return 0;
+fail:
+    PyBuffer_Release(b);
+    return -1;
+}
+
+#define F1(b, i) (*(double *)((char *)(b).buf + (i) * (b).strides[0]))
+#define F2(b, i, j) (*(double *)((char *)(b).buf + (i) * (b).strides[0] + (j) * (b).strides[1]))
+#define I1(b, i) (*(int64_t *)((char *)(b).buf + (i) * (b).strides[0]))
+
+/* ------------------------------------------------------------------ one frame */
+
+static inline void count(IngestKernel *k, int which, int64_t by) { I1(k->counts, which) += by; }
+
+static inline int64_t py_mod(int64_t a, int64_t m)
+{
+    int64_t r = a % m;
+    return r < 0 ? r + m : r;
+}
+
+/* drivers.ingest.FrameIngest.handle, step for step: the joint updated, or -1 (counted: why) */
+static int handle_frame(IngestKernel *k, const Frame *f)
+{
+    count(k, C_FRAMES_RECEIVED, 1);
+    if (f->is_error) {
+        count(k, C_ERROR_FRAMES, 1);
+        if (f->id & CAN_ERR_BUSOFF) {
+            I1(k->state, 0) = 1;
+            count(k, C_BUS_OFF_EVENTS, 1);
+        } else if (f->id & CAN_ERR_RESTARTED) {
+            I1(k->state, 0) = 0;
+        }
+        return -1;
+    }
+    if (f->is_remote) {
+        count(k, C_REMOTE_FRAMES, 1);
+        return -1;
+    }
+    const Spec *s = NULL;
+    for (Py_ssize_t i = 0; i < k->n_specs; i++)
+        if (k->specs[i].frame_id == f->id) {
+            s = &k->specs[i];
+            break;
+        }
+    if (s == NULL || f->is_extended != s->is_extended) {
+        count(k, C_UNKNOWN_ID, 1);
+        return -1;
+    }
+    if (f->length != s->length) {
+        count(k, C_WRONG_LENGTH, 1);
+        return -1;
+    }
+    /* the frame as one integer, both byte orders (length <= 8: checked at construction) */
+    uint64_t le = 0, be = 0;
+    for (int i = s->length - 1; i >= 0; i--)
+        le = (le << 8) | f->data[i];
+    if (s->needs_be)
+        for (int i = 0; i < s->length; i++)
+            be = (be << 8) | f->data[i];
+    double vals[MAX_SIGNALS];
+    for (int i = 0; i < s->n_plans; i++) {
+        const Plan *p = &s->plans[i];
+        uint64_t word = p->big_endian ? be : le;
+        uint64_t u = (word >> p->shift) & p->mask; /* shift in 0..63: checked at construction */
+        double raw;
+        if (p->sign_bit && (u & p->sign_bit))
+            raw = (double)(int64_t)(u | ~p->mask); /* negative: sign-extended from the signal's width */
+        else
+            raw = (double)u;
+        vals[i] = raw * p->scale + p->offset;
+    }
+    Py_ssize_t j = s->joint;
+    int at = 1;
+    double pa = 0.0, pb = 0.0, current = 0.0;
+    if (s->has_pressures) {
+        pa = vals[1];
+        pb = vals[2];
+        at = 3;
+    }
+    if (s->has_current)
+        current = vals[at++];
+    if (s->has_counter) {
+        int64_t ctr = (int64_t)vals[at++]; /* int(): toward zero */
+        int64_t last = I1(k->counter, j);
+        if (last >= 0) {
+            int64_t gap = py_mod(ctr - last, s->counter_modulo);
+            if (gap == 0) {
+                count(k, C_DUPLICATE, 1);
+                return -1;
+            }
+            if (gap != 1) {
+                count(k, C_COUNTER_JUMPS, 1);
+                count(k, C_FRAMES_LOST, gap - 1);
+            }
+        }
+        I1(k->counter, j) = ctr;
+    }
+    if (s->has_status)
+        I1(k->status, j) = (int64_t)vals[at];
+    /* JointSampleStore.put_position: the first sample fills the history, then shift in */
+    Py_ssize_t h = k->history;
+    if (I1(k->frames, j) == 0) {
+        for (Py_ssize_t i = 0; i < h; i++)
+            F2(k->hist, j, i) = vals[0];
+    } else {
+        for (Py_ssize_t i = 0; i + 1 < h; i++)
+            F2(k->hist, j, i) = F2(k->hist, j, i + 1);
+        F2(k->hist, j, h - 1) = vals[0];
+    }
+    if (s->has_pressures) {
+        F1(k->p_a, j) = pa;
+        F1(k->p_b, j) = pb;
+    }
+    if (s->has_current)
+        F1(k->cur, j) = current;
+    F1(k->rx_time, j) = f->timestamp_s;
+    I1(k->frames, j) += 1;
+    count(k, C_FRAMES_DECODED, 1);
+    I1(k->state, 0) = 0; /* data flows again: the controller has recovered */
+    return (int)j;
+}
+
+/* ------------------------------------------------------------------ sockets */
+
+static double wall_now_s(void)
+{
+    struct timespec ts;
+    clock_gettime(CLOCK_REALTIME, &ts);
+    return (double)ts.tv_sec + (double)ts.tv_nsec * 1e-9;
+}
+
+static int64_t monotonic_ns(void)
+{
+    struct timespec ts;
+    clock_gettime(CLOCK_MONOTONIC, &ts);
+    return (int64_t)ts.tv_sec * 1000000000LL + ts.tv_nsec;
+}
+
+/* a datagram that is not a frame of the socket's kind (a broken peer) is a receive error, as
+ * in python-can and drivers.dgram_bus: a bus error */
+enum { RX_FRAME = 1, RX_NONE = 0, RX_ERROR = -1, RX_INTR = -2 };
+
+/* One datagram, non-blocking.  The stamp is the kernel's (SO_TIMESTAMPNS, as python-can and
+ * drivers.dgram_bus read it: seconds + nanoseconds * 1e-9); a SocketCAN frame without one
+ * (not asked for) gets the wall clock at its read, a datagram record its sender's time. */
+static int recv_frame(int fd, int fmt, Frame *f)
+{
+    unsigned char buf[CANFD_MTU];
+    union {
+        char c[CMSG_SPACE(sizeof(struct timespec)) + 64];
+        struct cmsghdr align;
+    } ctl;
+    struct iovec iov = {buf, sizeof buf};
+    struct msghdr mh;
+    memset(&mh, 0, sizeof mh);
+    mh.msg_iov = &iov;
+    mh.msg_iovlen = 1;
+    mh.msg_control = ctl.c;
+    mh.msg_controllen = sizeof ctl.c;
+    ssize_t n = recvmsg(fd, &mh, MSG_DONTWAIT);
+    if (n < 0) {
+        if (errno == EAGAIN || errno == EWOULDBLOCK)
+            return RX_NONE;
+        return errno == EINTR ? RX_INTR : RX_ERROR;
+    }
+    int stamped = 0;
+    double stamp_s = 0.0;
+    for (struct cmsghdr *c = CMSG_FIRSTHDR(&mh); c != NULL; c = CMSG_NXTHDR(&mh, c)) {
+        if (c->cmsg_level == SOL_SOCKET && c->cmsg_type == SCM_TIMESTAMPNS && c->cmsg_len >= CMSG_LEN(sizeof(struct timespec))) {
+            struct timespec ts;
+            memcpy(&ts, CMSG_DATA(c), sizeof ts);
+            if (ts.tv_nsec < 0 || ts.tv_nsec >= 1000000000L)
+                return RX_ERROR; /* python-can raises CanOperationError for it: a bus error */
+            stamp_s = (double)ts.tv_sec + (double)ts.tv_nsec * 1e-9;
+            stamped = 1;
+        }
+    }
+    if (fmt == FMT_SOCKETCAN) {
+        if (n != CAN_MTU && n != CANFD_MTU)
+            return RX_ERROR;
+        uint32_t can_id;
+        memcpy(&can_id, buf, 4);
+        int len = buf[4];
+        int room = (int)n - 8;
+        f->length = len < room ? len : room;
+        f->is_extended = (can_id & CAN_EFF_FLAG) != 0;
+        f->is_remote = (can_id & CAN_RTR_FLAG) != 0;
+        f->is_error = (can_id & CAN_ERR_FLAG) != 0;
+        f->id = can_id & (f->is_extended ? CAN_EFF_MASK : CAN_SFF_MASK);
+        memcpy(f->data, buf + 8, (size_t)f->length);
+        f->timestamp_s = stamped ? stamp_s : wall_now_s();
+    } else {
+        if (n != DGRAM_SIZE)
+            return RX_ERROR;
+        double sent_s;
+        uint32_t id;
+        memcpy(&sent_s, buf, 8);
+        memcpy(&id, buf + 8, 4);
+        int flags = buf[12], dlc = buf[13];
+        f->id = id;
+        f->is_extended = (flags & DGRAM_EXTENDED) != 0;
+        f->is_error = (flags & DGRAM_ERROR) != 0;
+        f->is_remote = 0;
+        f->length = dlc < 8 ? dlc : 8;
+        memcpy(f->data, buf + 14, (size_t)f->length);
+        f->timestamp_s = stamped ? stamp_s : sent_s;
+    }
+    return RX_FRAME;
+}
+
+/* ------------------------------------------------------------------ the type */
+
+static void ik_release(IngestKernel *k)
+{
+    if (k->bound) {
+        Py_buffer *bs[] = {&k->hist, &k->p_a, &k->p_b, &k->cur, &k->rx_time, &k->counter, &k->frames, &k->status, &k->counts, &k->state};
+        for (size_t i = 0; i < sizeof bs / sizeof bs[0]; i++)
+            PyBuffer_Release(bs[i]);
+        k->bound = 0;
+    }
+}
+
+static void ik_dealloc(IngestKernel *self)
+{
+    ik_release(self);
+    PyMem_Free(self->specs);
+    PyMem_Free(self->waiting);
+    Py_TYPE(self)->tp_free((PyObject *)self);
+}
+
+static int parse_long(PyObject *seq, Py_ssize_t i, long long *out)
+{
+    PyObject *o = PySequence_Fast_GET_ITEM(seq, i);
+    *out = PyLong_AsLongLong(o);
+    return (*out == -1 && PyErr_Occurred()) ? -1 : 0;
+}
+
+/* one spec: (frame_id, is_extended, length, joint, has_pressures, has_current, has_counter,
+ * has_status, counter_modulo, plans), plans: ((shift, mask, sign_bit, scale, offset, big_endian), ...) */
+static int parse_spec(PyObject *obj, Spec *s, Py_ssize_t n_joints)
+{
+    PyObject *t = PySequence_Fast(obj, "spec");
+    if (t == NULL)
+        return -1;
+    int rc = -1;
+    long long v[9];
+    if (PySequence_Fast_GET_SIZE(t) != 10) {
+        PyErr_SetString(PyExc_ValueError, "spec: expected 10 fields");
+        goto done;
+    }
+    for (int i = 0; i < 9; i++)
+        if (parse_long(t, i, &v[i]) < 0)
+            goto done;
+    s->frame_id = (uint32_t)v[0];
+    s->is_extended = v[1] != 0;
+    s->length = (int)v[2];
+    s->joint = (int)v[3];
+    s->has_pressures = v[4] != 0;
+    s->has_current = v[5] != 0;
+    s->has_counter = v[6] != 0;
+    s->has_status = v[7] != 0;
+    s->counter_modulo = v[8];
+    if (s->length < 0 || s->length > 8 || s->joint < 0 || s->joint >= n_joints || s->counter_modulo < 1) {
+        PyErr_Format(PyExc_ValueError, "spec for id 0x%x: length 0..8, joint in range and counter modulo >= 1 needed", s->frame_id);
+        goto done;
+    }
+    PyObject *plans = PySequence_Fast(PySequence_Fast_GET_ITEM(t, 9), "plans");
+    if (plans == NULL)
+        goto done;
+    Py_ssize_t np_ = PySequence_Fast_GET_SIZE(plans);
+    int needed = 1 + (s->has_pressures ? 2 : 0) + s->has_current + s->has_counter + s->has_status;
+    if (np_ > MAX_SIGNALS || np_ != needed) {
+        PyErr_Format(PyExc_ValueError, "spec for id 0x%x: %zd signal plans, %d expected", s->frame_id, np_, needed);
+        Py_DECREF(plans);
+        goto done;
+    }
+    s->n_plans = (int)np_;
+    s->needs_be = 0;
+    for (Py_ssize_t i = 0; i < np_; i++) {
+        PyObject *p = PySequence_Fast(PySequence_Fast_GET_ITEM(plans, i), "plan");
+        if (p == NULL || PySequence_Fast_GET_SIZE(p) != 6) {
+            if (p != NULL) {
+                PyErr_SetString(PyExc_ValueError, "plan: expected 6 fields");
+                Py_DECREF(p);
+            }
+            Py_DECREF(plans);
+            goto done;
+        }
+        Plan *q = &s->plans[i];
+        long long shift, big;
+        if (parse_long(p, 0, &shift) < 0 || parse_long(p, 5, &big) < 0) {
+            Py_DECREF(p);
+            Py_DECREF(plans);
+            goto done;
+        }
+        q->mask = PyLong_AsUnsignedLongLong(PySequence_Fast_GET_ITEM(p, 1));
+        q->sign_bit = PyErr_Occurred() ? 0 : PyLong_AsUnsignedLongLong(PySequence_Fast_GET_ITEM(p, 2));
+        q->scale = PyErr_Occurred() ? 0 : PyFloat_AsDouble(PySequence_Fast_GET_ITEM(p, 3));
+        q->offset = PyErr_Occurred() ? 0 : PyFloat_AsDouble(PySequence_Fast_GET_ITEM(p, 4));
+        Py_DECREF(p);
+        if (PyErr_Occurred()) {
+            Py_DECREF(plans);
+            goto done;
+        }
+        if (shift < 0 || shift > 63) {
+            PyErr_Format(PyExc_ValueError, "spec for id 0x%x: signal shift %lld outside 0..63", s->frame_id, shift);
+            Py_DECREF(plans);
+            goto done;
+        }
+        q->shift = (int)shift;
+        q->big_endian = big != 0;
+        s->needs_be |= q->big_endian;
+    }
+    Py_DECREF(plans);
+    rc = 0;
+done:
+    Py_DECREF(t);
+    return rc;
+}
+
+/* IngestKernel(specs, position_history, p_a_pa, p_b_pa, current_a, rx_time_s, counter, frames,
+ * status_bits, counts, state) -- the store's arrays (float64, int64), the counters (int64,
+ * N_COUNTERS) and state[0] (bus off) are bound here and written by every call. */
+static int ik_init(IngestKernel *self, PyObject *args, PyObject *kw)
+{
+    PyObject *specs, *hist, *pa, *pb, *cur, *rx, *ctr, *frames, *status, *counts, *state;
+    if (self->bound) {
+        PyErr_SetString(PyExc_TypeError, "already initialized");
+        return -1;
+    }
+    if (!PyArg_ParseTuple(args, "OOOOOOOOOOO", &specs, &hist, &pa, &pb, &cur, &rx, &ctr, &frames, &status, &counts, &state))
+        return -1;
+    if (PyObject_GetBuffer(hist, &self->hist, PyBUF_STRIDES | PyBUF_FORMAT | PyBUF_WRITABLE) < 0)
+        return -1;
+    if (self->hist.ndim != 2 || self->hist.itemsize != 8 || self->hist.shape[1] < 1) {
+        PyBuffer_Release(&self->hist);
+        PyErr_SetString(PyExc_ValueError, "position_history: a float64 (joints x history) array expected");
+        return -1;
+    }
+    Py_ssize_t n = self->hist.shape[0];
+    self->n_joints = n;
+    self->history = self->hist.shape[1];
+    PyBuffer_Release(&self->hist);
+    if (get_buf(hist, &self->hist, 'd', 2, n, "position_history") < 0)
+        return -1;
+    struct {
+        PyObject *o;
+        Py_buffer *b;
+        char kind;
+        Py_ssize_t len;
+        const char *what;
+    } arrays[] = {
+        {pa, &self->p_a, 'd', n, "p_a_pa"}, {pb, &self->p_b, 'd', n, "p_b_pa"}, {cur, &self->cur, 'd', n, "current_a"},
+        {rx, &self->rx_time, 'd', n, "rx_time_s"}, {ctr, &self->counter, 'q', n, "counter"}, {frames, &self->frames, 'q', n, "frames"},
+        {status, &self->status, 'q', n, "status_bits"}, {counts, &self->counts, 'q', N_COUNTERS, "counts"}, {state, &self->state, 'q', 1, "state"},
+    };
+    size_t got = 0;
+    for (; got < sizeof arrays / sizeof arrays[0]; got++)
+        if (get_buf(arrays[got].o, arrays[got].b, arrays[got].kind, 1, arrays[got].len, arrays[got].what) < 0)
+            break;
+    if (got < sizeof arrays / sizeof arrays[0]) {
+        PyBuffer_Release(&self->hist);
+        for (size_t i = 0; i < got; i++)
+            PyBuffer_Release(arrays[i].b);
+        return -1;
+    }
+    self->bound = 1;
+    PyObject *sf = PySequence_Fast(specs, "specs");
+    if (sf == NULL)
+        goto fail;
+    self->n_specs = PySequence_Fast_GET_SIZE(sf);
+    self->specs = PyMem_Calloc((size_t)(self->n_specs > 0 ? self->n_specs : 1), sizeof(Spec));
+    self->waiting = PyMem_Calloc((size_t)(n > 0 ? n : 1), 1);
+    if (self->specs == NULL || self->waiting == NULL) {
+        Py_DECREF(sf);
+        PyErr_NoMemory();
+        goto fail;
+    }
+    for (Py_ssize_t i = 0; i < self->n_specs; i++)
+        if (parse_spec(PySequence_Fast_GET_ITEM(sf, i), &self->specs[i], n) < 0) {
+            Py_DECREF(sf);
+            goto fail;
+        }
+    Py_DECREF(sf);
+    return 0;
+fail:
+    ik_release(self);
+    return -1;
+}
+
+/* handle(timestamp_s, arbitration_id, is_extended, is_error, is_remote, data) -> joint or -1 */
+static PyObject *ik_handle(IngestKernel *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    if (nargs != 6) {
+        PyErr_SetString(PyExc_TypeError, "handle(timestamp_s, arbitration_id, is_extended, is_error, is_remote, data)");
+        return NULL;
+    }
+    Frame f;
+    f.timestamp_s = PyFloat_AsDouble(args[0]);
+    if (f.timestamp_s == -1.0 && PyErr_Occurred())
+        return NULL;
+    unsigned long long id = PyLong_AsUnsignedLongLongMask(args[1]);
+    if (id == (unsigned long long)-1 && PyErr_Occurred())
+        return NULL;
+    f.id = (uint32_t)id;
+    int ext = PyObject_IsTrue(args[2]), err = PyObject_IsTrue(args[3]), rtr = PyObject_IsTrue(args[4]);
+    if (ext < 0 || err < 0 || rtr < 0)
+        return NULL;
+    f.is_extended = ext;
+    f.is_error = err;
+    f.is_remote = rtr;
+    if ((unsigned long long)f.id != id) { /* an id wider than 32 bits matches no spec */
+        f.id = 0xFFFFFFFFU;
+        f.is_extended = -1;
+    }
+    Py_buffer d;
+    if (PyObject_GetBuffer(args[5], &d, PyBUF_SIMPLE) < 0)
+        return NULL;
+    f.length = d.len > MAX_DATA ? MAX_DATA + 1 : (int)d.len; /* longer than any spec: wrong length */
+    memcpy(f.data, d.buf, (size_t)(d.len < MAX_DATA ? d.len : MAX_DATA));
+    PyBuffer_Release(&d);
+    return PyLong_FromLong(handle_frame(self, &f));
+}
+
+static int check_fd_args(PyObject *const *args, int *fd, int *fmt)
+{
+    *fd = PyLong_AsLong(args[0]);
+    if (*fd == -1 && PyErr_Occurred())
+        return -1;
+    *fmt = PyLong_AsLong(args[1]);
+    if (*fmt == -1 && PyErr_Occurred())
+        return -1;
+    if (*fmt != FMT_SOCKETCAN && *fmt != FMT_DGRAM) {
+        PyErr_Format(PyExc_ValueError, "unknown frame format %d", *fmt);
+        return -1;
+    }
+    return 0;
+}
+
+/* drain(fd, fmt, max_frames) -> frames read, or -1 (a bus error, counted) */
+static PyObject *ik_drain(IngestKernel *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    int fd, fmt;
+    if (nargs != 3) {
+        PyErr_SetString(PyExc_TypeError, "drain(fd, fmt, max_frames)");
+        return NULL;
+    }
+    if (check_fd_args(args, &fd, &fmt) < 0)
+        return NULL;
+    long max_frames = PyLong_AsLong(args[2]);
+    if (max_frames == -1 && PyErr_Occurred())
+        return NULL;
+    long n = 0;
+    Frame f;
+    while (n < max_frames) {
+        int r = recv_frame(fd, fmt, &f);
+        if (r == RX_NONE)
+            break;
+        if (r == RX_INTR) {
+            if (PyErr_CheckSignals() < 0)
+                return NULL;
+            continue;
+        }
+        if (r == RX_ERROR) {
+            count(self, C_BUS_ERRORS, 1);
+            return PyLong_FromLong(-1);
+        }
+        handle_frame(self, &f);
+        n++;
+    }
+    return PyLong_FromLong(n);
+}
+
+/* wait_for(fd, fmt, until_ns, frames_before, busy, max_frames) -> 1 every joint has a frame
+ * newer than frames_before, 0 until_ns (time.monotonic_ns) came or max_frames were read,
+ * -1 a bus error (counted).  Asleep (busy false) in ppoll, the GIL released; busy: polls,
+ * sched_yield between polls with the GIL released (another thread may take it). */
+static PyObject *ik_wait_for(IngestKernel *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    int fd, fmt;
+    if (nargs != 6) {
+        PyErr_SetString(PyExc_TypeError, "wait_for(fd, fmt, until_ns, frames_before, busy, max_frames)");
+        return NULL;
+    }
+    if (check_fd_args(args, &fd, &fmt) < 0)
+        return NULL;
+    long long until_ns = PyLong_AsLongLong(args[2]);
+    if (until_ns == -1 && PyErr_Occurred())
+        return NULL;
+    Py_buffer before;
+    if (get_buf(args[3], &before, 'q', 1, self->n_joints, "frames_before") < 0)
+        return NULL;
+    int missing = 0;
+    for (Py_ssize_t j = 0; j < self->n_joints; j++) {
+        self->waiting[j] = I1(self->frames, j) <= I1(before, j);
+        missing += self->waiting[j];
+    }
+    PyBuffer_Release(&before);
+    int busy = PyObject_IsTrue(args[4]);
+    long max_frames = PyLong_AsLong(args[5]);
+    if (busy < 0 || (max_frames == -1 && PyErr_Occurred()))
+        return NULL;
+    long n = 0;
+    Frame f;
+    while (n < max_frames) {
+        if (missing == 0)
+            return PyLong_FromLong(1);
+        int64_t left_ns = until_ns - monotonic_ns();
+        if (left_ns <= 0)
+            return PyLong_FromLong(0);
+        int r = recv_frame(fd, fmt, &f);
+        if (r == RX_NONE) {
+            if (busy) {
+                Py_BEGIN_ALLOW_THREADS
+                sched_yield();
+                Py_END_ALLOW_THREADS
+                continue;
+            }
+            struct pollfd pfd = {fd, POLLIN, 0};
+            struct timespec to = {(time_t)(left_ns / 1000000000LL), (long)(left_ns % 1000000000LL)};
+            int pr;
+            Py_BEGIN_ALLOW_THREADS
+            pr = ppoll(&pfd, 1, &to, NULL);
+            Py_END_ALLOW_THREADS
+            if (pr == 0)
+                return PyLong_FromLong(0);
+            if (pr < 0 && errno == EINTR) {
+                if (PyErr_CheckSignals() < 0)
+                    return NULL;
+                continue;
+            }
+            if (pr < 0 || (pfd.revents & POLLNVAL)) {
+                count(self, C_BUS_ERRORS, 1);
+                return PyLong_FromLong(-1);
+            }
+            continue; /* readable (or an error the next receive reports) */
+        }
+        if (r == RX_INTR) {
+            if (PyErr_CheckSignals() < 0)
+                return NULL;
+            continue;
+        }
+        if (r == RX_ERROR) {
+            count(self, C_BUS_ERRORS, 1);
+            return PyLong_FromLong(-1);
+        }
+        int j = handle_frame(self, &f);
+        if (j >= 0 && self->waiting[j]) {
+            self->waiting[j] = 0;
+            missing--;
+        }
+        n++;
+    }
+    return PyLong_FromLong(0);
+}
+
+static PyMethodDef ik_methods[] = {
+    {"handle", (PyCFunction)(void (*)(void))ik_handle, METH_FASTCALL, "Decode one frame (its fields) into the store; the joint, or -1."},
+    {"drain", (PyCFunction)(void (*)(void))ik_drain, METH_FASTCALL, "Every frame waiting on the socket; how many, or -1."},
+    {"wait_for", (PyCFunction)(void (*)(void))ik_wait_for, METH_FASTCALL, "Frames as they come until every joint has a new one (1), the deadline (0), or a bus error (-1)."},
+    {NULL, NULL, 0, NULL},
+};
+
+static PyTypeObject IngestKernelType = {
+    PyVarObject_HEAD_INIT(NULL, 0).tp_name = "drivers._ingest.IngestKernel",
+    .tp_basicsize = sizeof(IngestKernel),
+    .tp_dealloc = (destructor)ik_dealloc,
+    .tp_flags = Py_TPFLAGS_DEFAULT,
+    .tp_doc = "The ingest's per-frame work (see drivers.ingest.FrameIngest).",
+    .tp_methods = ik_methods,
+    .tp_init = (initproc)ik_init,
+    .tp_new = PyType_GenericNew,
+};
+
+static struct PyModuleDef ingest_module = {
+    PyModuleDef_HEAD_INIT, "drivers._ingest", "The ingest's per-frame work in C (see drivers.ingest).", -1, NULL,
+};
+
+PyMODINIT_FUNC PyInit__ingest(void)
+{
+    if (PyType_Ready(&IngestKernelType) < 0)
+        return NULL;
+    PyObject *m = PyModule_Create(&ingest_module);
+    if (m == NULL)
+        return NULL;
+    Py_INCREF(&IngestKernelType);
+    if (PyModule_AddObject(m, "IngestKernel", (PyObject *)&IngestKernelType) < 0 || PyModule_AddIntConstant(m, "FMT_SOCKETCAN", FMT_SOCKETCAN) < 0 ||
+        PyModule_AddIntConstant(m, "FMT_DGRAM", FMT_DGRAM) < 0 || PyModule_AddIntConstant(m, "N_COUNTERS", N_COUNTERS) < 0) {
+        Py_DECREF(&IngestKernelType);
+        Py_DECREF(m);
+        return NULL;
+    }
+    return m;
+}

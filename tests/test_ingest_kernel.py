@@ -1,0 +1,273 @@
+"""The compiled ingest (drivers/_ingest.c) against the Python reference in drivers/ingest.py.
+
+Frame by frame through ``handle`` the two are compared by the property tests
+(``test_properties``: every ingest rig runs as built and as ``NAME:python``); here, what
+only the kernel does: reading the socket itself (the datagram link of the embedded
+simulator; SocketCAN in ``test_vcan``), its waits, its errors, and where it is not used.
+"""
+
+from __future__ import annotations
+
+import os
+import threading
+import time
+import can
+import numpy as np
+import pytest
+
+from conftest import DEFAULT_YAML
+from drivers import kernel
+from drivers.dgram_bus import _FRAME, DatagramBus, frame_socket_pair
+from drivers.ingest import CAN_ERR_BUSOFF, CAN_ERR_RESTARTED, FrameIngest
+from gateway import build
+from gateway.config import load_config
+from simulator.arm import SimulatedArm
+
+needs_kernel = pytest.mark.skipif(kernel.kernel_module is None, reason="drivers._ingest not built")
+STORE_FIELDS = ("position_history", "p_a_pa", "p_b_pa", "current_a", "counter", "frames", "status_bits")
+
+
+def test_the_ingest_kernel_is_built_by_the_install() -> None:
+    """pip builds it wherever a C compiler is (as this project's own install does): a missing
+    module here is a broken build, not an optional extra quietly gone."""
+    assert kernel.kernel_module is not None or os.environ.get("PROPRIO_NO_KERNELS")
+
+
+def ingest(compiled: bool) -> FrameIngest:
+    base = build.build_ingest(load_config(DEFAULT_YAML))
+    return FrameIngest(specs=base.specs, store=type(base.store)(base.store.n, base.store.position_history.shape[1]), compiled=compiled)
+
+
+class Link:
+    """A frame socket pair read by one ingest: ``rx`` the daemon's end, ``tx`` the sender's."""
+
+    def __init__(self) -> None:
+        a, b = frame_socket_pair()
+        self.rx, self.tx = DatagramBus("rx", sock=a), DatagramBus("tx", sock=b)
+
+    def close(self) -> None:
+        self.rx.shutdown()
+        self.tx.shutdown()
+
+
+def mixed_frames(n_ticks: int, seed: int) -> list[can.Message]:
+    """The simulated arm's frames with what a bus also carries: unknown ids, an id of the right
+    number in 29 bits, wrong lengths, duplicates, lost frames, bus-off and restart error frames."""
+    cfg = load_config(DEFAULT_YAML)
+    arm = SimulatedArm(cfg)
+    rng = np.random.default_rng(seed)
+    out: list[can.Message] = []
+    for _ in range(n_ticks):
+        tick, _ = arm.tick()
+        for fid, data in tick:
+            r = rng.random()
+            if r < 0.03:
+                continue  # lost: a counter jump at the next
+            m = can.Message(arbitration_id=fid, data=data, is_extended_id=False)
+            out.append(m)
+            if r < 0.06:
+                out.append(m)  # the same counter again: a duplicate
+            elif r < 0.08:
+                out.append(can.Message(arbitration_id=fid, data=data[: int(rng.integers(0, 8))], is_extended_id=False))
+            elif r < 0.10:
+                out.append(can.Message(arbitration_id=fid, data=data, is_extended_id=True))
+            elif r < 0.12:
+                out.append(can.Message(arbitration_id=int(rng.integers(0x600, 0x7FF)), data=bytes(rng.bytes(8)), is_extended_id=False))
+            elif r < 0.13:
+                cls = CAN_ERR_BUSOFF if rng.random() < 0.5 else CAN_ERR_RESTARTED
+                out.append(can.Message(arbitration_id=cls, is_error_frame=True, data=bytes(8), is_extended_id=False))
+    return out
+
+
+@needs_kernel
+def test_reading_the_socket_stores_and_counts_what_the_python_reference_does() -> None:
+    """The same frames sent to two ingests, one reading its socket in C, one through python-can
+    in Python: after every drain the store, the counters and bus_off are equal; the receive time
+    is the kernel's stamp of each datagram (between its send and its drain)."""
+    frames = mixed_frames(400, seed=7)
+    links = {True: Link(), False: Link()}
+    ings = {c: ingest(c) for c in links}
+    assert ings[True].compiled and not ings[False].compiled
+    try:
+        rng = np.random.default_rng(1)
+        i = 0
+        drains = stamped = 0
+        while i < len(frames):
+            batch = frames[i : i + int(rng.integers(1, 40))]
+            i += len(batch)
+            frames_before = ings[True].store.frames.copy()
+            t_sent_s = time.time()
+            for link in links.values():
+                for m in batch:
+                    link.tx.send(m)
+            got = {c: ings[c].drain(links[c].rx) for c in links}
+            t_read_s = time.time()
+            assert got[True] == got[False] == len(batch)
+            a, b = ings[True], ings[False]
+            assert a.counters.as_dict() == b.counters.as_dict() and a.bus_off == b.bus_off
+            for f in STORE_FIELDS:
+                np.testing.assert_array_equal(getattr(a.store, f), getattr(b.store, f), err_msg=f)
+            updated = a.store.frames > frames_before  # the joints this batch stored a frame of
+            rx_s = a.store.rx_time_s[updated]
+            assert np.all((rx_s >= t_sent_s - 1e-6) & (rx_s <= t_read_s + 1e-6)), (rx_s, t_sent_s, t_read_s)
+            stamped += int(updated.sum())
+            drains += 1
+        c = ings[True].counters
+        assert drains > 20 and c.frames_decoded > 1500 and stamped > 500
+        assert min(c.duplicate, c.counter_jumps, c.wrong_length, c.unknown_id, c.error_frames, c.bus_off_events) > 0, c
+    finally:
+        for link in links.values():
+            link.close()
+
+
+@pytest.mark.parametrize("compiled", [True, False], ids=["compiled", "python"])
+def test_the_receive_time_is_the_kernels_stamp_not_the_senders(compiled: bool) -> None:
+    """A datagram's own time field (the sender's clock) is only the fallback for a socket
+    without stamps: here it says 1000 s, and the frame is stored with the kernel's time."""
+    if compiled and kernel.kernel_module is None:
+        pytest.skip("drivers._ingest not built")
+    tick, _ = SimulatedArm(load_config(DEFAULT_YAML)).tick()
+    link, ing = Link(), ingest(compiled)
+    try:
+        t0_s = time.time()
+        for fid, data in tick:
+            link.tx._sock.send(_FRAME.pack(1000.0, fid, 0, len(data), data))
+        assert ing.drain(link.rx) == len(tick) and ing.counters.frames_decoded == len(tick)
+        assert np.all((ing.store.rx_time_s >= t0_s - 1e-6) & (ing.store.rx_time_s <= time.time())), ing.store.rx_time_s
+    finally:
+        link.close()
+
+
+@needs_kernel
+@pytest.mark.parametrize("busy", [False, True], ids=["asleep", "busy"])
+@pytest.mark.parametrize("compiled", [True, False], ids=["compiled", "python"])
+def test_wait_for_returns_on_the_last_joints_frame_or_at_the_deadline(compiled: bool, busy: bool) -> None:
+    """A tick whose frames come 30 ms into the wait: 1, once every joint has one (not at the
+    deadline); a tick missing a joint: 0 at the deadline, the others stored; a flood of unknown
+    ids longer than max_frames_per_drain: 0 without waiting for the deadline."""
+    cfg = load_config(DEFAULT_YAML)
+    arm = SimulatedArm(cfg)
+    link, ing = Link(), ingest(compiled)
+    try:
+        tick, _ = arm.tick()
+        for fid, data in tick:
+            ing.handle(can.Message(arbitration_id=fid, data=data, is_extended_id=False))
+        before = ing.store.frames.copy()
+        tick, _ = arm.tick()
+
+        def send_later(frames: list[tuple[int, bytes]]) -> None:
+            time.sleep(0.03)
+            for fid, data in frames:
+                link.tx.send(can.Message(arbitration_id=fid, data=data, is_extended_id=False))
+
+        sender = threading.Thread(target=send_later, args=(tick,))
+        sender.start()
+        t0 = time.monotonic_ns()
+        got = ing.wait_for(link.rx, t0 + 5_000_000_000, before, busy)
+        waited_s = (time.monotonic_ns() - t0) * 1e-9
+        sender.join(5.0)
+        assert got == 1 and 0.02 < waited_s < 4.0, (got, waited_s)
+        assert np.all(ing.store.frames == before + 1)
+
+        before = ing.store.frames.copy()
+        tick, _ = arm.tick()
+        for fid, data in tick[1:]:  # joint 0 stays silent
+            link.tx.send(can.Message(arbitration_id=fid, data=data, is_extended_id=False))
+        t0 = time.monotonic_ns()
+        got = ing.wait_for(link.rx, t0 + 50_000_000, before, busy)
+        waited_s = (time.monotonic_ns() - t0) * 1e-9
+        assert got == 0 and waited_s >= 0.049, (got, waited_s)
+        assert ing.store.frames[0] == before[0] and np.all(ing.store.frames[1:] == before[1:] + 1)
+
+        ing.max_frames_per_drain = 50
+        for k in range(60):
+            link.tx.send(can.Message(arbitration_id=0x700 + k, data=bytes(8), is_extended_id=False))
+        t0 = time.monotonic_ns()
+        got = ing.wait_for(link.rx, t0 + 5_000_000_000, ing.store.frames.copy(), busy)
+        assert got == 0 and (time.monotonic_ns() - t0) * 1e-9 < 4.0
+        assert ing.counters.unknown_id == 50
+    finally:
+        link.close()
+
+
+@pytest.mark.parametrize("compiled", [True, False], ids=["compiled", "python"])
+def test_a_closed_socket_or_a_datagram_that_is_no_frame_is_a_bus_error(compiled: bool) -> None:
+    """Both ends the same way: -1 and one bus error, nothing raised, nothing stored."""
+    if compiled and kernel.kernel_module is None:
+        pytest.skip("drivers._ingest not built")
+    for bad in (b"\x00" * 5, b"\x01" * 40):
+        link, ing = Link(), ingest(compiled)
+        try:
+            link.tx._sock.send(bad)  # the raw link: a peer that sends no frame
+            assert ing.drain(link.rx) == -1
+            assert ing.counters.bus_errors == 1 and ing.counters.frames_received == 0
+        finally:
+            link.close()
+    link, ing = Link(), ingest(compiled)
+    link.rx.shutdown()  # its socket closed: fileno -1
+    assert ing.drain(link.rx) == -1
+    assert ing.wait_for(link.rx, time.monotonic_ns() + 10_000_000, ing.store.frames.copy(), False) == -1
+    assert ing.counters.bus_errors == 2 and ing.counters.frames_received == 0
+    link.tx.shutdown()
+
+
+@needs_kernel
+def test_where_the_kernel_is_not_used() -> None:
+    """A tap (the recorder wants each can.Message): frames go through python-can, each decoded
+    by the kernel, and the tap sees every one; python-can's in-process virtual bus: the same;
+    PROPRIO_NO_KERNELS and kernel.reference(): the Python implementation."""
+    cfg = load_config(DEFAULT_YAML)
+    arm = SimulatedArm(cfg)
+    link, ing = Link(), ingest(True)
+    seen: list[can.Message] = []
+    ing.tap = seen.append
+    try:
+        tick, _ = arm.tick()
+        for fid, data in tick:
+            link.tx.send(can.Message(arbitration_id=fid, data=data, is_extended_id=False))
+        assert ing.drain(link.rx) == len(tick) == len(seen) and ing.counters.frames_decoded == len(tick)
+        assert [m.arbitration_id for m in seen] == [fid for fid, _ in tick]
+    finally:
+        link.close()
+    channel = f"ingest-kernel-{os.getpid()}"
+    rx, tx = can.Bus(interface="virtual", channel=channel), can.Bus(interface="virtual", channel=channel)
+    try:
+        ing = ingest(True)
+        tick, _ = arm.tick()
+        for fid, data in tick:
+            tx.send(can.Message(arbitration_id=fid, data=data, is_extended_id=False))
+        deadline = time.monotonic() + 5.0
+        while ing.counters.frames_decoded < len(tick) and time.monotonic() < deadline:
+            ing.drain(rx)
+        assert ing.counters.frames_decoded == len(tick) and ing._socket_of(rx) is None
+    finally:
+        rx.shutdown()
+        tx.shutdown()
+    with kernel.reference():
+        assert not build.build_ingest(cfg).compiled
+    assert build.build_ingest(cfg).compiled
+
+
+def test_proprio_no_kernels_selects_the_python_ingest() -> None:
+    import subprocess
+    import sys
+
+    from conftest import REPO
+
+    code = "from gateway import build; from gateway.config import load_config; print(build.build_ingest(load_config('configs/grips6.yaml')).compiled)"
+    r = subprocess.run([sys.executable, "-c", code], cwd=REPO, env=dict(os.environ, PROPRIO_NO_KERNELS="1"), capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.split() == ["False"]
+
+
+@needs_kernel
+def test_a_message_the_plan_cannot_decode_keeps_the_python_ingest() -> None:
+    """A float or multiplexed signal (cantools' fallback) in the config: that ingest is Python
+    throughout, and asking for the kernel is an error, not a wrong decode."""
+    from test_properties import rig
+
+    r = rig("fallback")
+    ing = r.make()
+    assert not ing.compiled
+    with pytest.raises(ValueError, match="cannot decode"):
+        FrameIngest(specs=ing.specs, store=type(ing.store)(ing.store.n, 16), compiled=True)
