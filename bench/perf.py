@@ -134,6 +134,53 @@ def estimator_cpu(cfg: Config, kind: str, cycles: int) -> dict[str, Any]:
     return out
 
 
+def ingest_cpu(cfg: Config, ticks: int) -> dict[str, Any]:
+    """CPU to take one tick's frames (six for grips6) off a socket into the store, as the daemon
+    does with the embedded simulator's datagram link (the way it reads SocketCAN): the compiled
+    ingest reading its socket; python-can's receive with the kernel decoding each message (the
+    path of a recorder tap or another bus); and the Python reference (python-can and
+    drivers/ingest.py).  The same ticks go to the three, interleaved in one run (µs per drain)."""
+    import can
+
+    from drivers import kernel
+    from drivers.dgram_bus import DatagramBus, frame_socket_pair
+    from gateway import build
+    from simulator.arm import SimulatedArm
+
+    arm = SimulatedArm(cfg)
+    templates = [[can.Message(arbitration_id=f, data=d, is_extended_id=False) for f, d in arm.tick()[0]] for _ in range(16)]  # counters 0..15
+    ings = {"socket_compiled": build.build_ingest(cfg), "python_can_compiled_decode": build.build_ingest(cfg)}
+    with kernel.reference():
+        ings["python_reference"] = build.build_ingest(cfg)
+    ings["python_can_compiled_decode"].tap = lambda msg: None  # a tap: python-can receives, the kernel decodes
+    links = {k: frame_socket_pair() for k in ings}
+    rx = {k: DatagramBus(k, sock=a) for k, (a, _) in links.items()}
+    tx = {k: DatagramBus(k, sock=b) for k, (_, b) in links.items()}
+    us: dict[str, list[float]] = {k: [] for k in ings}
+    clock = time.perf_counter_ns
+    try:
+        for t in range(ticks + 200):
+            for k in ings:
+                for m in templates[t % 16]:
+                    tx[k].send(m)
+            for k, ing in ings.items():
+                t0 = clock()
+                n = ing.drain(rx[k])
+                dt_us = (clock() - t0) / 1e3
+                if n != len(templates[0]):
+                    raise RuntimeError(f"ingest_cpu: {k} drained {n} frames of {len(templates[0])}")
+                if t >= 200:
+                    us[k].append(dt_us)
+    finally:
+        for bus in (*rx.values(), *tx.values()):
+            bus.shutdown()
+    out: dict[str, Any] = {k: _pct(v) for k, v in us.items()}
+    out["frames_per_tick"] = len(templates[0])
+    out["compiled"] = ings["socket_compiled"].compiled
+    out["speedup_p50"] = out["python_reference"]["p50"] / out["socket_compiled"]["p50"]
+    return out
+
+
 def _timed_steps(pipe: Any, frames: list[list[Any]], first: int, count: int, between: Callable[[], None] | None, pack: bool = True) -> list[float]:
     """Ticks ``first`` … ``first + count − 1`` of a recorded stretch: each tick's frames handled,
     then ``pipe.step`` timed (µs, returned), then the messages packed (``pack``) and
@@ -544,6 +591,10 @@ def main(quick: bool, json_path: Path | None, say: Say = print) -> int:
     result["step_paced_us"] = paced
     say(f"  the pipeline step (grips6): back to back p50 {paced['back_to_back']['p50']:.1f} µs (compiled kernels: {'yes' if paced['compiled'] else 'NO'}; the Python reference {paced['back_to_back_python_reference']['p50']:.1f}); once per ms, asleep between steps {paced['paced_asleep']['p50']:.1f}; busy between steps {paced['paced_busy']['p50']:.1f}")
 
+    ic = ingest_cpu(cfgs["grips6"], 1000 if quick else 5000)
+    result["ingest_cpu_us"] = ic
+    say(f"  a tick's {ic['frames_per_tick']} frames off the socket into the store (grips6, µs p50 / p99): compiled ingest reading the socket {ic['socket_compiled']['p50']:.1f} / {ic['socket_compiled']['p99']:.1f} (compiled: {'yes' if ic['compiled'] else 'NO'}); python-can + compiled decode {ic['python_can_compiled_decode']['p50']:.1f} / {ic['python_can_compiled_decode']['p99']:.1f}; the Python reference {ic['python_reference']['p50']:.1f} / {ic['python_reference']['p99']:.1f} (×{ic['speedup_p50']:.1f})")
+
     g = cfgs["grips6"]
     run_s = 10.0 if quick else 180.0
     base_s = 5.0 if quick else 20.0
@@ -674,6 +725,7 @@ def summary_markdown(r: dict[str, Any]) -> str:
         f"| cycle lateness at 1 kHz, simulator embedded (µs, p50 / p99) | {jit['with_embedded_sim_p50_us']:.0f} / {jit['with_embedded_sim_p99_us']:.0f} | bare loop {jit['bare_p50_us']:.0f} / {jit['bare_p99_us']:.0f} | ×{jit['with_embedded_sim_ratio_p99']:.2f} p99 | — |",
         f"| overruns at 1 kHz, as deployed / simulator embedded | {jit['gateway_overrun_pct']:.3f} % / {jit['with_embedded_sim_overrun_pct']:.3f} % | bare loop {jit['bare_overrun_pct']:.3f} % | — | < 0.1 % |",
         f"| simulator embedded, SCHED_FIFO cycle 50 / plant 40 ({_rt_text(r['daemon_1khz_realtime'])}): overruns, lateness p99 | {jit['with_embedded_sim_realtime_overrun_pct']:.3f} %, {jit['with_embedded_sim_realtime_p99_us']:.0f} µs | bare loop {jit['bare_overrun_pct']:.3f} %, {jit['bare_p99_us']:.0f} µs | — | — |",
+        f"| a tick's {r['ingest_cpu_us']['frames_per_tick']} frames off the socket into the store (µs, p50 / p99): compiled ingest | {r['ingest_cpu_us']['socket_compiled']['p50']:.1f} / {r['ingest_cpu_us']['socket_compiled']['p99']:.1f} | Python reference (python-can) {r['ingest_cpu_us']['python_reference']['p50']:.1f} / {r['ingest_cpu_us']['python_reference']['p99']:.1f}; python-can + compiled decode {r['ingest_cpu_us']['python_can_compiled_decode']['p50']:.1f} | ×{r['ingest_cpu_us']['speedup_p50']:.1f} p50 | — |",
         f"| zero-loss ingest (frames/s) | {r['ingest_max_fps']} | — | — | ≥ 8000 |",
         f"| highest rate with < 0.1 % overruns, as deployed / simulator embedded | {r['max_rate_hz']:g} Hz / {r['max_rate_hz_with_embedded_sim']:g} Hz | — | — | 1 kHz; say what 2 and 4 do |",
         f"| RSS (MB) / slope (MB/min): the daemon; beside it the simulator's process, and the daemon as deployed | {r['rss_mb']:.1f} / {r['rss_slope_mb_per_min']:+.3f} | simulator process {r['rss_simulator_process_mb']:.1f}; as deployed {r['rss_mb_as_deployed']:.1f} | — | ≤ 200, flat |",

@@ -530,6 +530,7 @@ class Gateway:
             "frames_decoded_per_s": rates["frames_decoded"],
             "published": self.published,
             "bus": {"interface": self.cfg.can.interface, "channel": self.cfg.can.channel, "fault": self.bus_fault or bool(p.flags & Flags.BUS_FAULT), "bus_off": self.ingest.bus_off, "reopens": self.bus_reopens, "down_events": self.bus_down_events},
+            "ingest": {"compiled": self.ingest.compiled, "reads_socket": self.ingest.reads_socket(self.bus)},
             "estimator": {"kind": self.cfg.estimator.kind, "in_process": self.in_process},
             "flags": p.flags,
             "flags_text": flags_text(p.flags),

@@ -18,6 +18,7 @@ from pathlib import Path
 import pytest
 
 from conftest import REPO
+from drivers import kernel as ingest_kernel
 from estimator import kernels
 
 
@@ -49,6 +50,10 @@ def test_bench_perf_quick_writes_the_documented_json(tmp_path: Path) -> None:
     assert runs["phase_locked"]["sensor_bitrate_bps"] == 1e6 and runs["phase_locked_sensor_thread"]["sensor_bitrate_bps"] == 0.0
     assert all(res["step_paced_us"][k]["n"] == 500 for k in ("back_to_back", "paced_asleep", "paced_busy", "back_to_back_python_reference"))
     assert res["step_paced_us"]["compiled"] is kernels.enabled() and res["machine"]["compiled_kernels"] is kernels.enabled()
+    ic = res["ingest_cpu_us"]  # the compiled ingest and its baselines, the same ticks
+    assert all(ic[k]["n"] == 1000 and 0.0 < ic[k]["p50"] <= ic[k]["p99"] for k in ("socket_compiled", "python_can_compiled_decode", "python_reference")), ic
+    assert ic["frames_per_tick"] == 6 and ic["compiled"] is (ingest_kernel.kernel_module is not None and not ingest_kernel.DISABLED)
+    assert math.isclose(ic["speedup_p50"], ic["python_reference"]["p50"] / ic["socket_compiled"]["p50"])
     for run in runs.values():
         # latency counts valid wrenches only; a loaded VM stalls the sensor past
         # can.stale_after_ms now and then (flagged stale, as it should be), so not all are:

@@ -179,6 +179,8 @@ def test_the_daemon_runs_the_simulator_as_its_child_and_ends_it() -> None:
         pid = st["simulator"]["process"]["pid"]
         assert pid != os.getpid() and _alive(pid) and st["simulator"]["process"]["running"], st["simulator"]
         assert st["bus"]["transport"].startswith("unix datagram socket pair"), st["bus"]
+        # its socket read by the compiled ingest where that was built (else through python-can)
+        assert st["ingest"] == {"compiled": gw.ingest.compiled, "reads_socket": gw.ingest.compiled}, st["ingest"]
     finally:
         gw.request_stop()
         th.join(5.0)
