@@ -9,6 +9,7 @@
  *   IngestKernel.handle(...)    one frame given by its fields (any python-can bus)
  *   IngestKernel.drain(...)     every frame waiting on a socket, non-blocking
  *   IngestKernel.wait_for(...)  frames as they arrive until every joint has a new one
+ *   IngestKernel.set_log(...)   the frames read from the socket also packed for a recorder
  *
  * The sockets are a SocketCAN raw socket (python-can's socketcan bus: struct can_frame or
  * canfd_frame, the kernel's SO_TIMESTAMPNS stamp) or the Unix datagram link of
@@ -78,9 +79,16 @@ typedef struct {
 typedef struct {
     double timestamp_s;
     uint32_t id;
-    int is_extended, is_error, is_remote, length;
+    int is_extended, is_error, is_remote, length, dlc; /* dlc as python-can's Message.dlc */
     unsigned char data[MAX_DATA];
 } Frame;
+
+#if defined(__BYTE_ORDER__) && __BYTE_ORDER__ != __ORDER_LITTLE_ENDIAN__
+#error "the frame log's records are little-endian, written as the host's numbers"
+#endif
+/* the frame log's record (recording.pipe.FRAME, drivers.ingest.FRAME_RECORD): "<dIBBB" --
+ * timestamp s, id, flags (1 extended, 2 error, 4 remote), dlc, data length; then the data */
+#define LOG_RECORD 15
 
 typedef struct {
     PyObject_HEAD
@@ -89,6 +97,8 @@ typedef struct {
     char *waiting; /* wait_for's scratch, one per joint */
     Py_buffer hist, p_a, p_b, cur, rx_time, counter, frames, status, counts, state;
     int bound;
+    PyObject *log_buf; /* a bytearray, or NULL: every frame read from a socket is appended */
+    Py_buffer log_meta; /* int64[3]: bytes used, frames, frames not logged (no room) */
 } IngestKernel;
 
 /* ------------------------------------------------------------------ buffers */
@@ -299,6 +309,7 @@ static int recv_frame(int fd, int fmt, Frame *f)
         f->is_remote = (can_id & CAN_RTR_FLAG) != 0;
         f->is_error = (can_id & CAN_ERR_FLAG) != 0;
         f->id = can_id & (f->is_extended ? CAN_EFF_MASK : CAN_SFF_MASK);
+        f->dlc = (n == CAN_MTU && len == 8 && buf[7] > 8 && buf[7] <= 15) ? buf[7] : len; /* len8_dlc */
         memcpy(f->data, buf + 8, (size_t)f->length);
         f->timestamp_s = stamped ? stamp_s : wall_now_s();
     } else {
@@ -314,16 +325,54 @@ static int recv_frame(int fd, int fmt, Frame *f)
         f->is_error = (flags & DGRAM_ERROR) != 0;
         f->is_remote = 0;
         f->length = dlc < 8 ? dlc : 8;
+        f->dlc = dlc;
         memcpy(f->data, buf + 14, (size_t)f->length);
         f->timestamp_s = stamped ? stamp_s : sent_s;
     }
     return RX_FRAME;
 }
 
+/* Append one frame to the log (a recorder's raw frames); grows the bytearray when full, or
+ * counts the frame as not logged if it cannot (a view of it is held). */
+static void log_frame(IngestKernel *k, const Frame *f)
+{
+    if (k->log_buf == NULL)
+        return;
+    int64_t used = I1(k->log_meta, 0);
+    Py_ssize_t need = LOG_RECORD + f->length;
+    Py_ssize_t cap = PyByteArray_GET_SIZE(k->log_buf);
+    if (used + need > cap) {
+        Py_ssize_t grown = 2 * cap > used + need ? 2 * cap : (Py_ssize_t)used + need + 4096;
+        if (PyByteArray_Resize(k->log_buf, grown) < 0) {
+            PyErr_Clear();
+            I1(k->log_meta, 2) += 1;
+            return;
+        }
+    }
+    unsigned char *p = (unsigned char *)PyByteArray_AS_STRING(k->log_buf) + used;
+    memcpy(p, &f->timestamp_s, 8);
+    memcpy(p + 8, &f->id, 4);
+    p[12] = (unsigned char)((f->is_extended ? 1 : 0) | (f->is_error ? 2 : 0) | (f->is_remote ? 4 : 0));
+    p[13] = (unsigned char)f->dlc;
+    p[14] = (unsigned char)f->length;
+    memcpy(p + LOG_RECORD, f->data, (size_t)f->length);
+    I1(k->log_meta, 0) = used + need;
+    I1(k->log_meta, 1) += 1;
+}
+
 /* ------------------------------------------------------------------ the type */
+
+static void ik_release_log(IngestKernel *k)
+{
+    if (k->log_buf != NULL) {
+        PyBuffer_Release(&k->log_meta);
+        Py_CLEAR(k->log_buf);
+    }
+}
 
 static void ik_release(IngestKernel *k)
 {
+    ik_release_log(k);
     if (k->bound) {
         Py_buffer *bs[] = {&k->hist, &k->p_a, &k->p_b, &k->cur, &k->rx_time, &k->counter, &k->frames, &k->status, &k->counts, &k->state};
         for (size_t i = 0; i < sizeof bs / sizeof bs[0]; i++)
@@ -500,9 +549,19 @@ fail:
     return -1;
 }
 
+static int not_bound(IngestKernel *k)
+{
+    if (k->bound)
+        return 0;
+    PyErr_SetString(PyExc_TypeError, "IngestKernel not initialized");
+    return 1;
+}
+
 /* handle(timestamp_s, arbitration_id, is_extended, is_error, is_remote, data) -> joint or -1 */
 static PyObject *ik_handle(IngestKernel *self, PyObject *const *args, Py_ssize_t nargs)
 {
+    if (not_bound(self))
+        return NULL;
     if (nargs != 6) {
         PyErr_SetString(PyExc_TypeError, "handle(timestamp_s, arbitration_id, is_extended, is_error, is_remote, data)");
         return NULL;
@@ -521,14 +580,13 @@ static PyObject *ik_handle(IngestKernel *self, PyObject *const *args, Py_ssize_t
     f.is_extended = ext;
     f.is_error = err;
     f.is_remote = rtr;
-    if ((unsigned long long)f.id != id) { /* an id wider than 32 bits matches no spec */
+    if ((unsigned long long)f.id != id) /* an id wider than 32 bits matches no spec */
         f.id = 0xFFFFFFFFU;
-        f.is_extended = -1;
-    }
     Py_buffer d;
     if (PyObject_GetBuffer(args[5], &d, PyBUF_SIMPLE) < 0)
         return NULL;
     f.length = d.len > MAX_DATA ? MAX_DATA + 1 : (int)d.len; /* longer than any spec: wrong length */
+    f.dlc = f.length;
     memcpy(f.data, d.buf, (size_t)(d.len < MAX_DATA ? d.len : MAX_DATA));
     PyBuffer_Release(&d);
     return PyLong_FromLong(handle_frame(self, &f));
@@ -552,6 +610,8 @@ static int check_fd_args(PyObject *const *args, int *fd, int *fmt)
 /* drain(fd, fmt, max_frames) -> frames read, or -1 (a bus error, counted) */
 static PyObject *ik_drain(IngestKernel *self, PyObject *const *args, Py_ssize_t nargs)
 {
+    if (not_bound(self))
+        return NULL;
     int fd, fmt;
     if (nargs != 3) {
         PyErr_SetString(PyExc_TypeError, "drain(fd, fmt, max_frames)");
@@ -577,6 +637,7 @@ static PyObject *ik_drain(IngestKernel *self, PyObject *const *args, Py_ssize_t 
             count(self, C_BUS_ERRORS, 1);
             return PyLong_FromLong(-1);
         }
+        log_frame(self, &f);
         handle_frame(self, &f);
         n++;
     }
@@ -589,6 +650,8 @@ static PyObject *ik_drain(IngestKernel *self, PyObject *const *args, Py_ssize_t 
  * sched_yield between polls with the GIL released (another thread may take it). */
 static PyObject *ik_wait_for(IngestKernel *self, PyObject *const *args, Py_ssize_t nargs)
 {
+    if (not_bound(self))
+        return NULL;
     int fd, fmt;
     if (nargs != 6) {
         PyErr_SetString(PyExc_TypeError, "wait_for(fd, fmt, until_ns, frames_before, busy, max_frames)");
@@ -656,6 +719,7 @@ static PyObject *ik_wait_for(IngestKernel *self, PyObject *const *args, Py_ssize
             count(self, C_BUS_ERRORS, 1);
             return PyLong_FromLong(-1);
         }
+        log_frame(self, &f);
         int j = handle_frame(self, &f);
         if (j >= 0 && self->waiting[j]) {
             self->waiting[j] = 0;
@@ -666,7 +730,31 @@ static PyObject *ik_wait_for(IngestKernel *self, PyObject *const *args, Py_ssize
     return PyLong_FromLong(0);
 }
 
+/* set_log(bytearray, meta int64[3]) or set_log(None): log every frame read from a socket */
+static PyObject *ik_set_log(IngestKernel *self, PyObject *const *args, Py_ssize_t nargs)
+{
+    if (not_bound(self))
+        return NULL;
+    if (nargs == 1 && args[0] == Py_None) {
+        ik_release_log(self);
+        Py_RETURN_NONE;
+    }
+    if (nargs != 2 || !PyByteArray_Check(args[0])) {
+        PyErr_SetString(PyExc_TypeError, "set_log(bytearray, meta) or set_log(None)");
+        return NULL;
+    }
+    Py_buffer meta;
+    if (get_buf(args[1], &meta, 'q', 1, 3, "log meta") < 0)
+        return NULL;
+    ik_release_log(self);
+    self->log_meta = meta;
+    Py_INCREF(args[0]);
+    self->log_buf = args[0];
+    Py_RETURN_NONE;
+}
+
 static PyMethodDef ik_methods[] = {
+    {"set_log", (PyCFunction)(void (*)(void))ik_set_log, METH_FASTCALL, "Log every frame read from a socket into a bytearray (None: stop)."},
     {"handle", (PyCFunction)(void (*)(void))ik_handle, METH_FASTCALL, "Decode one frame (its fields) into the store; the joint, or -1."},
     {"drain", (PyCFunction)(void (*)(void))ik_drain, METH_FASTCALL, "Every frame waiting on the socket; how many, or -1."},
     {"wait_for", (PyCFunction)(void (*)(void))ik_wait_for, METH_FASTCALL, "Frames as they come until every joint has a new one (1), the deadline (0), or a bus error (-1)."},

@@ -20,6 +20,7 @@ import can
 import numpy as np
 
 from drivers.dbc import MessageCodec
+from drivers.framelog import FrameLog
 from drivers.kernel import kernel_module, kernels_disabled
 from drivers.store import JointSampleStore
 
@@ -112,7 +113,8 @@ class FrameIngest:
         self.store = store
         self.counters = IngestCounters()
         self.max_frames_per_drain = max_frames_per_drain
-        self.tap = tap  # sees every frame drained (the recorder)
+        self.tap = tap  # sees every frame drained, as a can.Message (frames then go through python-can)
+        self._log: FrameLog | None = None
         self._by_id: dict[int, JointFrameSpec] = {s.codec.frame_id: s for s in self.specs}
         self._waiting = np.zeros(len(self.store.frames), dtype=bool)  # wait_for's scratch
         self._state = np.zeros(1, dtype=np.int64)  # [0]: a bus-off error frame was seen, and neither a restart nor data since
@@ -131,6 +133,20 @@ class FrameIngest:
                 st.rx_time_s, st.counter, st.frames, st.status_bits, self.counters.values, self._state)
             self.handle = self._handle_compiled  # type: ignore[method-assign]
         self._socket: tuple[Any, tuple[Callable[[], int], int] | None] = (None, None)  # the bus last read, and how (one store: atomic)
+
+    @property
+    def log(self) -> FrameLog | None:
+        """Where every frame received is also packed (the recorder's raw frames), or None."""
+        return self._log
+
+    @log.setter
+    def log(self, log: FrameLog | None) -> None:
+        self._log = log
+        if self._kernel is not None:
+            if log is None:
+                self._kernel.set_log(None)
+            else:
+                self._kernel.set_log(log.buf, log.meta)
 
     @property
     def compiled(self) -> bool:
@@ -185,6 +201,7 @@ class FrameIngest:
         recv = bus.recv
         handle = self.handle
         tap = self.tap
+        log = self._log
         while n < self.max_frames_per_drain:
             try:
                 msg = recv(0.0)
@@ -193,6 +210,8 @@ class FrameIngest:
                 return -1
             if msg is None:
                 break
+            if log is not None:
+                log.append(msg)
             if tap is not None:
                 tap(msg)
             handle(msg)
@@ -216,6 +235,7 @@ class FrameIngest:
         recv = bus.recv
         handle = self.handle
         tap = self.tap
+        log = self._log
         frames = self.store.frames
         waiting = self._waiting  # per joint: still no frame newer than frames_before
         np.less_equal(frames, frames_before, out=waiting)
@@ -237,6 +257,8 @@ class FrameIngest:
                     os.sched_yield()  # let another thread take the GIL (a sender thread in this process, Zenoh's callbacks)
                     continue
                 return 0
+            if log is not None:
+                log.append(msg)
             if tap is not None:
                 tap(msg)
             j = handle(msg)

@@ -23,6 +23,7 @@ import can
 import numpy as np
 
 from drivers.bus import interface_is_up, open_bus
+from drivers.framelog import FrameLog
 from gateway import build
 from gateway.command import CommandPath
 from gateway.config import network_write_key, to_plain
@@ -118,7 +119,7 @@ class Gateway:
         self.record_dir = cfg.recording.directory if record_dir is None else record_dir
         self.recorder: PipeRecorder | None = None
         self.excite = excite
-        self._cycle_frames: list[can.Message] | None = None  # frames drained this cycle, when recording them
+        self._frame_log: FrameLog | None = None  # the frames drained this cycle, packed, when recording them
         # the command path (off by default): IK on Zenoh's thread, set point frames from the cycle
         self.command = CommandPath(cfg, self.robot, self.period_ns * 1e-9) if cfg.gateway.command.enabled else None
         self.q_cmd = None
@@ -212,12 +213,9 @@ class Gateway:
         rec = PipeRecorder(directory, info, self.joint_names, rc)
         rec.start()
         self.recorder = rec
-        if rc.raw_frames:
-            self._cycle_frames = []
-            self.ingest.tap = self._tap_frame
-
-    def _tap_frame(self, msg: can.Message) -> None:
-        self._cycle_frames.append(msg)
+        if rc.raw_frames:  # packed as received (by the compiled ingest where it reads the socket)
+            self._frame_log = FrameLog()
+            self.ingest.log = self._frame_log
 
     def _open_bus(self) -> can.BusABC:
         if self.sim is not None:
@@ -276,7 +274,7 @@ class Gateway:
         if self._monitor is not None:
             self._monitor.join(2.0)
         if self.recorder is not None:
-            self.ingest.tap = None
+            self.ingest.log = None
             self.recorder.close()
         if self.bus is not None:
             try:
@@ -337,10 +335,10 @@ class Gateway:
                 rec.joint_state(joint)
             if cmd is not None and (sp := cmd.pack_setpoint(pub_ns, pub_ns, dt_s)) is not None:
                 rec.setpoint(bytes(sp))
-            drained = self._cycle_frames
-            if drained is not None:
-                self._cycle_frames = []  # the recorder keeps the list it is given
-            rec.cycle(self.stats.cycles, now_s, dt_s, late, bus_fault, p.tare_applied, pub_ns, drained)
+            log = self._frame_log
+            rec.cycle(self.stats.cycles, now_s, dt_s, late, bus_fault, p.tare_applied, pub_ns, log)
+            if log is not None:
+                log.clear()  # copied into the recorder's buffer
             rec.flush()
         self.published += 1
 
@@ -542,6 +540,8 @@ class Gateway:
         st["systemd"] = {"notify": self.notifier.enabled, "watchdog_s": self.notifier.watchdog_s, "sent": self.notifier.sent, "errors": self.notifier.errors}
         if self.recorder is not None:
             st["recorder"] = self.recorder.stats()
+            if self._frame_log is not None:  # frames received but not packed (0 unless its buffer could not grow)
+                st["recorder"]["raw_frames_not_logged"] = self._frame_log.not_logged
         if self.stage is not None:
             st["estimator"]["compiled"] = {"joint_state": self.builder.compiled, "observer": bool(getattr(self.stage.estimator, "compiled", False)), "wrench_map": self.stage.wrench_map.compiled}
             st["estimator"].update({"numeric_faults": self.stage.numeric_faults, "divergences": self.stage.divergences, "tared": self.stage.tared, "tare_wrench": self.stage.tare_wrench.tolist(), "tare_requests": self.tare.count})

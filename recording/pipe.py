@@ -39,13 +39,14 @@ from typing import IO, Any, Sequence
 
 import can
 
+from drivers.framelog import FRAME_RECORD, FrameLog
 from recording.session import SessionInfo
 from recording.schemas import CAN_FRAMES, frame_fields_json
 from recording.writer import K_CYCLE, K_JOINT, K_SETPOINT, K_STATUS, K_TAU, K_TRUTH, K_WRENCH, Recorder
 
 REC = struct.Struct("<BI")
 CYCLE = struct.Struct("<qddBBBqiq")  # cycle, now_s, dt_s, late, bus_fault, tare, publish_ns, frames (-1: not recorded), dropped
-FRAME = struct.Struct("<dIBBB")  # timestamp s, id, flags (1 extended, 2 error, 4 remote), dlc, data length; then the data
+FRAME = FRAME_RECORD  # timestamp s, id, flags (1 extended, 2 error, 4 remote), dlc, data length; then the data (the ingest's FrameLog packs it)
 STATUS_T = struct.Struct("<Q")
 PIPE_BYTES = 1 << 20  # asked of the kernel (the default max of /proc/sys/fs/pipe-max-size)
 HAND_OVER_BYTES = 32 * 1024
@@ -203,7 +204,7 @@ class PipeRecorder:
         }
 
     # ------------------------------------------------------------ producer side
-    def _emit(self, kind: int, body: bytes | bytearray | memoryview, extra: bytes | None = None) -> None:
+    def _emit(self, kind: int, body: bytes | bytearray | memoryview, extra: bytes | memoryview | None = None) -> None:
         n = len(body) + (len(extra) if extra else 0)
         with self._lock:
             out = self._out
@@ -258,8 +259,18 @@ class PipeRecorder:
     def status(self, status_json: str, time_ns: int) -> None:
         self._emit(K_STATUS, STATUS_T.pack(time_ns), status_json.encode())
 
-    def cycle(self, cycle: int, now_s: float, dt_s: float, late: bool, bus_fault: bool, tare: int, publish_ns: int, frames: list[can.Message] | None) -> None:
+    def cycle(self, cycle: int, now_s: float, dt_s: float, late: bool, bus_fault: bool, tare: int, publish_ns: int, frames: list[can.Message] | FrameLog | None) -> None:
+        """One cycle's inputs; ``frames``: the frames it drained (None: not recorded), as messages
+        or as the ingest's :class:`~drivers.framelog.FrameLog` (already packed: copied as they are)."""
         buf = self._pack
+        if isinstance(frames, FrameLog):
+            packed = frames.view()
+            try:
+                CYCLE.pack_into(buf, 0, cycle, now_s, dt_s, late, bus_fault, tare, publish_ns, frames.frames, self.dropped)
+                self._emit(K_CYCLE, memoryview(buf)[: CYCLE.size], packed)
+            finally:
+                packed.release()  # the log may grow again
+            return
         nf = len(frames) if frames is not None else -1
         CYCLE.pack_into(buf, 0, cycle, now_s, dt_s, late, bus_fault, tare, publish_ns, nf, self.dropped)
         k = CYCLE.size

@@ -18,6 +18,7 @@ import pytest
 from conftest import DEFAULT_YAML
 from drivers import kernel
 from drivers.dgram_bus import _FRAME, DatagramBus, frame_socket_pair
+from drivers.framelog import FRAME_RECORD, FrameLog
 from drivers.ingest import CAN_ERR_BUSOFF, CAN_ERR_RESTARTED, FrameIngest
 from gateway import build
 from gateway.config import load_config
@@ -248,6 +249,29 @@ def test_where_the_kernel_is_not_used() -> None:
     assert build.build_ingest(cfg).compiled
 
 
+@needs_kernel
+def test_the_kernel_checks_its_construction() -> None:
+    """Wrong arrays or specs raise at construction (a programming error, never per frame), and
+    an object that was never initialized refuses to run instead of touching unbound memory."""
+    k = kernel.kernel_module
+    assert k is not None
+    good = ingest(True)
+    st = good.store
+    arrays = [st.position_history, st.p_a_pa, st.p_b_pa, st.current_a, st.rx_time_s, st.counter, st.frames, st.status_bits, good.counters.values, np.zeros(1, np.int64)]
+    from drivers.ingest import _kernel_spec
+
+    specs = [_kernel_spec(s) for s in good.specs]
+    k.IngestKernel(specs, *arrays)  # as FrameIngest builds it
+    with pytest.raises(TypeError, match="int64"):
+        k.IngestKernel(specs, *arrays[:5], st.counter.astype(float), *arrays[6:])
+    with pytest.raises(ValueError, match="joint in range"):
+        k.IngestKernel([(*specs[0][:3], 99, *specs[0][4:])], *arrays)
+    with pytest.raises(ValueError, match="signal plans"):
+        k.IngestKernel([(*specs[0][:9], specs[0][9][:1])], *arrays)
+    with pytest.raises(TypeError, match="not initialized"):
+        k.IngestKernel.__new__(k.IngestKernel).drain(0, int(k.FMT_DGRAM), 1)
+
+
 def test_proprio_no_kernels_selects_the_python_ingest() -> None:
     import subprocess
     import sys
@@ -271,3 +295,51 @@ def test_a_message_the_plan_cannot_decode_keeps_the_python_ingest() -> None:
     assert not ing.compiled
     with pytest.raises(ValueError, match="cannot decode"):
         FrameIngest(specs=ing.specs, store=type(ing.store)(ing.store.n, 16), compiled=True)
+
+
+def _records(log: FrameLog) -> list[tuple[float, int, int, int, bytes]]:
+    view, out, k = bytes(log.view()), [], 0
+    while k < len(view):
+        ts, fid, flags, dlc, dl = FRAME_RECORD.unpack_from(view, k)
+        k += FRAME_RECORD.size
+        out.append((ts, fid, flags, dlc, view[k : k + dl]))
+        k += dl
+    assert k == len(view) and len(out) == log.frames
+    return out
+
+
+@needs_kernel
+def test_the_frame_log_holds_every_frame_read_as_the_python_path_packs_it() -> None:
+    """A recorder's raw frames: the kernel packs what it reads from the socket; the Python
+    path packs each message; the records agree (id, flags, dlc, data; the time each socket's
+    own kernel stamp), the log grows from a tiny start, and the tap is not needed for it."""
+    frames = mixed_frames(200, seed=11)
+    links = {True: Link(), False: Link()}
+    ings = {c: ingest(c) for c in links}
+    logs = {c: FrameLog(capacity_bytes=64) for c in links}
+    for c in links:
+        ings[c].log = logs[c]
+    assert ings[True].reads_socket(links[True].rx) and not ings[False].reads_socket(links[False].rx)
+    try:
+        t0_s = time.time()
+        for c, link in links.items():
+            for m in frames:
+                link.tx.send(m)
+        for c in links:
+            assert ings[c].drain(links[c].rx) == len(frames)
+        t1_s = time.time()
+        got = {c: _records(logs[c]) for c in links}
+        assert len(got[True]) == len(frames) and [r[1:] for r in got[True]] == [r[1:] for r in got[False]]
+        assert [(m.arbitration_id, (1 if m.is_extended_id else 0) | (2 if m.is_error_frame else 0), bytes(m.data)) for m in frames] == [(r[1], r[2], r[4]) for r in got[True]]
+        assert all(t0_s - 1e-6 <= r[0] <= t1_s for c in links for r in got[c])
+        assert len(logs[True].buf) > 64 and logs[True].not_logged == 0
+        logs[True] = ings[True].log = FrameLog(capacity_bytes=64)  # room for two records
+        held = logs[True].view()  # a view held: the log cannot grow; the frames are counted, and stored
+        for m in frames[:50]:
+            links[True].tx.send(m)
+        ings[True].drain(links[True].rx)
+        held.release()
+        assert logs[True].frames == 2 and logs[True].not_logged == 48 and ings[True].counters.frames_received == len(frames) + 50
+    finally:
+        for link in links.values():
+            link.close()
