@@ -592,8 +592,15 @@ static PyObject *ik_handle(IngestKernel *self, PyObject *const *args, Py_ssize_t
     return PyLong_FromLong(handle_frame(self, &f));
 }
 
-static int check_fd_args(PyObject *const *args, int *fd, int *fmt)
+/* a socket call's leading arguments (fd, fmt) after its count; -1 with the error set */
+static int socket_args(IngestKernel *self, PyObject *const *args, Py_ssize_t nargs, Py_ssize_t want, const char *usage, int *fd, int *fmt)
 {
+    if (not_bound(self))
+        return -1;
+    if (nargs != want) {
+        PyErr_SetString(PyExc_TypeError, usage);
+        return -1;
+    }
     *fd = PyLong_AsLong(args[0]);
     if (*fd == -1 && PyErr_Occurred())
         return -1;
@@ -610,14 +617,8 @@ static int check_fd_args(PyObject *const *args, int *fd, int *fmt)
 /* drain(fd, fmt, max_frames) -> frames read, or -1 (a bus error, counted) */
 static PyObject *ik_drain(IngestKernel *self, PyObject *const *args, Py_ssize_t nargs)
 {
-    if (not_bound(self))
-        return NULL;
     int fd, fmt;
-    if (nargs != 3) {
-        PyErr_SetString(PyExc_TypeError, "drain(fd, fmt, max_frames)");
-        return NULL;
-    }
-    if (check_fd_args(args, &fd, &fmt) < 0)
+    if (socket_args(self, args, nargs, 3, "drain(fd, fmt, max_frames)", &fd, &fmt) < 0)
         return NULL;
     long max_frames = PyLong_AsLong(args[2]);
     if (max_frames == -1 && PyErr_Occurred())
@@ -650,14 +651,8 @@ static PyObject *ik_drain(IngestKernel *self, PyObject *const *args, Py_ssize_t 
  * sched_yield between polls with the GIL released (another thread may take it). */
 static PyObject *ik_wait_for(IngestKernel *self, PyObject *const *args, Py_ssize_t nargs)
 {
-    if (not_bound(self))
-        return NULL;
     int fd, fmt;
-    if (nargs != 6) {
-        PyErr_SetString(PyExc_TypeError, "wait_for(fd, fmt, until_ns, frames_before, busy, max_frames)");
-        return NULL;
-    }
-    if (check_fd_args(args, &fd, &fmt) < 0)
+    if (socket_args(self, args, nargs, 6, "wait_for(fd, fmt, until_ns, frames_before, busy, max_frames)", &fd, &fmt) < 0)
         return NULL;
     long long until_ns = PyLong_AsLongLong(args[2]);
     if (until_ns == -1 && PyErr_Occurred())

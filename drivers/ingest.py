@@ -34,6 +34,8 @@ COUNTER_NAMES = (
     "frames_received", "frames_decoded", "unknown_id", "wrong_length", "duplicate", "counter_jumps",
     "frames_lost", "error_frames", "remote_frames", "decode_errors", "bus_errors", "bus_off_events",
 )  # the order drivers/_ingest.c counts them in
+(_RECEIVED, _DECODED, _UNKNOWN_ID, _WRONG_LENGTH, _DUPLICATE, _COUNTER_JUMPS, _FRAMES_LOST, _ERROR_FRAMES,
+ _REMOTE_FRAMES, _DECODE_ERRORS, _BUS_ERRORS, _BUS_OFF_EVENTS) = range(len(COUNTER_NAMES))
 
 
 class IngestCounters:
@@ -104,8 +106,8 @@ class FrameIngest:
     ±2⁵³); ``False`` the Python implementation here, the reference.  With the kernel, a
     SocketCAN bus (python-can's ``socketcan``) or a :class:`~drivers.dgram_bus.DatagramBus`
     is read straight from its socket, no ``can.Message`` made per frame, unless a ``tap``
-    wants the messages; any other bus is read through python-can and each message decoded
-    by the kernel."""
+    wants the messages (the frame ``log`` the recorder uses does not); any other bus is read
+    through python-can and each message decoded by the kernel."""
 
     def __init__(self, specs: Sequence[JointFrameSpec], store: JointSampleStore, max_frames_per_drain: int = 10_000,
                  tap: Callable[[can.Message], None] | None = None, compiled: bool | None = None) -> None:
@@ -275,32 +277,32 @@ class FrameIngest:
     def handle(self, msg: can.Message) -> int:
         """Decode one frame into the store; returns the joint it updated, or -1 (counted: why).
         The reference for the kernel's (which replaces this method where it runs)."""
-        c = self.counters
-        c.frames_received += 1
+        c = self.counters.values  # in place, by index (COUNTER_NAMES): the attributes cost a conversion each
+        c[_RECEIVED] += 1
         if msg.is_error_frame:
-            c.error_frames += 1
+            c[_ERROR_FRAMES] += 1
             cls = msg.arbitration_id
             if cls & CAN_ERR_BUSOFF:
-                self.bus_off = True
-                c.bus_off_events += 1
+                self._state[0] = 1
+                c[_BUS_OFF_EVENTS] += 1
             elif cls & CAN_ERR_RESTARTED:
-                self.bus_off = False
+                self._state[0] = 0
             return -1
         if msg.is_remote_frame:
-            c.remote_frames += 1
+            c[_REMOTE_FRAMES] += 1
             return -1
         spec = self._by_id.get(msg.arbitration_id)
         if spec is None or msg.is_extended_id != spec.codec.is_extended:
-            c.unknown_id += 1
+            c[_UNKNOWN_ID] += 1
             return -1
         data = msg.data
         if len(data) != spec.codec.length:
-            c.wrong_length += 1
+            c[_WRONG_LENGTH] += 1
             return -1
         try:
             vals = spec.codec.decode(data)
         except Exception:  # a fallback (cantools) decode of a hostile frame; count, never raise
-            c.decode_errors += 1
+            c[_DECODE_ERRORS] += 1
             return -1
         st = self.store
         j = spec.joint_index
@@ -318,11 +320,11 @@ class FrameIngest:
             if last >= 0:
                 gap = (ctr - last) % spec.counter_modulo
                 if gap == 0:
-                    c.duplicate += 1
+                    c[_DUPLICATE] += 1
                     return -1
                 if gap != 1:
-                    c.counter_jumps += 1
-                    c.frames_lost += gap - 1
+                    c[_COUNTER_JUMPS] += 1
+                    c[_FRAMES_LOST] += gap - 1
             st.counter[j] = ctr
         if spec.has_status:
             st.status_bits[j] = int(vals[k])
@@ -334,9 +336,8 @@ class FrameIngest:
             st.current_a[j] = cur
         st.rx_time_s[j] = msg.timestamp
         st.frames[j] += 1
-        c.frames_decoded += 1
-        if self.bus_off:  # data flows again: the controller has recovered
-            self.bus_off = False
+        c[_DECODED] += 1
+        self._state[0] = 0  # data flows again: the controller has recovered (if it was off)
         return j
 
 
