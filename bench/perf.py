@@ -23,7 +23,9 @@ on the machine is shown beside a baseline measured in the same run:
 4. **Ingest**: the highest frame rate the drivers decode with zero loss and without
    falling behind (python-can ``virtual`` bus, a sender thread, the ingest drained
    once per 1 ms cycle).
-5. **Control rate**: the highest of 1, 2, 4 kHz the daemon sustains with < 0.1 % overruns.
+5. **Control rate**: the highest of 1, 2, 4 kHz the daemon as deployed (fed by the sensor
+   process, the default free-running grid) sustains with < 0.1 % overruns, each next to a
+   bare loop at the same rate; and the same with the simulator embedded.
 6. **Memory**: the daemon's RSS at steady state and its slope.
 
 ``--quick`` shortens every phase (CI: no assertions on timings).
@@ -374,13 +376,13 @@ def daemon_run(config: Path, cfg: Config, seconds: float, rss_every_s: float, sa
     return out
 
 
-def deployed_latency(config: Path, cfg: Config, seconds: float, say: Say, phase_lock: bool, sensor: str = "process", busy_wait: bool = False, sensor_ppm: float = 100.0, bitrate_bps: float = 1.0e6) -> dict[str, Any]:
+def deployed_latency(config: Path, cfg: Config, seconds: float, say: Say, phase_lock: bool, sensor: str = "process", busy_wait: bool = False, sensor_ppm: float = 100.0, bitrate_bps: float = 1.0e6, rate_hz: float | None = None) -> dict[str, Any]:
     """Frame → subscriber latency of the daemon as deployed (no simulator thread in its
     process; a sensor replays frames on its own drifting clock: another process whose frames
     cross the kernel, or a thread on the virtual bus), with or without the phase lock; the
     subscriber is this process."""
     endpoint = f"tcp/127.0.0.1:{_free_port()}"
-    args = [sys.executable, "-m", "bench.perf_peer", "gateway", "--config", str(config), "--listen", endpoint, "--seconds", f"{seconds + 60:g}", "--sensor-ppm", f"{sensor_ppm:g}", "--sensor", sensor, "--bitrate", f"{bitrate_bps:g}"] + (["--phase-lock"] if phase_lock else []) + (["--busy-wait"] if busy_wait else [])
+    args = [sys.executable, "-m", "bench.perf_peer", "gateway", "--config", str(config), "--listen", endpoint, "--seconds", f"{seconds + 60:g}", "--sensor-ppm", f"{sensor_ppm:g}", "--sensor", sensor, "--bitrate", f"{bitrate_bps:g}"] + (["--rate", f"{rate_hz:g}"] if rate_hz else []) + (["--phase-lock"] if phase_lock else []) + (["--busy-wait"] if busy_wait else [])
     p = subprocess.Popen(args, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         assert p.stdout is not None
@@ -404,8 +406,8 @@ def deployed_latency(config: Path, cfg: Config, seconds: float, say: Say, phase_
     wait = [(w.publish_time_ns - w.sample_time_ns) / 1e3 for _, w in wrenches if w.valid]
     out = {"phase_lock": st.get("phase_lock", {}), "busy_wait": busy_wait, "sensor": sensor, "sensor_ppm": sensor_ppm, "sensor_bitrate_bps": bitrate_bps if sensor == "process" else 0.0, "seconds": seconds, "received": len(wrenches), "valid": len(lat),
            "latency_frame_to_subscriber_us": _pct(lat), "latency_publish_to_subscriber_us": _pct(pub), "frame_to_publish_us": _pct(wait),
-           "overrun_pct": 100.0 * st["overruns"] / max(st["cycles"], 1), "exit_code": rc}
-    say(f"  daemon as deployed (sensor {sensor}, {sensor_ppm:g} ppm), phase lock {('on, busy wait' if busy_wait else 'on') if phase_lock else 'off'}: frame→subscriber p50 {out['latency_frame_to_subscriber_us']['p50']:.0f} µs, p99 {out['latency_frame_to_subscriber_us']['p99']:.0f} µs; frame→publish p50 {out['frame_to_publish_us']['p50']:.0f} µs; publish→subscriber p50 {out['latency_publish_to_subscriber_us']['p50']:.0f} µs")
+           "rate_hz": rate_hz or cfg.gateway.rate_hz, "overrun_pct": 100.0 * st["overruns"] / max(st["cycles"], 1), "cycles": st["cycles"], "lateness_us": st["lateness_us"], "exit_code": rc}
+    say(f"  daemon as deployed at {out['rate_hz']:g} Hz (sensor {sensor}, {sensor_ppm:g} ppm), phase lock {('on, busy wait' if busy_wait else 'on') if phase_lock else 'off'}: overruns {out['overrun_pct']:.3f} %, frame→subscriber p50 {out['latency_frame_to_subscriber_us']['p50']:.0f} µs, p99 {out['latency_frame_to_subscriber_us']['p99']:.0f} µs; frame→publish p50 {out['frame_to_publish_us']['p50']:.0f} µs; publish→subscriber p50 {out['latency_publish_to_subscriber_us']['p50']:.0f} µs")
     return out
 
 
@@ -670,25 +672,29 @@ def main(quick: bool, json_path: Path | None, say: Say = print) -> int:
     result["ingest_max_fps"] = best
     result["ingest"] = ing
 
-    say("5. control rates (without and with the embedded simulator):")
-    rates = [
-        {"rate_hz": g.gateway.rate_hz, "embedded_sim": False, "overrun_pct": result["jitter"]["gateway_overrun_pct"], "lateness_us": d0["lateness_us"], "seconds": base_s},
-        {"rate_hz": g.gateway.rate_hz, "embedded_sim": True, "overrun_pct": d1["overrun_pct"], "lateness_us": d1["lateness_us"], "seconds": run_s},
-    ]
+    say("5. control rates: the daemon as deployed (the sensor process, the default free-running grid) next to a bare loop at the same rate, then with the embedded simulator:")
     from dataclasses import replace
 
-    for sim in (False, True):
-        for hz in RATES_HZ:
-            if hz == g.gateway.rate_hz:
-                continue
-            dr = daemon_run(configs["grips6"], replace(g, gateway=replace(g.gateway, rate_hz=hz)), 5.0 if quick else 20.0, 10.0, say, embedded_sim=sim)
-            rates.append({"rate_hz": hz, "embedded_sim": sim, "overrun_pct": dr["overrun_pct"], "lateness_us": dr["lateness_us"], "seconds": dr["seconds"]})
+    rates = []
+    for hz in RATES_HZ:  # as deployed: the sensor process feeds it (its frames at 1 kHz whatever the cycle's rate)
+        fed = free if hz == g.gateway.rate_hz else deployed_latency(configs["grips6"], g, base_s, say, phase_lock=False, rate_hz=hz)
+        bare = bare_loop(base_s / 2, hz, g.gateway.spin_us, g.gateway.timer_slack_us, say)
+        rates.append({"rate_hz": hz, "embedded_sim": False, "feed": "sensor process", "overrun_pct": fed["overrun_pct"], "lateness_us": fed["lateness_us"], "seconds": fed["seconds"],
+                      "bare_overrun_pct": bare["overrun_pct"], "bare_lateness_us": bare["lateness_us"], "exit_code": fed["exit_code"]})
+    rates.append({"rate_hz": g.gateway.rate_hz, "embedded_sim": True, "feed": "embedded simulator", "overrun_pct": d1["overrun_pct"], "lateness_us": d1["lateness_us"], "seconds": run_s})
+    for hz in RATES_HZ:
+        if hz == g.gateway.rate_hz:
+            continue
+        dr = daemon_run(configs["grips6"], replace(g, gateway=replace(g.gateway, rate_hz=hz)), 5.0 if quick else 20.0, 10.0, say, embedded_sim=True)
+        rates.append({"rate_hz": hz, "embedded_sim": True, "feed": "embedded simulator", "overrun_pct": dr["overrun_pct"], "lateness_us": dr["lateness_us"], "seconds": dr["seconds"]})
     rates.sort(key=lambda r: (r["embedded_sim"], r["rate_hz"]))
     ok = [r["rate_hz"] for r in rates if r["overrun_pct"] < 0.1 and not r["embedded_sim"]]
     ok_sim = [r["rate_hz"] for r in rates if r["overrun_pct"] < 0.1 and r["embedded_sim"]]
+    ok_bare = [r["rate_hz"] for r in rates if not r["embedded_sim"] and r["bare_overrun_pct"] < 0.1]
     result["rates"] = rates
     result["max_rate_hz"] = max(ok) if ok else 0.0
     result["max_rate_hz_with_embedded_sim"] = max(ok_sim) if ok_sim else 0.0
+    result["max_rate_hz_bare_loop"] = max(ok_bare) if ok_bare else 0.0
     result["wall_s"] = time.monotonic() - t_start
 
     say("")
@@ -723,11 +729,11 @@ def summary_markdown(r: dict[str, Any]) -> str:
         f"| frame → subscriber, simulator embedded (µs, p50 / p99) | {lat['gateway_embedded_sim']['p50']:.0f} / {lat['gateway_embedded_sim']['p99']:.0f} | — | — | — |",
         f"| cycle lateness at 1 kHz, daemon as deployed (µs, p50 / p99) | {jit['gateway_p50_us']:.0f} / {jit['gateway_p99_us']:.0f} | bare loop {jit['bare_p50_us']:.0f} / {jit['bare_p99_us']:.0f} | ×{jit['ratio_p99']:.2f} p99, the median of {len(jit['pairs'])} alternating pairs ({pairs_text}) | ≤ ×1.3 p99 |",
         f"| cycle lateness at 1 kHz, simulator embedded (µs, p50 / p99) | {jit['with_embedded_sim_p50_us']:.0f} / {jit['with_embedded_sim_p99_us']:.0f} | bare loop {jit['bare_p50_us']:.0f} / {jit['bare_p99_us']:.0f} | ×{jit['with_embedded_sim_ratio_p99']:.2f} p99 | — |",
-        f"| overruns at 1 kHz, as deployed / simulator embedded | {jit['gateway_overrun_pct']:.3f} % / {jit['with_embedded_sim_overrun_pct']:.3f} % | bare loop {jit['bare_overrun_pct']:.3f} % | — | < 0.1 % |",
+        f"| overruns at 1 kHz: sensor-fed as deployed, free-running / phase-locked; no feed (the jitter pairs); simulator embedded | {r['deployed_latency_runs']['free_running']['overrun_pct']:.3f} % / {r['deployed_latency_runs']['phase_locked']['overrun_pct']:.3f} %; {jit['gateway_overrun_pct']:.3f} %; {jit['with_embedded_sim_overrun_pct']:.3f} % | bare loop {jit['bare_overrun_pct']:.3f} % | — | < 0.1 % |",
         f"| simulator embedded, SCHED_FIFO cycle 50 / plant 40 ({_rt_text(r['daemon_1khz_realtime'])}): overruns, lateness p99 | {jit['with_embedded_sim_realtime_overrun_pct']:.3f} %, {jit['with_embedded_sim_realtime_p99_us']:.0f} µs | bare loop {jit['bare_overrun_pct']:.3f} %, {jit['bare_p99_us']:.0f} µs | — | — |",
         f"| a tick's {r['ingest_cpu_us']['frames_per_tick']} frames off the socket into the store (µs, p50 / p99): compiled ingest | {r['ingest_cpu_us']['socket_compiled']['p50']:.1f} / {r['ingest_cpu_us']['socket_compiled']['p99']:.1f} | Python reference (python-can) {r['ingest_cpu_us']['python_reference']['p50']:.1f} / {r['ingest_cpu_us']['python_reference']['p99']:.1f}; python-can + compiled decode {r['ingest_cpu_us']['python_can_compiled_decode']['p50']:.1f} | ×{r['ingest_cpu_us']['speedup_p50']:.1f} p50 | — |",
         f"| zero-loss ingest (frames/s) | {r['ingest_max_fps']} | — | — | ≥ 8000 |",
-        f"| highest rate with < 0.1 % overruns, as deployed / simulator embedded | {r['max_rate_hz']:g} Hz / {r['max_rate_hz_with_embedded_sim']:g} Hz | — | — | 1 kHz; say what 2 and 4 do |",
+        f"| highest rate with < 0.1 % overruns, as deployed (sensor-fed) / simulator embedded | {r['max_rate_hz']:g} Hz / {r['max_rate_hz_with_embedded_sim']:g} Hz | bare loop {r['max_rate_hz_bare_loop']:g} Hz | — | 1 kHz; say what 2 and 4 do |",
         f"| RSS (MB) / slope (MB/min): the daemon; beside it the simulator's process, and the daemon as deployed | {r['rss_mb']:.1f} / {r['rss_slope_mb_per_min']:+.3f} | simulator process {r['rss_simulator_process_mb']:.1f}; as deployed {r['rss_mb_as_deployed']:.1f} | — | ≤ 200, flat |",
         "",
         "| estimator | grips6 p50 / p99 µs | pallet4 p50 / p99 µs |",
@@ -736,7 +742,8 @@ def summary_markdown(r: dict[str, Any]) -> str:
     for kind in ESTIMATORS:
         a, b = r["estimator_cpu_us"][f"grips6/{kind}"], r["estimator_cpu_us"][f"pallet4/{kind}"]
         lines.append(f"| {kind} | {a['p50']:.1f} / {a['p99']:.1f} | {b['p50']:.1f} / {b['p99']:.1f} |")
-    lines += ["", "| rate | simulator | overruns | lateness p50 / p99 µs |", "|---|---|---|---|"]
+    lines += ["", "| rate | fed by | overruns | lateness p50 / p99 µs | bare loop, same rate: overruns, lateness p99 µs |", "|---|---|---|---|---|"]
     for x in r["rates"]:
-        lines.append(f"| {x['rate_hz']:g} Hz | {'embedded' if x['embedded_sim'] else 'none (as deployed)'} | {x['overrun_pct']:.3f} % | {x['lateness_us']['p50']:.0f} / {x['lateness_us']['p99']:.0f} |")
+        bare = f"{x['bare_overrun_pct']:.3f} %, {x['bare_lateness_us']['p99']:.0f}" if "bare_overrun_pct" in x else "—"
+        lines.append(f"| {x['rate_hz']:g} Hz | {x['feed']}{'' if x['embedded_sim'] else ' (as deployed)'} | {x['overrun_pct']:.3f} % | {x['lateness_us']['p50']:.0f} / {x['lateness_us']['p99']:.0f} | {bare} |")
     return "\n".join(lines)

@@ -138,11 +138,12 @@ def run_sensor(config: str, channel: str, seconds: float, sensor_ppm: float, bit
         bus.shutdown()
 
 
-def run_gateway(config: str, listen: str, seconds: float, phase_lock: bool, sensor_ppm: float, sensor: str, busy_wait: bool = False, bitrate_bps: float = 0.0) -> None:
+def run_gateway(config: str, listen: str, seconds: float, phase_lock: bool, sensor_ppm: float, sensor: str, busy_wait: bool = False, bitrate_bps: float = 0.0, rate_hz: float | None = None) -> None:
     """The daemon (no simulator thread) and a replaying sensor: another process on a datagram
     socket, or a thread on the same virtual bus.  The sensor's clock runs ``sensor_ppm`` fast
     against the host's, as a real one drifts: over a run its frames slide through every phase
-    of the cycle's grid."""
+    of the cycle's grid.  ``rate_hz``: the cycle's rate instead of the config's (the sensor
+    keeps its own)."""
     import subprocess
     import tempfile
     from dataclasses import replace
@@ -154,7 +155,7 @@ def run_gateway(config: str, listen: str, seconds: float, phase_lock: bool, sens
     from gateway.daemon import Gateway
 
     cfg = load_config(config)
-    cfg = replace(cfg, gateway=replace(cfg.gateway, phase_lock=replace(cfg.gateway.phase_lock, enabled=phase_lock, busy_wait=busy_wait)))
+    cfg = replace(cfg, gateway=replace(cfg.gateway, rate_hz=rate_hz or cfg.gateway.rate_hz, phase_lock=replace(cfg.gateway.phase_lock, enabled=phase_lock, busy_wait=busy_wait)))
     stop = threading.Event()
     tmp = tempfile.TemporaryDirectory(prefix="proprio-perf-")
     if sensor == "process":
@@ -238,6 +239,7 @@ def main() -> None:
     p.add_argument("--busy-wait", action="store_true", help="gateway.phase_lock.busy_wait")
     p.add_argument("--sensor", choices=("process", "thread"), default="process", help="the sensor: its own process (frames through the kernel) or a thread on the virtual bus")
     p.add_argument("--bitrate", type=float, default=0.0, help="the sensor process's frames spaced by their wire time at this bit rate (bit/s); 0: back to back")
+    p.add_argument("--rate", type=float, default=None, help="the cycle's rate (Hz) instead of the config's")
     p = sub.add_parser("sensor")
     p.add_argument("--config", required=True)
     p.add_argument("--channel", required=True, help="the daemon's datagram socket")
@@ -248,7 +250,7 @@ def main() -> None:
     if a.cmd == "pub":
         run_pub(a.listen, a.key, a.rate, a.seconds)
     elif a.cmd == "gateway":
-        run_gateway(a.config, a.listen, a.seconds, a.phase_lock, a.sensor_ppm, a.sensor, a.busy_wait, a.bitrate)
+        run_gateway(a.config, a.listen, a.seconds, a.phase_lock, a.sensor_ppm, a.sensor, a.busy_wait, a.bitrate, a.rate)
     elif a.cmd == "sensor":
         run_sensor(a.config, a.channel, a.seconds, a.sensor_ppm, a.bitrate)
     else:

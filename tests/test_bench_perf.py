@@ -73,7 +73,11 @@ def test_bench_perf_quick_writes_the_documented_json(tmp_path: Path) -> None:
         if row["zero_loss"]:
             assert row["decoded"] == row["sent"] and row["lost"] == 0
     assert {(x["rate_hz"], x["embedded_sim"]) for x in res["rates"]} == {(hz, sim) for hz in (1000.0, 2000.0, 4000.0) for sim in (False, True)}
-    assert res["max_rate_hz"] in (0.0, 1000.0, 2000.0, 4000.0)
+    for x in res["rates"]:  # as deployed: fed by the sensor process, next to a bare loop at its rate
+        if not x["embedded_sim"]:
+            assert x["feed"] == "sensor process" and x["exit_code"] == 0 and 0.0 <= x["bare_overrun_pct"] <= 100.0 and x["bare_lateness_us"]["p99"] > 0.0, x
+    assert res["rates"][0]["overrun_pct"] == runs["free_running"]["overrun_pct"]  # 1 kHz: the free-running latency run
+    assert res["max_rate_hz"] in (0.0, 1000.0, 2000.0, 4000.0) and res["max_rate_hz_bare_loop"] in (0.0, 1000.0, 2000.0, 4000.0)
     assert 50.0 < res["rss_mb"] < 1000.0 and math.isfinite(res["rss_slope_mb_per_min"])
     assert 50.0 < res["rss_simulator_process_mb"] < 1000.0 and 50.0 < res["rss_mb_as_deployed"] < 1000.0  # the child is measured apart
     assert res["daemon_1khz"]["exit_code"] == 0 and res["daemon_1khz_without_sim"]["exit_code"] == 0
