@@ -614,6 +614,25 @@ static int socket_args(IngestKernel *self, PyObject *const *args, Py_ssize_t nar
     return 0;
 }
 
+/* The next frame from the socket, logged: RX_FRAME, RX_NONE, RX_ERROR (a bus error, counted),
+ * or RX_INTR when a signal handler raised (the Python error is set). */
+static int next_frame(IngestKernel *self, int fd, int fmt, Frame *f)
+{
+    for (;;) {
+        int r = recv_frame(fd, fmt, f);
+        if (r == RX_INTR) {
+            if (PyErr_CheckSignals() < 0)
+                return RX_INTR;
+            continue;
+        }
+        if (r == RX_ERROR)
+            count(self, C_BUS_ERRORS, 1);
+        else if (r == RX_FRAME)
+            log_frame(self, f);
+        return r;
+    }
+}
+
 /* drain(fd, fmt, max_frames) -> frames read, or -1 (a bus error, counted) */
 static PyObject *ik_drain(IngestKernel *self, PyObject *const *args, Py_ssize_t nargs)
 {
@@ -626,19 +645,13 @@ static PyObject *ik_drain(IngestKernel *self, PyObject *const *args, Py_ssize_t 
     long n = 0;
     Frame f;
     while (n < max_frames) {
-        int r = recv_frame(fd, fmt, &f);
+        int r = next_frame(self, fd, fmt, &f);
         if (r == RX_NONE)
             break;
-        if (r == RX_INTR) {
-            if (PyErr_CheckSignals() < 0)
-                return NULL;
-            continue;
-        }
-        if (r == RX_ERROR) {
-            count(self, C_BUS_ERRORS, 1);
+        if (r == RX_INTR)
+            return NULL;
+        if (r == RX_ERROR)
             return PyLong_FromLong(-1);
-        }
-        log_frame(self, &f);
         handle_frame(self, &f);
         n++;
     }
@@ -678,7 +691,7 @@ static PyObject *ik_wait_for(IngestKernel *self, PyObject *const *args, Py_ssize
         int64_t left_ns = until_ns - monotonic_ns();
         if (left_ns <= 0)
             return PyLong_FromLong(0);
-        int r = recv_frame(fd, fmt, &f);
+        int r = next_frame(self, fd, fmt, &f);
         if (r == RX_NONE) {
             if (busy) {
                 Py_BEGIN_ALLOW_THREADS
@@ -705,16 +718,10 @@ static PyObject *ik_wait_for(IngestKernel *self, PyObject *const *args, Py_ssize
             }
             continue; /* readable (or an error the next receive reports) */
         }
-        if (r == RX_INTR) {
-            if (PyErr_CheckSignals() < 0)
-                return NULL;
-            continue;
-        }
-        if (r == RX_ERROR) {
-            count(self, C_BUS_ERRORS, 1);
+        if (r == RX_INTR)
+            return NULL;
+        if (r == RX_ERROR)
             return PyLong_FromLong(-1);
-        }
-        log_frame(self, &f);
         int j = handle_frame(self, &f);
         if (j >= 0 && self->waiting[j]) {
             self->waiting[j] = 0;

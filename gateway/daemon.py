@@ -119,7 +119,6 @@ class Gateway:
         self.record_dir = cfg.recording.directory if record_dir is None else record_dir
         self.recorder: PipeRecorder | None = None
         self.excite = excite
-        self._frame_log: FrameLog | None = None  # the frames drained this cycle, packed, when recording them
         # the command path (off by default): IK on Zenoh's thread, set point frames from the cycle
         self.command = CommandPath(cfg, self.robot, self.period_ns * 1e-9) if cfg.gateway.command.enabled else None
         self.q_cmd = None
@@ -214,8 +213,7 @@ class Gateway:
         rec.start()
         self.recorder = rec
         if rc.raw_frames:  # packed as received (by the compiled ingest where it reads the socket)
-            self._frame_log = FrameLog()
-            self.ingest.log = self._frame_log
+            self.ingest.log = FrameLog()
 
     def _open_bus(self) -> can.BusABC:
         if self.sim is not None:
@@ -335,7 +333,7 @@ class Gateway:
                 rec.joint_state(joint)
             if cmd is not None and (sp := cmd.pack_setpoint(pub_ns, pub_ns, dt_s)) is not None:
                 rec.setpoint(bytes(sp))
-            log = self._frame_log
+            log = self.ingest.log  # the frames drained this cycle, packed, when recording them
             rec.cycle(self.stats.cycles, now_s, dt_s, late, bus_fault, p.tare_applied, pub_ns, log)
             if log is not None:
                 log.clear()  # copied into the recorder's buffer
@@ -540,8 +538,8 @@ class Gateway:
         st["systemd"] = {"notify": self.notifier.enabled, "watchdog_s": self.notifier.watchdog_s, "sent": self.notifier.sent, "errors": self.notifier.errors}
         if self.recorder is not None:
             st["recorder"] = self.recorder.stats()
-            if self._frame_log is not None:  # frames received but not packed (0 unless its buffer could not grow)
-                st["recorder"]["raw_frames_not_logged"] = self._frame_log.not_logged
+            if (log := self.ingest.log) is not None:  # frames received but not packed (0 unless its buffer could not grow)
+                st["recorder"]["raw_frames_not_logged"] = log.not_logged
         if self.stage is not None:
             st["estimator"]["compiled"] = {"joint_state": self.builder.compiled, "observer": bool(getattr(self.stage.estimator, "compiled", False)), "wrench_map": self.stage.wrench_map.compiled}
             st["estimator"].update({"numeric_faults": self.stage.numeric_faults, "divergences": self.stage.divergences, "tared": self.stage.tared, "tare_wrench": self.stage.tare_wrench.tolist(), "tare_requests": self.tare.count})
