@@ -47,14 +47,17 @@ from typing import Any, Callable
 
 import numpy as np
 
+from bench.perf_peer import other_cpus
 from estimator import kernels
 from gateway.config import load_config
+from gateway.loop import set_process_affinity
 from gateway.config.schema import Config
 
 REPO = Path(__file__).resolve().parents[1]
 ESTIMATORS = ("momentum", "direct", "luenberger", "sliding")
 ROBOTS = ("grips6", "pallet4")
 RATES_HZ = (1000.0, 2000.0, 4000.0)
+OWN_CORE_PRIORITY = 50  # the rate sweep's own-core rows: the cycle's SCHED_FIFO priority (and the bare loop's)
 INGEST_RATES_FPS = (2000, 4000, 8000, 16000, 32000, 64000)
 Say = Callable[[str], None]
 
@@ -376,20 +379,27 @@ def daemon_run(config: Path, cfg: Config, seconds: float, rss_every_s: float, sa
     return out
 
 
-def deployed_latency(config: Path, cfg: Config, seconds: float, say: Say, phase_lock: bool, sensor: str = "process", busy_wait: bool = False, sensor_ppm: float = 100.0, bitrate_bps: float = 1.0e6, rate_hz: float | None = None) -> dict[str, Any]:
+def deployed_latency(config: Path, cfg: Config, seconds: float, say: Say, phase_lock: bool, sensor: str = "process", busy_wait: bool = False, sensor_ppm: float = 100.0, bitrate_bps: float = 1.0e6, rate_hz: float | None = None,
+                     own_core: int | None = None, realtime: int = 0) -> dict[str, Any]:
     """Frame → subscriber latency of the daemon as deployed (no simulator thread in its
     process; a sensor replays frames on its own drifting clock: another process whose frames
     cross the kernel, or a thread on the virtual bus), with or without the phase lock; the
-    subscriber is this process."""
+    subscriber is this process.  ``own_core``: the daemon alone on that CPU, the sensor and
+    this process (for the run) on the others; ``realtime``: the cycle's SCHED_FIFO priority."""
     endpoint = f"tcp/127.0.0.1:{_free_port()}"
     args = [sys.executable, "-m", "bench.perf_peer", "gateway", "--config", str(config), "--listen", endpoint, "--seconds", f"{seconds + 60:g}", "--sensor-ppm", f"{sensor_ppm:g}", "--sensor", sensor, "--bitrate", f"{bitrate_bps:g}"] + (["--rate", f"{rate_hz:g}"] if rate_hz else []) + (["--phase-lock"] if phase_lock else []) + (["--busy-wait"] if busy_wait else [])
-    p = subprocess.Popen(args, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    args += (["--own-core", str(own_core)] if own_core is not None else []) + (["--realtime", str(realtime)] if realtime else [])
+    mine = os.sched_getaffinity(0)
+    p = subprocess.Popen(args, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # with every CPU: it places itself
+    if own_core is not None:
+        set_process_affinity(other_cpus(own_core))  # this process's subscriber off the daemon's core, for the run
     try:
         assert p.stdout is not None
         if p.stdout.readline().strip() != "ready":
             raise RuntimeError(f"the gateway peer failed: {p.stderr.read() if p.stderr else ''}")
         with _client(endpoint, cfg.gateway.zenoh.key_prefix) as client:
             _wait(lambda: (w := client.latest()) is not None and w.valid, 90.0, "a valid wrench", p)
+            placement = _placement(p.pid, own_core) if own_core is not None else None
             time.sleep(1.0)  # the lock settles (~20 cycles at gain 0.05; 1 s is plenty)
             client.clear()
             t0 = time.monotonic()
@@ -401,14 +411,38 @@ def deployed_latency(config: Path, cfg: Config, seconds: float, say: Say, phase_
             wrenches, _ = client.snapshot()
     finally:
         rc = stop_process(p)
+        if own_core is not None:
+            set_process_affinity(mine)
     lat = [(t_rx - w.sample_time_ns) / 1e3 for t_rx, w in wrenches if w.valid]
     pub = [(t_rx - w.publish_time_ns) / 1e3 for t_rx, w in wrenches if w.valid]
     wait = [(w.publish_time_ns - w.sample_time_ns) / 1e3 for _, w in wrenches if w.valid]
     out = {"phase_lock": st.get("phase_lock", {}), "busy_wait": busy_wait, "sensor": sensor, "sensor_ppm": sensor_ppm, "sensor_bitrate_bps": bitrate_bps if sensor == "process" else 0.0, "seconds": seconds, "received": len(wrenches), "valid": len(lat),
            "latency_frame_to_subscriber_us": _pct(lat), "latency_publish_to_subscriber_us": _pct(pub), "frame_to_publish_us": _pct(wait),
-           "rate_hz": rate_hz or cfg.gateway.rate_hz, "overrun_pct": 100.0 * st["overruns"] / max(st["cycles"], 1), "cycles": st["cycles"], "lateness_us": st["lateness_us"], "exit_code": rc}
-    say(f"  daemon as deployed at {out['rate_hz']:g} Hz (sensor {sensor}, {sensor_ppm:g} ppm), phase lock {('on, busy wait' if busy_wait else 'on') if phase_lock else 'off'}: overruns {out['overrun_pct']:.3f} %, frame→subscriber p50 {out['latency_frame_to_subscriber_us']['p50']:.0f} µs, p99 {out['latency_frame_to_subscriber_us']['p99']:.0f} µs; frame→publish p50 {out['frame_to_publish_us']['p50']:.0f} µs; publish→subscriber p50 {out['latency_publish_to_subscriber_us']['p50']:.0f} µs")
+           "rate_hz": rate_hz or cfg.gateway.rate_hz, "overrun_pct": 100.0 * st["overruns"] / max(st["cycles"], 1), "cycles": st["cycles"], "lateness_us": st["lateness_us"], "work_us_max": st["work_us_max"], "missed_cycles": st["missed_cycles"], "exit_code": rc,
+           "own_core": own_core, "placement": placement, "realtime": st.get("realtime", {})}
+    where = "" if own_core is None else f", the daemon alone on CPU {own_core}" + (f", its cycle at SCHED_FIFO {realtime} ({'granted' if out['realtime'].get('priority') else 'denied'})" if realtime else "")
+    say(f"  daemon as deployed at {out['rate_hz']:g} Hz (sensor {sensor}, {sensor_ppm:g} ppm{where}), phase lock {('on, busy wait' if busy_wait else 'on') if phase_lock else 'off'}: overruns {out['overrun_pct']:.3f} %, frame→subscriber p50 {out['latency_frame_to_subscriber_us']['p50']:.0f} µs, p99 {out['latency_frame_to_subscriber_us']['p99']:.0f} µs; frame→publish p50 {out['frame_to_publish_us']['p50']:.0f} µs; publish→subscriber p50 {out['latency_publish_to_subscriber_us']['p50']:.0f} µs")
     return out
+
+
+def _placement(pid: int, own_core: int) -> dict[str, Any]:
+    """Where a running ``--own-core`` gateway peer's threads may run: the daemon's CPUs (every
+    thread's), and how many threads of the sensor process and of this process may still run
+    on ``own_core``."""
+    def threads(p: int) -> dict[int, set[int]]:
+        out = {}
+        for tid in os.listdir(f"/proc/{p}/task"):
+            try:
+                out[int(tid)] = os.sched_getaffinity(int(tid))
+            except ProcessLookupError:
+                pass
+        return out
+
+    daemon = threads(pid)
+    children = [int(c) for c in Path(f"/proc/{pid}/task/{pid}/children").read_text().split()]
+    others = [t for c in children for t, cpus in threads(c).items() if own_core in cpus]
+    others += [t for t, cpus in threads(os.getpid()).items() if own_core in cpus]
+    return {"daemon_cpus": sorted(set().union(*daemon.values())), "daemon_threads": len(daemon), "child_processes": len(children), "others_on_own_core": len(others)}
 
 
 def bare_zenoh(seconds: float, rate_hz: float, say: Say) -> dict[str, Any]:
@@ -461,13 +495,17 @@ def _median_pair(pairs: list[tuple[dict[str, Any], dict[str, Any]]]) -> tuple[di
     return ranked[len(ranked) // 2]
 
 
-def bare_loop(seconds: float, rate_hz: float, spin_us: float, timer_slack_us: float, say: Say) -> dict[str, Any]:
-    r = subprocess.run([sys.executable, "-m", "bench.perf_peer", "loop", "--rate", f"{rate_hz:g}", "--spin-us", f"{spin_us:g}", "--timer-slack-us", f"{timer_slack_us:g}", "--seconds", f"{seconds:g}"], cwd=REPO, capture_output=True, text=True, timeout=seconds + 60)
+def bare_loop(seconds: float, rate_hz: float, spin_us: float, timer_slack_us: float, say: Say, own_core: int | None = None, realtime: int = 0) -> dict[str, Any]:
+    """The bare loop's process; ``own_core`` / ``realtime`` as :func:`deployed_latency`'s cycle."""
+    args = [sys.executable, "-m", "bench.perf_peer", "loop", "--rate", f"{rate_hz:g}", "--spin-us", f"{spin_us:g}", "--timer-slack-us", f"{timer_slack_us:g}", "--seconds", f"{seconds:g}"]
+    args += (["--own-core", str(own_core)] if own_core is not None else []) + (["--realtime", str(realtime)] if realtime else [])
+    r = subprocess.run(args, cwd=REPO, capture_output=True, text=True, timeout=seconds + 60)
     if r.returncode != 0:
         raise RuntimeError(f"bare loop failed: {r.stderr}")
     out: dict[str, Any] = json.loads(r.stdout.strip().splitlines()[-1])
     out["overrun_pct"] = 100.0 * out["overruns"] / max(out["cycles"], 1)
-    say(f"  bare loop at {rate_hz:g} Hz: lateness p50 {out['lateness_us']['p50']:.0f} µs, p99 {out['lateness_us']['p99']:.0f} µs, overruns {out['overrun_pct']:.3f} %")
+    where = "" if own_core is None else f" on CPU {own_core}" + (f" at SCHED_FIFO {out['realtime_priority']}" if out["realtime_priority"] else "")
+    say(f"  bare loop at {rate_hz:g} Hz{where}: lateness p50 {out['lateness_us']['p50']:.0f} µs, p99 {out['lateness_us']['p99']:.0f} µs, overruns {out['overrun_pct']:.3f} %")
     return out
 
 
@@ -558,6 +596,25 @@ def ingest_max(cfg: Config, seconds: float, say: Say, interface: str = "virtual"
 
 
 # ----------------------------------------------------------------- the run
+def own_core() -> int | None:
+    """The CPU the rate sweep gives the cycle alone (the last this process may use); None with
+    fewer than two."""
+    cpus = sorted(os.sched_getaffinity(0))
+    return cpus[-1] if len(cpus) > 1 else None
+
+
+def sustained_rate_hz(rows: list[dict[str, Any]], key: str = "overrun_pct") -> float:
+    """The highest rate of a sweep that stayed under 0.1 % overruns with every lower rate of it
+    (0: not even the lowest).  A stall of this VM can push one rate over while a higher one,
+    measured a minute later, stays under: that higher one is not a rate the loop sustains."""
+    best = 0.0
+    for row in sorted(rows, key=lambda r: r["rate_hz"]):
+        if row[key] >= 0.1:
+            break
+        best = row["rate_hz"]
+    return best
+
+
 def machine() -> dict[str, Any]:
     cpu = "unknown"
     try:
@@ -676,25 +733,37 @@ def main(quick: bool, json_path: Path | None, say: Say = print) -> int:
     from dataclasses import replace
 
     rates = []
+    own = own_core()
     for hz in RATES_HZ:  # as deployed: the sensor process feeds it (its frames at 1 kHz whatever the cycle's rate)
         fed = free if hz == g.gateway.rate_hz else deployed_latency(configs["grips6"], g, base_s, say, phase_lock=False, rate_hz=hz)
         bare = bare_loop(base_s / 2, hz, g.gateway.spin_us, g.gateway.timer_slack_us, say)
-        rates.append({"rate_hz": hz, "embedded_sim": False, "feed": "sensor process", "overrun_pct": fed["overrun_pct"], "lateness_us": fed["lateness_us"], "seconds": fed["seconds"],
+        rates.append({"rate_hz": hz, "embedded_sim": False, "feed": "sensor process", "own_core": None, "overrun_pct": fed["overrun_pct"], "lateness_us": fed["lateness_us"], "seconds": fed["seconds"],
                       "bare_overrun_pct": bare["overrun_pct"], "bare_lateness_us": bare["lateness_us"], "exit_code": fed["exit_code"]})
+        if own is None:
+            continue
+        # the same with the daemon alone on a core, its cycle at SCHED_FIFO, the sensor and the
+        # subscriber on the other: the target's "otherwise idle core", as far as this machine has one
+        fed = deployed_latency(configs["grips6"], g, base_s, say, phase_lock=False, rate_hz=hz, own_core=own, realtime=OWN_CORE_PRIORITY)
+        bare = bare_loop(base_s / 2, hz, g.gateway.spin_us, g.gateway.timer_slack_us, say, own_core=own, realtime=OWN_CORE_PRIORITY)
+        rates.append({"rate_hz": hz, "embedded_sim": False, "feed": "sensor process", "own_core": own, "realtime": fed["realtime"], "placement": fed["placement"],
+                      "overrun_pct": fed["overrun_pct"], "lateness_us": fed["lateness_us"], "seconds": fed["seconds"],
+                      "bare_overrun_pct": bare["overrun_pct"], "bare_lateness_us": bare["lateness_us"], "bare_realtime_priority": bare["realtime_priority"], "exit_code": fed["exit_code"]})
     rates.append({"rate_hz": g.gateway.rate_hz, "embedded_sim": True, "feed": "embedded simulator", "overrun_pct": d1["overrun_pct"], "lateness_us": d1["lateness_us"], "seconds": run_s})
     for hz in RATES_HZ:
         if hz == g.gateway.rate_hz:
             continue
         dr = daemon_run(configs["grips6"], replace(g, gateway=replace(g.gateway, rate_hz=hz)), 5.0 if quick else 20.0, 10.0, say, embedded_sim=True)
-        rates.append({"rate_hz": hz, "embedded_sim": True, "feed": "embedded simulator", "overrun_pct": dr["overrun_pct"], "lateness_us": dr["lateness_us"], "seconds": dr["seconds"]})
-    rates.sort(key=lambda r: (r["embedded_sim"], r["rate_hz"]))
-    ok = [r["rate_hz"] for r in rates if r["overrun_pct"] < 0.1 and not r["embedded_sim"]]
-    ok_sim = [r["rate_hz"] for r in rates if r["overrun_pct"] < 0.1 and r["embedded_sim"]]
-    ok_bare = [r["rate_hz"] for r in rates if not r["embedded_sim"] and r["bare_overrun_pct"] < 0.1]
+        rates.append({"rate_hz": hz, "embedded_sim": True, "feed": "embedded simulator", "own_core": None, "overrun_pct": dr["overrun_pct"], "lateness_us": dr["lateness_us"], "seconds": dr["seconds"]})
+    rates.sort(key=lambda r: (r["embedded_sim"], r["own_core"] is not None, r["rate_hz"]))
+    shared = [r for r in rates if not r["embedded_sim"] and r["own_core"] is None]
+    alone = [r for r in rates if r["own_core"] is not None]
     result["rates"] = rates
-    result["max_rate_hz"] = max(ok) if ok else 0.0
-    result["max_rate_hz_with_embedded_sim"] = max(ok_sim) if ok_sim else 0.0
-    result["max_rate_hz_bare_loop"] = max(ok_bare) if ok_bare else 0.0
+    result["max_rate_hz"] = sustained_rate_hz(shared)
+    result["max_rate_hz_with_embedded_sim"] = sustained_rate_hz([r for r in rates if r["embedded_sim"]])
+    result["max_rate_hz_bare_loop"] = sustained_rate_hz(shared, "bare_overrun_pct")
+    result["own_core"] = own
+    result["max_rate_hz_own_core"] = sustained_rate_hz(alone) if alone else None
+    result["max_rate_hz_own_core_bare_loop"] = sustained_rate_hz(alone, "bare_overrun_pct") if alone else None
     result["wall_s"] = time.monotonic() - t_start
 
     say("")
@@ -710,6 +779,14 @@ def _rt_text(run: dict[str, Any]) -> str:
     """Whether a run's real-time priorities were granted (the daemon's and its simulator's status)."""
     got = (run.get("realtime", {}).get("priority", 0), run.get("simulator", {}).get("realtime", {}).get("priority", 0))
     return "granted" if all(got) else f"denied: {run.get('realtime', {}).get('error') or run.get('simulator', {}).get('realtime', {}).get('error')}"
+
+
+def _own_core_text(row: dict[str, Any]) -> str:
+    """An own-core row's cycle scheduling as granted, and whether anything else of the run could still run there."""
+    prio = row.get("realtime", {}).get("priority", 0)
+    sched = f"SCHED_FIFO {prio}" if prio else f"normal scheduling: {row.get('realtime', {}).get('error')}"
+    placed = row.get("placement") or {}
+    return sched + ("" if placed.get("others_on_own_core", 0) == 0 else f"; {placed['others_on_own_core']} other threads allowed there")
 
 
 def summary_markdown(r: dict[str, Any]) -> str:
@@ -733,7 +810,8 @@ def summary_markdown(r: dict[str, Any]) -> str:
         f"| simulator embedded, SCHED_FIFO cycle 50 / plant 40 ({_rt_text(r['daemon_1khz_realtime'])}): overruns, lateness p99 | {jit['with_embedded_sim_realtime_overrun_pct']:.3f} %, {jit['with_embedded_sim_realtime_p99_us']:.0f} µs | bare loop {jit['bare_overrun_pct']:.3f} %, {jit['bare_p99_us']:.0f} µs | — | — |",
         f"| a tick's {r['ingest_cpu_us']['frames_per_tick']} frames off the socket into the store (µs, p50 / p99): compiled ingest | {r['ingest_cpu_us']['socket_compiled']['p50']:.1f} / {r['ingest_cpu_us']['socket_compiled']['p99']:.1f} | Python reference (python-can) {r['ingest_cpu_us']['python_reference']['p50']:.1f} / {r['ingest_cpu_us']['python_reference']['p99']:.1f}; python-can + compiled decode {r['ingest_cpu_us']['python_can_compiled_decode']['p50']:.1f} | ×{r['ingest_cpu_us']['speedup_p50']:.1f} p50 | — |",
         f"| zero-loss ingest (frames/s) | {r['ingest_max_fps']} | — | — | ≥ 8000 |",
-        f"| highest rate with < 0.1 % overruns, as deployed (sensor-fed) / simulator embedded | {r['max_rate_hz']:g} Hz / {r['max_rate_hz_with_embedded_sim']:g} Hz | bare loop {r['max_rate_hz_bare_loop']:g} Hz | — | 1 kHz; say what 2 and 4 do |",
+        f"| highest rate with < 0.1 % overruns (and at every lower rate), as deployed (sensor-fed) / simulator embedded | {r['max_rate_hz']:g} Hz / {r['max_rate_hz_with_embedded_sim']:g} Hz | bare loop {r['max_rate_hz_bare_loop']:g} Hz | — | 1 kHz; say what 2 and 4 do |",
+        *([f"| the same, the daemon alone on CPU {r['own_core']} (its cycle at SCHED_FIFO {OWN_CORE_PRIORITY}), the sensor and the subscriber on the other CPUs | {r['max_rate_hz_own_core']:g} Hz | bare loop, the same placement {r['max_rate_hz_own_core_bare_loop']:g} Hz | — | 1 kHz on an otherwise idle core |"] if r.get("own_core") is not None else []),
         f"| RSS (MB) / slope (MB/min): the daemon; beside it the simulator's process, and the daemon as deployed | {r['rss_mb']:.1f} / {r['rss_slope_mb_per_min']:+.3f} | simulator process {r['rss_simulator_process_mb']:.1f}; as deployed {r['rss_mb_as_deployed']:.1f} | — | ≤ 200, flat |",
         "",
         "| estimator | grips6 p50 / p99 µs | pallet4 p50 / p99 µs |",
@@ -745,5 +823,6 @@ def summary_markdown(r: dict[str, Any]) -> str:
     lines += ["", "| rate | fed by | overruns | lateness p50 / p99 µs | bare loop, same rate: overruns, lateness p99 µs |", "|---|---|---|---|---|"]
     for x in r["rates"]:
         bare = f"{x['bare_overrun_pct']:.3f} %, {x['bare_lateness_us']['p99']:.0f}" if "bare_overrun_pct" in x else "—"
-        lines.append(f"| {x['rate_hz']:g} Hz | {x['feed']}{'' if x['embedded_sim'] else ' (as deployed)'} | {x['overrun_pct']:.3f} % | {x['lateness_us']['p50']:.0f} / {x['lateness_us']['p99']:.0f} | {bare} |")
+        where = "" if x["own_core"] is None else f", the daemon alone on CPU {x['own_core']} (its cycle {_own_core_text(x)})"
+        lines.append(f"| {x['rate_hz']:g} Hz | {x['feed']}{'' if x['embedded_sim'] else ' (as deployed)'}{where} | {x['overrun_pct']:.3f} % | {x['lateness_us']['p50']:.0f} / {x['lateness_us']['p99']:.0f} | {bare} |")
     return "\n".join(lines)

@@ -19,12 +19,20 @@
   and :class:`gateway.loop.WallClock` with the same spin, timer slack and GIL switch interval, and a
   step that does nothing — printing its lateness percentiles as JSON: the jitter
   baseline.
+
+``--own-core CPU`` (``gateway`` and ``loop``): the daemon alone on that CPU
+(``gateway.cpu_affinity``: all its threads), with ``--realtime`` its cycle's SCHED_FIFO
+priority, and the rest of the run — the sensor process, the benchmark's subscriber — on the
+other CPUs: what ``isolcpus`` and ``gateway.cpu_affinity`` give on a real PC, as far as a
+machine without an isolated core can show it (its kernel threads and interrupts still run
+there).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import signal
 import struct
 import sys
@@ -33,7 +41,7 @@ import time
 
 from typing import TYPE_CHECKING
 
-from gateway.loop import CycleStats, FixedRateLoop, WallClock, set_thread_timer_slack
+from gateway.loop import CycleStats, FixedRateLoop, WallClock, set_process_affinity, set_thread_timer_slack
 from gateway.wire import WRENCH
 from gateway.zenoh_io import open_session, realtime_publisher
 
@@ -43,6 +51,14 @@ if TYPE_CHECKING:
     from gateway.config.schema import Config
 
 STAMP = struct.Struct("<q")
+
+
+def other_cpus(own_core: int) -> set[int]:
+    """The CPUs this process may use, but ``own_core``; a ValueError if none is left."""
+    rest = os.sched_getaffinity(0) - {own_core}
+    if own_core not in os.sched_getaffinity(0) or not rest:
+        raise ValueError(f"--own-core {own_core}: needs that CPU and another among {sorted(os.sched_getaffinity(0))}")
+    return rest
 
 
 def run_pub(listen: str, key: str, rate_hz: float, seconds: float) -> None:
@@ -138,12 +154,14 @@ def run_sensor(config: str, channel: str, seconds: float, sensor_ppm: float, bit
         bus.shutdown()
 
 
-def run_gateway(config: str, listen: str, seconds: float, phase_lock: bool, sensor_ppm: float, sensor: str, busy_wait: bool = False, bitrate_bps: float = 0.0, rate_hz: float | None = None) -> None:
+def run_gateway(config: str, listen: str, seconds: float, phase_lock: bool, sensor_ppm: float, sensor: str, busy_wait: bool = False, bitrate_bps: float = 0.0, rate_hz: float | None = None,
+                own_core: int | None = None, realtime: int = 0) -> None:
     """The daemon (no simulator thread) and a replaying sensor: another process on a datagram
     socket, or a thread on the same virtual bus.  The sensor's clock runs ``sensor_ppm`` fast
     against the host's, as a real one drifts: over a run its frames slide through every phase
     of the cycle's grid.  ``rate_hz``: the cycle's rate instead of the config's (the sensor
-    keeps its own)."""
+    keeps its own).  ``own_core``: the daemon alone on that CPU (``gateway.cpu_affinity``),
+    the sensor on the others; ``realtime``: the cycle's ``gateway.realtime_priority``."""
     import subprocess
     import tempfile
     from dataclasses import replace
@@ -156,6 +174,12 @@ def run_gateway(config: str, listen: str, seconds: float, phase_lock: bool, sens
 
     cfg = load_config(config)
     cfg = replace(cfg, gateway=replace(cfg.gateway, rate_hz=rate_hz or cfg.gateway.rate_hz, phase_lock=replace(cfg.gateway.phase_lock, enabled=phase_lock, busy_wait=busy_wait)))
+    sensor_cpus: set[int] | None = None
+    if own_core is not None:  # the daemon moves itself there when its cycle starts (run())
+        sensor_cpus = other_cpus(own_core)
+        cfg = replace(cfg, gateway=replace(cfg.gateway, cpu_affinity=(own_core,)))
+    if realtime:
+        cfg = replace(cfg, gateway=replace(cfg.gateway, realtime_priority=realtime))
     stop = threading.Event()
     tmp = tempfile.TemporaryDirectory(prefix="proprio-perf-")
     if sensor == "process":
@@ -176,6 +200,8 @@ def run_gateway(config: str, listen: str, seconds: float, phase_lock: bool, sens
     th: threading.Thread | None = None
     if sensor == "process":
         peer = subprocess.Popen([sys.executable, "-m", "bench.perf_peer", "sensor", "--config", config, "--channel", path, "--seconds", f"{seconds:g}", "--sensor-ppm", f"{sensor_ppm:g}", "--bitrate", f"{bitrate_bps:g}"], stdout=subprocess.PIPE, text=True)
+        if sensor_cpus is not None:  # before it starts a thread (its interpreter is still starting)
+            os.sched_setaffinity(peer.pid, sensor_cpus)
         assert peer.stdout is not None
         if peer.stdout.readline().strip() != "ready":
             gw.close()
@@ -205,7 +231,17 @@ def run_gateway(config: str, listen: str, seconds: float, phase_lock: bool, sens
         tmp.cleanup()
 
 
-def run_loop(rate_hz: float, spin_us: float, seconds: float, timer_slack_us: float) -> None:
+def run_loop(rate_hz: float, spin_us: float, seconds: float, timer_slack_us: float, own_core: int | None = None, realtime: int = 0) -> None:
+    """``own_core`` / ``realtime``: the loop's CPU and SCHED_FIFO priority, as the daemon's cycle's."""
+    if own_core is not None:
+        other_cpus(own_core)  # the same check as the daemon's
+        os.sched_setaffinity(0, {own_core})
+    realtime_error = None
+    if realtime:
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(realtime))
+        except OSError as e:  # as the daemon: denied = normal scheduling, reported
+            realtime_error, realtime = f"{type(e).__name__}: {e}", 0
     if sys.getswitchinterval() > 0.001:
         sys.setswitchinterval(0.001)  # as the daemon
     if timer_slack_us > 0:
@@ -214,7 +250,8 @@ def run_loop(rate_hz: float, spin_us: float, seconds: float, timer_slack_us: flo
     loop = FixedRateLoop(int(1e9 / rate_hz), WallClock(int(spin_us * 1000)), lambda t, dt, late: None, stats)
     loop.run(int(seconds * rate_hz))
     p50, p99 = stats.lateness_percentiles()
-    print(json.dumps({"cycles": stats.cycles, "overruns": stats.overruns, "lateness_us": {"p50": p50, "p99": p99, "max": stats.max_lateness_us}}), flush=True)
+    print(json.dumps({"cycles": stats.cycles, "overruns": stats.overruns, "lateness_us": {"p50": p50, "p99": p99, "max": stats.max_lateness_us},
+                      "cpus": sorted(os.sched_getaffinity(0)), "realtime_priority": realtime, "realtime_error": realtime_error}), flush=True)
 
 
 def main() -> None:
@@ -230,6 +267,8 @@ def main() -> None:
     p.add_argument("--spin-us", type=float, default=50.0)
     p.add_argument("--timer-slack-us", type=float, default=0.0, help="the loop thread's timer slack (0: the kernel's default)")
     p.add_argument("--seconds", type=float, default=10.0)
+    p.add_argument("--own-core", type=int, default=None, help="the loop on this CPU")
+    p.add_argument("--realtime", type=int, default=0, help="the loop's SCHED_FIFO priority (0: normal scheduling)")
     p = sub.add_parser("gateway")
     p.add_argument("--config", required=True)
     p.add_argument("--listen", required=True)
@@ -240,6 +279,8 @@ def main() -> None:
     p.add_argument("--sensor", choices=("process", "thread"), default="process", help="the sensor: its own process (frames through the kernel) or a thread on the virtual bus")
     p.add_argument("--bitrate", type=float, default=0.0, help="the sensor process's frames spaced by their wire time at this bit rate (bit/s); 0: back to back")
     p.add_argument("--rate", type=float, default=None, help="the cycle's rate (Hz) instead of the config's")
+    p.add_argument("--own-core", type=int, default=None, help="the cycle thread alone on this CPU, the rest of the run (sensor included) on the others")
+    p.add_argument("--realtime", type=int, default=0, help="the cycle's SCHED_FIFO priority (gateway.realtime_priority; 0: the config's)")
     p = sub.add_parser("sensor")
     p.add_argument("--config", required=True)
     p.add_argument("--channel", required=True, help="the daemon's datagram socket")
@@ -250,11 +291,11 @@ def main() -> None:
     if a.cmd == "pub":
         run_pub(a.listen, a.key, a.rate, a.seconds)
     elif a.cmd == "gateway":
-        run_gateway(a.config, a.listen, a.seconds, a.phase_lock, a.sensor_ppm, a.sensor, a.busy_wait, a.bitrate, a.rate)
+        run_gateway(a.config, a.listen, a.seconds, a.phase_lock, a.sensor_ppm, a.sensor, a.busy_wait, a.bitrate, a.rate, a.own_core, a.realtime)
     elif a.cmd == "sensor":
         run_sensor(a.config, a.channel, a.seconds, a.sensor_ppm, a.bitrate)
     else:
-        run_loop(a.rate, a.spin_us, a.seconds, a.timer_slack_us)
+        run_loop(a.rate, a.spin_us, a.seconds, a.timer_slack_us, a.own_core, a.realtime)
 
 
 if __name__ == "__main__":

@@ -29,7 +29,7 @@ from gateway.command import CommandPath
 from gateway.config import network_write_key, to_plain
 from gateway.errors import ConfigError
 from gateway.config.schema import Config
-from gateway.loop import CycleStats, FixedRateLoop, WallClock, set_thread_timer_slack
+from gateway.loop import CycleStats, FixedRateLoop, WallClock, set_process_affinity, set_thread_timer_slack
 from gateway.phase_lock import PhaseLock
 from gateway.status import Rates, flags_text, status_line, to_json
 from gateway.tare import TareControl
@@ -236,17 +236,16 @@ class Gateway:
         self.loop.run(max_cycles)
 
     def _apply_realtime(self) -> None:
-        """For the calling (cycle) thread: its timer slack, and if configured its CPU affinity
-        (Linux applies ``sched_setaffinity(0)`` to the calling thread; threads it starts later
-        inherit it) and SCHED_FIFO.
+        """The calling (cycle) thread's timer slack and, if configured, SCHED_FIFO; and the CPU
+        affinity of every thread of the daemon (:func:`gateway.loop.set_process_affinity`; the
+        simulator's and the recorder's processes, started before, keep theirs).
         Denied (no CAP_SYS_NICE / LimitRTPRIO) is reported in status and logged, not fatal."""
         g = self.cfg.gateway
         if g.timer_slack_us > 0 and set_thread_timer_slack(int(round(g.timer_slack_us * 1e3))):
             self.realtime["timer_slack_us"] = g.timer_slack_us
         try:
             if g.cpu_affinity:
-                os.sched_setaffinity(0, set(g.cpu_affinity))
-                self.realtime["affinity"] = sorted(os.sched_getaffinity(0))
+                self.realtime["affinity"] = set_process_affinity(set(g.cpu_affinity))
             if g.realtime_priority > 0:
                 os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(g.realtime_priority))
                 self.realtime["priority"] = g.realtime_priority

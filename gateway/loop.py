@@ -20,6 +20,7 @@ deadline as soon as that input is complete (the next deadline stays on the grid)
 from __future__ import annotations
 
 import ctypes
+import os
 import sys
 import threading
 import time
@@ -43,6 +44,25 @@ def set_thread_timer_slack(slack_ns: int) -> bool:
         return int(libc.prctl(_PR_SET_TIMERSLACK, ctypes.c_ulong(int(slack_ns)), 0, 0, 0)) == 0
     except (OSError, AttributeError):
         return False
+
+
+def set_process_affinity(cpus: set[int]) -> list[int]:
+    """Every thread of this process onto ``cpus`` (Linux): affinity is per thread, so
+    ``sched_setaffinity(0)`` would move only the caller, and Zenoh's runtime threads and the
+    monitor exist before the cycle starts.  A thread of the daemon left on a busy CPU while
+    the cycle has its own is a priority inversion through the GIL: measured here, a cycle
+    thread alone on its core at SCHED_FIFO 50 with the daemon's other threads on the other
+    core overran 0.09–0.42 % at 1 kHz, with the whole daemon on its core 0.015–0.020 %
+    (alternating 20 s runs, sensor-fed, 2026-12-17).  Threads started later inherit the caller's CPUs;
+    processes already started keep theirs.  Returns the caller's CPUs after; raises
+    ``OSError`` / ``ValueError`` as ``os.sched_setaffinity`` does (the caller's first)."""
+    os.sched_setaffinity(0, cpus)
+    for tid in os.listdir("/proc/self/task"):
+        try:
+            os.sched_setaffinity(int(tid), cpus)
+        except ProcessLookupError:  # the thread ended since the listing
+            pass
+    return sorted(os.sched_getaffinity(0))
 
 
 def thread_timer_slack_ns() -> int:

@@ -72,12 +72,22 @@ def test_bench_perf_quick_writes_the_documented_json(tmp_path: Path) -> None:
     for row in res["ingest"]:
         if row["zero_loss"]:
             assert row["decoded"] == row["sent"] and row["lost"] == 0
-    assert {(x["rate_hz"], x["embedded_sim"]) for x in res["rates"]} == {(hz, sim) for hz in (1000.0, 2000.0, 4000.0) for sim in (False, True)}
+    own = res["own_core"]
+    placements = (False, True) if own is not None else (False,)  # own-core rows need a second CPU
+    assert sorted((x["rate_hz"], x["embedded_sim"], x["own_core"] is not None) for x in res["rates"]) == sorted(
+        [(hz, True, False) for hz in (1000.0, 2000.0, 4000.0)] + [(hz, False, alone) for hz in (1000.0, 2000.0, 4000.0) for alone in placements])
     for x in res["rates"]:  # as deployed: fed by the sensor process, next to a bare loop at its rate
         if not x["embedded_sim"]:
             assert x["feed"] == "sensor process" and x["exit_code"] == 0 and 0.0 <= x["bare_overrun_pct"] <= 100.0 and x["bare_lateness_us"]["p99"] > 0.0, x
+        if x["own_core"] is not None:  # the daemon alone on its core while it ran: every thread of it, nothing else of the run
+            assert x["own_core"] == own and x["placement"]["daemon_cpus"] == [own] and x["placement"]["others_on_own_core"] == 0, x["placement"]
+            assert x["placement"]["child_processes"] == 1 and x["realtime"]["affinity"] == [own], x
+            if os.geteuid() == 0:  # CI runs as root: SCHED_FIFO granted to the cycle and to its bare loop
+                assert x["realtime"]["priority"] == 50 and x["bare_realtime_priority"] == 50, x
     assert res["rates"][0]["overrun_pct"] == runs["free_running"]["overrun_pct"]  # 1 kHz: the free-running latency run
     assert res["max_rate_hz"] in (0.0, 1000.0, 2000.0, 4000.0) and res["max_rate_hz_bare_loop"] in (0.0, 1000.0, 2000.0, 4000.0)
+    if own is not None:
+        assert res["max_rate_hz_own_core"] in (0.0, 1000.0, 2000.0, 4000.0) and res["max_rate_hz_own_core_bare_loop"] in (0.0, 1000.0, 2000.0, 4000.0)
     assert 50.0 < res["rss_mb"] < 1000.0 and math.isfinite(res["rss_slope_mb_per_min"])
     assert 50.0 < res["rss_simulator_process_mb"] < 1000.0 and 50.0 < res["rss_mb_as_deployed"] < 1000.0  # the child is measured apart
     assert res["daemon_1khz"]["exit_code"] == 0 and res["daemon_1khz_without_sim"]["exit_code"] == 0
@@ -88,6 +98,47 @@ def test_bench_perf_quick_writes_the_documented_json(tmp_path: Path) -> None:
         assert rt["realtime"]["priority"] == 50 and rt["simulator"]["realtime"] == {"priority": 40, "error": None}, (rt["realtime"], rt["simulator"])
     assert 0.0 <= res["jitter"]["with_embedded_sim_realtime_overrun_pct"] <= 100.0
     assert "| measure | gateway | baseline (same run) |" in r.stdout
+
+
+def test_the_sustained_rate_is_the_highest_with_every_lower_rate_under_a_tenth_of_a_percent() -> None:
+    from bench.perf import sustained_rate_hz
+
+    def rows(*pct: float) -> list[dict[str, float]]:
+        return [{"rate_hz": hz, "overrun_pct": p} for hz, p in zip((4000.0, 1000.0, 2000.0), pct)]  # any order
+
+    assert sustained_rate_hz(rows(0.05, 0.02, 0.099)) == 4000.0
+    assert sustained_rate_hz(rows(0.5, 0.02, 0.05)) == 2000.0
+    assert sustained_rate_hz(rows(0.05, 0.02, 0.1)) == 1000.0  # 4 kHz under, 2 kHz not: 2 kHz is not sustained, so neither is 4
+    assert sustained_rate_hz(rows(0.05, 0.24, 0.0)) == 0.0  # a stalled 1 kHz run: nothing is
+    assert sustained_rate_hz([]) == 0.0
+
+
+def test_an_own_core_run_needs_that_cpu_and_another() -> None:
+    from bench.perf_peer import other_cpus
+
+    cpus = os.sched_getaffinity(0)
+    with pytest.raises(ValueError, match="--own-core 4096"):
+        other_cpus(4096)
+    if len(cpus) == 1:
+        with pytest.raises(ValueError, match="needs that CPU and another"):
+            other_cpus(min(cpus))
+    else:
+        assert other_cpus(max(cpus)) == cpus - {max(cpus)}
+
+
+def test_the_bare_loop_on_its_own_core_reports_where_it_ran() -> None:
+    """``perf_peer loop --own-core``: the loop's process on that CPU only (the own-core rows'
+    baseline); SCHED_FIFO granted or, without the privilege, reported as denied, not a crash."""
+    cpu = max(os.sched_getaffinity(0))
+    if len(os.sched_getaffinity(0)) < 2:
+        pytest.skip("an own core needs two CPUs")
+    r = subprocess.run([sys.executable, "-m", "bench.perf_peer", "loop", "--rate", "1000", "--seconds", "0.2", "--own-core", str(cpu), "--realtime", "50"], cwd=REPO, capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr
+    out = json.loads(r.stdout.strip().splitlines()[-1])
+    assert out["cpus"] == [cpu] and out["cycles"] == 200
+    assert (out["realtime_priority"], out["realtime_error"] is None) in ((50, True), (0, False)), out
+    if os.geteuid() == 0:
+        assert out["realtime_priority"] == 50
 
 
 def test_the_datagram_bus_carries_frames_across_the_kernel(tmp_path: Path) -> None:

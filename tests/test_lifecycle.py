@@ -257,21 +257,31 @@ def test_the_systemd_unit_matches_what_the_daemon_does() -> None:
 
 
 def test_realtime_settings_denied_are_reported_not_fatal(tmp_path: Path) -> None:
-    """gateway.realtime_priority without the privilege: a warning in status, the cycle runs."""
+    """gateway.realtime_priority without the privilege: a warning in status, the cycle runs.
+    gateway.cpu_affinity moves every thread of the daemon (Zenoh's, the monitor), not only the
+    cycle's; the embedded simulator's process, started before, keeps its CPUs."""
     import os
 
     from gateway.config import load_config as load
     from gateway.daemon import Gateway
+    from gateway.loop import set_process_affinity
 
-    cfg = load(DEFAULT_YAML, {"gateway.realtime_priority": 50, "gateway.cpu_affinity": [0]})
+    mine = os.sched_getaffinity(0)
+    cpu = min(mine)
+    cfg = load(DEFAULT_YAML, {"gateway.realtime_priority": 50, "gateway.cpu_affinity": [cpu]})
     gw = Gateway(cfg, listen=[f"tcp/127.0.0.1:{free_port()}"], status_sink=lambda line: None)
     gw.start()
+    threads_before = set(os.listdir("/proc/self/task"))
     th = threading.Thread(target=gw.run, daemon=True)
     th.start()
     try:
         wait_for(lambda: gw.stats.cycles > 100, 30.0, "cycles")
         rt = gw.status()["realtime"]
-        assert rt["affinity"] == [0]
+        assert rt["affinity"] == [cpu]
+        # the threads started before the cycle (Zenoh's runtime, the monitor) are moved too
+        moved = {int(t): os.sched_getaffinity(int(t)) for t in threads_before & set(os.listdir("/proc/self/task"))}
+        assert len(moved) > 3 and all(cpus == {cpu} for cpus in moved.values()), moved
+        assert gw.sim is not None and gw.sim.proc is not None and os.sched_getaffinity(gw.sim.proc.pid) == mine
         assert 0.0 < rt["gil_switch_interval_s"] <= 0.001 + 1e-9, rt  # bounded below Python's 5 ms default
         if os.geteuid() == 0:  # root may: SCHED_FIFO granted (CI runs as root)
             assert rt["priority"] == 50 and rt["error"] is None, rt
@@ -281,6 +291,7 @@ def test_realtime_settings_denied_are_reported_not_fatal(tmp_path: Path) -> None
         gw.request_stop()
         th.join(5.0)
         gw.close()
+        set_process_affinity(mine)  # the test's process: the daemon moved it with its threads
 
 
 def test_a_starved_cycle_counts_overruns_and_keeps_its_grid() -> None:
