@@ -11,6 +11,7 @@ blocks; faults become flags and counters.
 
 from __future__ import annotations
 
+import gc
 import json
 import logging
 import os
@@ -144,7 +145,7 @@ class Gateway:
         self.reloads = 0
         self.last_reload: dict[str, Any] = {}
         self.notifier = notifier if notifier is not None else SystemdNotifier()
-        self.realtime: dict[str, Any] = {"priority": 0, "affinity": None, "timer_slack_us": None, "gil_switch_interval_s": None, "error": None}
+        self.realtime: dict[str, Any] = {"priority": 0, "affinity": None, "timer_slack_us": None, "gil_switch_interval_s": None, "gc_frozen_objects": 0, "error": None}
 
     @property
     def last_flags(self) -> int:
@@ -232,6 +233,13 @@ class Gateway:
         if sys.getswitchinterval() > interval_s:
             sys.setswitchinterval(interval_s)
         self.realtime["gil_switch_interval_s"] = sys.getswitchinterval()
+        # start-up's objects (Pinocchio's model, numpy, zenoh, the config: ~90k tracked here) out
+        # of every later collection: a full collection of them holds the GIL, and so the cycle,
+        # 62-68 ms in this process, and 0.001 ms after the freeze.  Its garbage first, once,
+        # before the cycle starts
+        gc.collect()
+        gc.freeze()
+        self.realtime["gc_frozen_objects"] = gc.get_freeze_count()
         self._apply_realtime()
         self.loop.run(max_cycles)
 

@@ -283,6 +283,9 @@ def test_realtime_settings_denied_are_reported_not_fatal(tmp_path: Path) -> None
         assert len(moved) > 3 and all(cpus == {cpu} for cpus in moved.values()), moved
         assert gw.sim is not None and gw.sim.proc is not None and os.sched_getaffinity(gw.sim.proc.pid) == mine
         assert 0.0 < rt["gil_switch_interval_s"] <= 0.001 + 1e-9, rt  # bounded below Python's 5 ms default
+        import gc
+
+        assert rt["gc_frozen_objects"] > 10_000 and gc.get_freeze_count() > 10_000, rt  # start-up's objects out of the collector's scans
         if os.geteuid() == 0:  # root may: SCHED_FIFO granted (CI runs as root)
             assert rt["priority"] == 50 and rt["error"] is None, rt
         else:
@@ -292,6 +295,9 @@ def test_realtime_settings_denied_are_reported_not_fatal(tmp_path: Path) -> None
         th.join(5.0)
         gw.close()
         set_process_affinity(mine)  # the test's process: the daemon moved it with its threads
+        import gc
+
+        gc.unfreeze()  # and froze its objects
 
 
 def test_a_starved_cycle_counts_overruns_and_keeps_its_grid() -> None:
