@@ -408,6 +408,7 @@ def deployed_latency(config: Path, cfg: Config, seconds: float, say: Say, phase_
                     raise RuntimeError(f"the gateway peer exited: {p.stderr.read() if p.stderr else ''}")
                 time.sleep(0.05)
             st = _wait(lambda: client.status(), 10.0, "status", p)
+            rss_mb = _rss_mb(p.pid)  # the daemon's at the end of the run (the sensor is its child process, not counted)
             wrenches, _ = client.snapshot()
     finally:
         rc = stop_process(p)
@@ -418,7 +419,7 @@ def deployed_latency(config: Path, cfg: Config, seconds: float, say: Say, phase_
     wait = [(w.publish_time_ns - w.sample_time_ns) / 1e3 for _, w in wrenches if w.valid]
     out = {"phase_lock": st.get("phase_lock", {}), "busy_wait": busy_wait, "sensor": sensor, "sensor_ppm": sensor_ppm, "sensor_bitrate_bps": bitrate_bps if sensor == "process" else 0.0, "seconds": seconds, "received": len(wrenches), "valid": len(lat),
            "latency_frame_to_subscriber_us": _pct(lat), "latency_publish_to_subscriber_us": _pct(pub), "frame_to_publish_us": _pct(wait),
-           "rate_hz": rate_hz or cfg.gateway.rate_hz, "overrun_pct": 100.0 * st["overruns"] / max(st["cycles"], 1), "cycles": st["cycles"], "lateness_us": st["lateness_us"], "work_us_max": st["work_us_max"], "missed_cycles": st["missed_cycles"], "exit_code": rc,
+           "rate_hz": rate_hz or cfg.gateway.rate_hz, "overrun_pct": 100.0 * st["overruns"] / max(st["cycles"], 1), "overruns": st["overruns"], "cycles": st["cycles"], "rss_mb": rss_mb, "lateness_us": st["lateness_us"], "work_us_max": st["work_us_max"], "missed_cycles": st["missed_cycles"], "exit_code": rc,
            "own_core": own_core, "placement": placement, "realtime": st.get("realtime", {})}
     where = "" if own_core is None else f", the daemon alone on CPU {own_core}" + (f", its cycle at SCHED_FIFO {realtime} ({'granted' if out['realtime'].get('priority') else 'denied'})" if realtime else "")
     say(f"  daemon as deployed at {out['rate_hz']:g} Hz (sensor {sensor}, {sensor_ppm:g} ppm{where}), phase lock {('on, busy wait' if busy_wait else 'on') if phase_lock else 'off'}: overruns {out['overrun_pct']:.3f} %, frame→subscriber p50 {out['latency_frame_to_subscriber_us']['p50']:.0f} µs, p99 {out['latency_frame_to_subscriber_us']['p99']:.0f} µs; frame→publish p50 {out['frame_to_publish_us']['p50']:.0f} µs; publish→subscriber p50 {out['latency_publish_to_subscriber_us']['p50']:.0f} µs")
@@ -659,11 +660,13 @@ def main(quick: bool, json_path: Path | None, say: Say = print) -> int:
     base_s = 5.0 if quick else 20.0
     say(f"2.–3., 6. the daemon at {g.gateway.rate_hz:g} Hz ({run_s:g} s), a subscriber in this process; the daemon without its embedded simulator; then the baselines:")
     d1 = daemon_run(configs["grips6"], g, run_s, 1.0 if quick else 5.0, say)
-    # jitter: the daemon as deployed and the bare loop in alternating pairs (this VM's state
-    # changes within minutes: one pair read x0.27 and another x1.69 on the same code); the
-    # ratio is the median of the pairs' ratios, each pair's figures are kept
+    # jitter: the daemon as deployed (fed by the sensor process, the default free-running grid)
+    # and the bare loop in alternating pairs (this VM's state changes within minutes: one pair
+    # read x0.27 and another x1.69 on the same code); the ratio is the median of the pairs'
+    # ratios, each pair's figures are kept.  Until 2026-12-17 the daemon of these pairs had no
+    # bus feed (every sample no_data: less work per cycle than a deployed one)
     n_pairs = 1 if quick else 3
-    pairs = [(daemon_run(configs["grips6"], g, base_s / n_pairs, 5.0, say, embedded_sim=False), bare_loop(base_s / n_pairs, g.gateway.rate_hz, g.gateway.spin_us, g.gateway.timer_slack_us, say)) for _ in range(n_pairs)]
+    pairs = [(deployed_latency(configs["grips6"], g, base_s / n_pairs, say, phase_lock=False), bare_loop(base_s / n_pairs, g.gateway.rate_hz, g.gateway.spin_us, g.gateway.timer_slack_us, say)) for _ in range(n_pairs)]
     d0, loop = _median_pair(pairs)
     hop = bare_zenoh(base_s, g.gateway.rate_hz, say)
     say("2. latency of the daemon as deployed: frames from a sensor process on its own (drifting) clock, through the kernel; the cycle free-running, then phase-locked; then the sensor as a thread of the daemon's process:")
@@ -748,7 +751,7 @@ def main(quick: bool, json_path: Path | None, say: Say = print) -> int:
         rates.append({"rate_hz": hz, "embedded_sim": False, "feed": "sensor process", "own_core": own, "realtime": fed["realtime"], "placement": fed["placement"],
                       "overrun_pct": fed["overrun_pct"], "lateness_us": fed["lateness_us"], "seconds": fed["seconds"],
                       "bare_overrun_pct": bare["overrun_pct"], "bare_lateness_us": bare["lateness_us"], "bare_realtime_priority": bare["realtime_priority"], "exit_code": fed["exit_code"]})
-    rates.append({"rate_hz": g.gateway.rate_hz, "embedded_sim": True, "feed": "embedded simulator", "overrun_pct": d1["overrun_pct"], "lateness_us": d1["lateness_us"], "seconds": run_s})
+    rates.append({"rate_hz": g.gateway.rate_hz, "embedded_sim": True, "feed": "embedded simulator", "own_core": None, "overrun_pct": d1["overrun_pct"], "lateness_us": d1["lateness_us"], "seconds": run_s})
     for hz in RATES_HZ:
         if hz == g.gateway.rate_hz:
             continue
@@ -806,11 +809,12 @@ def summary_markdown(r: dict[str, Any]) -> str:
         f"| frame → subscriber, simulator embedded (µs, p50 / p99) | {lat['gateway_embedded_sim']['p50']:.0f} / {lat['gateway_embedded_sim']['p99']:.0f} | — | — | — |",
         f"| cycle lateness at 1 kHz, daemon as deployed (µs, p50 / p99) | {jit['gateway_p50_us']:.0f} / {jit['gateway_p99_us']:.0f} | bare loop {jit['bare_p50_us']:.0f} / {jit['bare_p99_us']:.0f} | ×{jit['ratio_p99']:.2f} p99, the median of {len(jit['pairs'])} alternating pairs ({pairs_text}) | ≤ ×1.3 p99 |",
         f"| cycle lateness at 1 kHz, simulator embedded (µs, p50 / p99) | {jit['with_embedded_sim_p50_us']:.0f} / {jit['with_embedded_sim_p99_us']:.0f} | bare loop {jit['bare_p50_us']:.0f} / {jit['bare_p99_us']:.0f} | ×{jit['with_embedded_sim_ratio_p99']:.2f} p99 | — |",
-        f"| overruns at 1 kHz: sensor-fed as deployed, free-running / phase-locked; no feed (the jitter pairs); simulator embedded | {r['deployed_latency_runs']['free_running']['overrun_pct']:.3f} % / {r['deployed_latency_runs']['phase_locked']['overrun_pct']:.3f} %; {jit['gateway_overrun_pct']:.3f} %; {jit['with_embedded_sim_overrun_pct']:.3f} % | bare loop {jit['bare_overrun_pct']:.3f} % | — | < 0.1 % |",
+        f"| overruns at 1 kHz: sensor-fed as deployed, free-running / phase-locked; the jitter pairs (sensor-fed, free-running); simulator embedded | {r['deployed_latency_runs']['free_running']['overrun_pct']:.3f} % / {r['deployed_latency_runs']['phase_locked']['overrun_pct']:.3f} %; {jit['gateway_overrun_pct']:.3f} %; {jit['with_embedded_sim_overrun_pct']:.3f} % | bare loop {jit['bare_overrun_pct']:.3f} % | — | < 0.1 % |",
         f"| simulator embedded, SCHED_FIFO cycle 50 / plant 40 ({_rt_text(r['daemon_1khz_realtime'])}): overruns, lateness p99 | {jit['with_embedded_sim_realtime_overrun_pct']:.3f} %, {jit['with_embedded_sim_realtime_p99_us']:.0f} µs | bare loop {jit['bare_overrun_pct']:.3f} %, {jit['bare_p99_us']:.0f} µs | — | — |",
         f"| a tick's {r['ingest_cpu_us']['frames_per_tick']} frames off the socket into the store (µs, p50 / p99): compiled ingest | {r['ingest_cpu_us']['socket_compiled']['p50']:.1f} / {r['ingest_cpu_us']['socket_compiled']['p99']:.1f} | Python reference (python-can) {r['ingest_cpu_us']['python_reference']['p50']:.1f} / {r['ingest_cpu_us']['python_reference']['p99']:.1f}; python-can + compiled decode {r['ingest_cpu_us']['python_can_compiled_decode']['p50']:.1f} | ×{r['ingest_cpu_us']['speedup_p50']:.1f} p50 | — |",
         f"| zero-loss ingest (frames/s) | {r['ingest_max_fps']} | — | — | ≥ 8000 |",
         f"| highest rate with < 0.1 % overruns (and at every lower rate), as deployed (sensor-fed) / simulator embedded | {r['max_rate_hz']:g} Hz / {r['max_rate_hz_with_embedded_sim']:g} Hz | bare loop {r['max_rate_hz_bare_loop']:g} Hz | — | 1 kHz; say what 2 and 4 do |",
+        *([f"| overruns at 1 kHz, the daemon alone on CPU {own1['own_core']} (its cycle {_own_core_text(own1)}), the sensor and the subscriber on the other CPUs; sensor-fed, free-running | {own1['overrun_pct']:.3f} % | bare loop placed the same {own1['bare_overrun_pct']:.3f} % | — | < 0.1 % on an otherwise idle core |" for own1 in r["rates"] if own1["own_core"] is not None and own1["rate_hz"] == 1000.0]),
         *([f"| the same, the daemon alone on CPU {r['own_core']} (its cycle at SCHED_FIFO {OWN_CORE_PRIORITY}), the sensor and the subscriber on the other CPUs | {r['max_rate_hz_own_core']:g} Hz | bare loop, the same placement {r['max_rate_hz_own_core_bare_loop']:g} Hz | — | 1 kHz on an otherwise idle core |"] if r.get("own_core") is not None else []),
         f"| RSS (MB) / slope (MB/min): the daemon; beside it the simulator's process, and the daemon as deployed | {r['rss_mb']:.1f} / {r['rss_slope_mb_per_min']:+.3f} | simulator process {r['rss_simulator_process_mb']:.1f}; as deployed {r['rss_mb_as_deployed']:.1f} | — | ≤ 200, flat |",
         "",
