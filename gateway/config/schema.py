@@ -257,7 +257,7 @@ class GatewayConfig:
     estimator_in_process: bool = documented(True, "run the estimator in the daemon's cycle (measured faster than `proprio estimate`)")
     status_period_s: float = num(1.0, gt=0.0, le=60.0, doc="status print/publish period")
     realtime_priority: int = num(0, ge=0, le=99, doc="SCHED_FIFO priority of the cycle thread (needs CAP_SYS_NICE or LimitRTPRIO; 0 = normal scheduling; denied = a warning, not an error)")
-    cpu_affinity: tuple[int, ...] = documented((), "CPUs the daemon may run on (e.g. an isolated core); empty = any")
+    cpu_affinity: tuple[int, ...] = documented((), "CPUs the daemon may run on (e.g. an isolated core): all its threads, moved when the cycle starts (the embedded simulator's and the recorder's processes keep the CPUs it was started with); empty = any")
     timer_slack_us: float = num(1.0, ge=0.0, le=1000.0, doc="the cycle thread's timer slack (Linux `PR_SET_TIMERSLACK`): how late the kernel may wake its sleeps; 0 = the kernel's default (50 µs, measured: each wake 40–80 µs late here); SCHED_FIFO threads have none")
     phase_lock: PhaseLockConfig = PhaseLockConfig()
     zenoh: ZenohConfig = ZenohConfig()
