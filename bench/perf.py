@@ -397,6 +397,7 @@ def deployed_latency(config: Path, cfg: Config, seconds: float, say: Say, phase_
         assert p.stdout is not None
         if p.stdout.readline().strip() != "ready":
             raise RuntimeError(f"the gateway peer failed: {p.stderr.read() if p.stderr else ''}")
+        steal0 = cpu_steal_ms()  # from the cycle's start, as its counts
         with _client(endpoint, cfg.gateway.zenoh.key_prefix) as client:
             _wait(lambda: (w := client.latest()) is not None and w.valid, 90.0, "a valid wrench", p)
             placement = _placement(p.pid, own_core) if own_core is not None else None
@@ -408,6 +409,7 @@ def deployed_latency(config: Path, cfg: Config, seconds: float, say: Say, phase_
                     raise RuntimeError(f"the gateway peer exited: {p.stderr.read() if p.stderr else ''}")
                 time.sleep(0.05)
             st = _wait(lambda: client.status(), 10.0, "status", p)
+            steal = steal_between(steal0, cpu_steal_ms())
             rss_mb = _rss_mb(p.pid)  # the daemon's at the end of the run (the sensor is its child process, not counted)
             wrenches, _ = client.snapshot()
     finally:
@@ -419,11 +421,31 @@ def deployed_latency(config: Path, cfg: Config, seconds: float, say: Say, phase_
     wait = [(w.publish_time_ns - w.sample_time_ns) / 1e3 for _, w in wrenches if w.valid]
     out = {"phase_lock": st.get("phase_lock", {}), "busy_wait": busy_wait, "sensor": sensor, "sensor_ppm": sensor_ppm, "sensor_bitrate_bps": bitrate_bps if sensor == "process" else 0.0, "seconds": seconds, "received": len(wrenches), "valid": len(lat),
            "latency_frame_to_subscriber_us": _pct(lat), "latency_publish_to_subscriber_us": _pct(pub), "frame_to_publish_us": _pct(wait),
-           "rate_hz": rate_hz or cfg.gateway.rate_hz, "overrun_pct": 100.0 * st["overruns"] / max(st["cycles"], 1), "overruns": st["overruns"], "cycles": st["cycles"], "rss_mb": rss_mb, "lateness_us": st["lateness_us"], "work_us_max": st["work_us_max"], "missed_cycles": st["missed_cycles"], "exit_code": rc,
+           "rate_hz": rate_hz or cfg.gateway.rate_hz, "overrun_pct": 100.0 * st["overruns"] / max(st["cycles"], 1), "overruns": st["overruns"], "cycles": st["cycles"], "rss_mb": rss_mb, "steal_ms": steal, "lateness_us": st["lateness_us"], "work_us_max": st["work_us_max"], "missed_cycles": st["missed_cycles"], "exit_code": rc,
            "own_core": own_core, "placement": placement, "realtime": st.get("realtime", {})}
     where = "" if own_core is None else f", the daemon alone on CPU {own_core}" + (f", its cycle at SCHED_FIFO {realtime} ({'granted' if out['realtime'].get('priority') else 'denied'})" if realtime else "")
     say(f"  daemon as deployed at {out['rate_hz']:g} Hz (sensor {sensor}, {sensor_ppm:g} ppm{where}), phase lock {('on, busy wait' if busy_wait else 'on') if phase_lock else 'off'}: overruns {out['overrun_pct']:.3f} %, frame→subscriber p50 {out['latency_frame_to_subscriber_us']['p50']:.0f} µs, p99 {out['latency_frame_to_subscriber_us']['p99']:.0f} µs; frame→publish p50 {out['frame_to_publish_us']['p50']:.0f} µs; publish→subscriber p50 {out['latency_publish_to_subscriber_us']['p50']:.0f} µs")
     return out
+
+
+def cpu_steal_ms() -> dict[int, float]:
+    """Each CPU's steal time so far (ms; ``/proc/stat``, in clock ticks of 10 ms here): the time
+    the hypervisor ran something else while this VM's vCPU had work.  Empty where unreadable."""
+    tick_ms = 1000.0 / os.sysconf("SC_CLK_TCK")
+    out: dict[int, float] = {}
+    try:
+        for line in Path("/proc/stat").read_text().splitlines():
+            f = line.split()
+            if f[0].startswith("cpu") and f[0] != "cpu" and len(f) > 8:
+                out[int(f[0][3:])] = int(f[8]) * tick_ms
+    except (OSError, ValueError):
+        return {}
+    return out
+
+
+def steal_between(before: dict[int, float], after: dict[int, float]) -> dict[str, float]:
+    """The steal time (ms) each CPU had between two :func:`cpu_steal_ms` readings."""
+    return {str(c): after[c] - before[c] for c in after if c in before}
 
 
 def _placement(pid: int, own_core: int) -> dict[str, Any]:
@@ -500,10 +522,13 @@ def bare_loop(seconds: float, rate_hz: float, spin_us: float, timer_slack_us: fl
     """The bare loop's process; ``own_core`` / ``realtime`` as :func:`deployed_latency`'s cycle."""
     args = [sys.executable, "-m", "bench.perf_peer", "loop", "--rate", f"{rate_hz:g}", "--spin-us", f"{spin_us:g}", "--timer-slack-us", f"{timer_slack_us:g}", "--seconds", f"{seconds:g}"]
     args += (["--own-core", str(own_core)] if own_core is not None else []) + (["--realtime", str(realtime)] if realtime else [])
+    steal0 = cpu_steal_ms()
     r = subprocess.run(args, cwd=REPO, capture_output=True, text=True, timeout=seconds + 60)
+    steal = steal_between(steal0, cpu_steal_ms())  # the process's start (~0.3 s) included
     if r.returncode != 0:
         raise RuntimeError(f"bare loop failed: {r.stderr}")
     out: dict[str, Any] = json.loads(r.stdout.strip().splitlines()[-1])
+    out["steal_ms"] = steal
     out["overrun_pct"] = 100.0 * out["overruns"] / max(out["cycles"], 1)
     where = "" if own_core is None else f" on CPU {own_core}" + (f" at SCHED_FIFO {out['realtime_priority']}" if out["realtime_priority"] else "")
     say(f"  bare loop at {rate_hz:g} Hz{where}: lateness p50 {out['lateness_us']['p50']:.0f} µs, p99 {out['lateness_us']['p99']:.0f} µs, overruns {out['overrun_pct']:.3f} %")
@@ -741,7 +766,7 @@ def main(quick: bool, json_path: Path | None, say: Say = print) -> int:
         fed = free if hz == g.gateway.rate_hz else deployed_latency(configs["grips6"], g, base_s, say, phase_lock=False, rate_hz=hz)
         bare = bare_loop(base_s / 2, hz, g.gateway.spin_us, g.gateway.timer_slack_us, say)
         rates.append({"rate_hz": hz, "embedded_sim": False, "feed": "sensor process", "own_core": None, "overrun_pct": fed["overrun_pct"], "lateness_us": fed["lateness_us"], "seconds": fed["seconds"],
-                      "bare_overrun_pct": bare["overrun_pct"], "bare_lateness_us": bare["lateness_us"], "exit_code": fed["exit_code"]})
+                      "bare_overrun_pct": bare["overrun_pct"], "bare_lateness_us": bare["lateness_us"], "steal_ms": fed["steal_ms"], "bare_steal_ms": bare["steal_ms"], "exit_code": fed["exit_code"]})
         if own is None:
             continue
         # the same with the daemon alone on a core, its cycle at SCHED_FIFO, the sensor and the
@@ -750,7 +775,8 @@ def main(quick: bool, json_path: Path | None, say: Say = print) -> int:
         bare = bare_loop(base_s / 2, hz, g.gateway.spin_us, g.gateway.timer_slack_us, say, own_core=own, realtime=OWN_CORE_PRIORITY)
         rates.append({"rate_hz": hz, "embedded_sim": False, "feed": "sensor process", "own_core": own, "realtime": fed["realtime"], "placement": fed["placement"],
                       "overrun_pct": fed["overrun_pct"], "lateness_us": fed["lateness_us"], "seconds": fed["seconds"],
-                      "bare_overrun_pct": bare["overrun_pct"], "bare_lateness_us": bare["lateness_us"], "bare_realtime_priority": bare["realtime_priority"], "exit_code": fed["exit_code"]})
+                      "bare_overrun_pct": bare["overrun_pct"], "bare_lateness_us": bare["lateness_us"], "bare_realtime_priority": bare["realtime_priority"],
+                      "steal_ms": fed["steal_ms"], "bare_steal_ms": bare["steal_ms"], "exit_code": fed["exit_code"]})
     rates.append({"rate_hz": g.gateway.rate_hz, "embedded_sim": True, "feed": "embedded simulator", "own_core": None, "overrun_pct": d1["overrun_pct"], "lateness_us": d1["lateness_us"], "seconds": run_s})
     for hz in RATES_HZ:
         if hz == g.gateway.rate_hz:
@@ -789,7 +815,9 @@ def _own_core_text(row: dict[str, Any]) -> str:
     prio = row.get("realtime", {}).get("priority", 0)
     sched = f"SCHED_FIFO {prio}" if prio else f"normal scheduling: {row.get('realtime', {}).get('error')}"
     placed = row.get("placement") or {}
-    return sched + ("" if placed.get("others_on_own_core", 0) == 0 else f"; {placed['others_on_own_core']} other threads allowed there")
+    core = str(row.get("own_core"))
+    steal = "" if core not in row.get("steal_ms", {}) else f"; the hypervisor's steal on CPU {core}: {row['steal_ms'][core]:.0f} ms in {row['seconds']:g} s, {row['bare_steal_ms'].get(core, float('nan')):.0f} ms in the bare loop's run"
+    return sched + steal + ("" if placed.get("others_on_own_core", 0) == 0 else f"; {placed['others_on_own_core']} other threads allowed there")
 
 
 def summary_markdown(r: dict[str, Any]) -> str:

@@ -141,6 +141,36 @@ def test_the_bare_loop_on_its_own_core_reports_where_it_ran() -> None:
         assert out["realtime_priority"] == 50
 
 
+def test_steal_time_is_read_per_cpu_and_never_goes_back() -> None:
+    from bench.perf import cpu_steal_ms, steal_between
+
+    a = cpu_steal_ms()
+    b = cpu_steal_ms()
+    assert set(a) == set(b) and len(a) >= len(os.sched_getaffinity(0)), (a, b)
+    d = steal_between(a, b)
+    assert set(d) == {str(c) for c in a} and all(v >= 0.0 for v in d.values()), d
+
+
+@pytest.mark.slow
+def test_own_core_overruns_tool_writes_its_pairs(tmp_path: Path) -> None:
+    """``tools/own_core_overruns.py``: each pair's daemon alone on the last CPU (every thread of
+    it), its bare loop there too, each with the steal time of that CPU."""
+    if len(os.sched_getaffinity(0)) < 2:
+        pytest.skip("an own core needs two CPUs")
+    out = tmp_path / "own.json"
+    r = subprocess.run([sys.executable, "tools/own_core_overruns.py", "--seconds", "2", "--pairs", "1", "--json", str(out)], cwd=REPO, capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
+    res = json.loads(out.read_text())
+    core = str(res["own_core"])
+    (pair,) = res["pairs"]
+    d, b = pair["daemon"], pair["bare_loop"]
+    assert d["exit_code"] == 0 and d["cycles"] > 1000 and d["placement"]["daemon_cpus"] == [res["own_core"]] and d["placement"]["others_on_own_core"] == 0, d
+    assert b["cycles"] == 2000 and core in d["steal_ms"] and core in b["steal_ms"], (d, b)
+    if os.geteuid() == 0:
+        assert d["realtime"]["priority"] == 50 and b["realtime_priority"] == 50
+    assert "| pair | daemon: overruns |" in r.stdout
+
+
 def test_the_datagram_bus_carries_frames_across_the_kernel(tmp_path: Path) -> None:
     """drivers.dgram_bus (the latency benchmark's stand-in for SocketCAN): every field of a frame
     arrives, stamped by the kernel when it was queued (after the sender's call began, before the
