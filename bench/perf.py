@@ -390,9 +390,10 @@ def deployed_latency(config: Path, cfg: Config, seconds: float, say: Say, phase_
     args = [sys.executable, "-m", "bench.perf_peer", "gateway", "--config", str(config), "--listen", endpoint, "--seconds", f"{seconds + 60:g}", "--sensor-ppm", f"{sensor_ppm:g}", "--sensor", sensor, "--bitrate", f"{bitrate_bps:g}"] + (["--rate", f"{rate_hz:g}"] if rate_hz else []) + (["--phase-lock"] if phase_lock else []) + (["--busy-wait"] if busy_wait else [])
     args += (["--own-core", str(own_core)] if own_core is not None else []) + (["--realtime", str(realtime)] if realtime else [])
     mine = os.sched_getaffinity(0)
+    rest = other_cpus(own_core) if own_core is not None else None  # a core not to be had fails here, before anything starts
     p = subprocess.Popen(args, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # with every CPU: it places itself
-    if own_core is not None:
-        set_process_affinity(other_cpus(own_core))  # this process's subscriber off the daemon's core, for the run
+    if rest is not None:
+        set_process_affinity(rest)  # this process's subscriber off the daemon's core, for the run
     try:
         assert p.stdout is not None
         if p.stdout.readline().strip() != "ready":
@@ -414,7 +415,7 @@ def deployed_latency(config: Path, cfg: Config, seconds: float, say: Say, phase_
             wrenches, _ = client.snapshot()
     finally:
         rc = stop_process(p)
-        if own_core is not None:
+        if rest is not None:
             set_process_affinity(mine)
     lat = [(t_rx - w.sample_time_ns) / 1e3 for t_rx, w in wrenches if w.valid]
     pub = [(t_rx - w.publish_time_ns) / 1e3 for t_rx, w in wrenches if w.valid]

@@ -279,7 +279,7 @@ def main() -> None:
     p.add_argument("--sensor", choices=("process", "thread"), default="process", help="the sensor: its own process (frames through the kernel) or a thread on the virtual bus")
     p.add_argument("--bitrate", type=float, default=0.0, help="the sensor process's frames spaced by their wire time at this bit rate (bit/s); 0: back to back")
     p.add_argument("--rate", type=float, default=None, help="the cycle's rate (Hz) instead of the config's")
-    p.add_argument("--own-core", type=int, default=None, help="the cycle thread alone on this CPU, the rest of the run (sensor included) on the others")
+    p.add_argument("--own-core", type=int, default=None, help="the daemon alone on this CPU (gateway.cpu_affinity: all its threads), the sensor on the others")
     p.add_argument("--realtime", type=int, default=0, help="the cycle's SCHED_FIFO priority (gateway.realtime_priority; 0: the config's)")
     p = sub.add_parser("sensor")
     p.add_argument("--config", required=True)
