@@ -8,6 +8,7 @@ cycle writes.  Published on ``P/status`` every status period and answered by the
 from __future__ import annotations
 
 import json
+import math
 import time
 from dataclasses import dataclass, field
 from typing import Any
@@ -64,29 +65,31 @@ def flags_text(flags: int) -> list[str]:
 
 
 def to_json(st: dict[str, Any]) -> str:
-    def default(o: Any) -> Any:
-        if isinstance(o, np.generic):
-            return o.item()
-        if isinstance(o, np.ndarray):
-            return o.tolist()
-        raise TypeError(type(o))
+    """The status as JSON; a non-finite float (a singular pose's ``condition``, a NaN counter)
+    becomes ``null``, so the document stays valid JSON.  Encoded once in the common case: a
+    walk of the whole document before encoding it (as this did until 2026-12-17) was a third
+    of the monitor's status build, which holds the GIL the cycle needs."""
+    try:
+        return json.dumps(st, default=_plain, allow_nan=False)
+    except ValueError:  # a NaN or ±inf somewhere: encode a sanitized copy
+        return json.dumps(_sanitize(st), allow_nan=False)
 
-    return json.dumps(st, default=default, allow_nan=False) if _finite(st) else json.dumps(_sanitize(st), default=default)
 
-
-def _finite(x: Any) -> bool:
-    if isinstance(x, float):
-        return x == x and abs(x) != float("inf")
-    if isinstance(x, dict):
-        return all(_finite(v) for v in x.values())
-    if isinstance(x, (list, tuple)):
-        return all(_finite(v) for v in x)
-    return True
+def _plain(o: Any) -> Any:
+    """json's ``default``: numpy scalars and arrays as Python numbers and lists."""
+    if isinstance(o, np.generic):
+        return o.item()
+    if isinstance(o, np.ndarray):
+        return o.tolist()
+    raise TypeError(f"{type(o).__name__} is not JSON serializable")
 
 
 def _sanitize(x: Any) -> Any:
-    if isinstance(x, float) and not _finite(x):
-        return None
+    """A copy of ``x`` with numpy values made plain and every non-finite float made None."""
+    if isinstance(x, (np.generic, np.ndarray)):
+        x = x.tolist()  # a scalar's .tolist() is its Python value
+    if isinstance(x, float):
+        return x if math.isfinite(x) else None
     if isinstance(x, dict):
         return {k: _sanitize(v) for k, v in x.items()}
     if isinstance(x, (list, tuple)):

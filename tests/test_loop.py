@@ -127,3 +127,24 @@ def test_the_timer_slack_is_set_for_the_calling_thread_only() -> None:
     assert seen["after"] == 1000 and seen["before"] != 1000
     assert thread_timer_slack_ns() == main_before
     assert set_thread_timer_slack(0) is False  # 0 = leave the kernel's default
+
+
+def test_lateness_percentiles_are_numpys_linear_ones_over_the_ring() -> None:
+    """The monitor's partition of a copy gives what np.percentile gives, before the ring
+    fills, at its size and after it wraps (only the newest ``ring`` samples count), for
+    samples with ties and without; and it leaves the ring as the cycle wrote it."""
+    import numpy as np
+    import pytest
+
+    rng = np.random.default_rng(7)
+    for n in (1, 2, 3, 100, 101, 511, 512, 513, 1500):
+        for ties in (False, True):
+            stats = CycleStats(ring=512)
+            late_us = rng.integers(0, 4, n).astype(float) if ties else rng.exponential(40.0, n)
+            for us in late_us:
+                stats.record_lateness(int(us * 1e3))
+            ring = stats.lateness_us.copy()
+            newest = np.array([int(us * 1e3) for us in late_us[-512:]]) * 1e-3  # as recorded: whole ns
+            want = np.percentile(newest, [50, 99])
+            assert stats.lateness_percentiles() == pytest.approx(tuple(want), rel=1e-12, abs=1e-12), (n, ties)
+            assert np.array_equal(stats.lateness_us, ring)

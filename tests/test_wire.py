@@ -76,3 +76,21 @@ def test_decoders_raise_only_wire_format_error(payload: bytes) -> None:
             fn(payload)
         except WireFormatError:
             pass
+
+
+def test_status_json_stays_valid_with_non_finite_values() -> None:
+    """A singular pose's condition is inf and a broken counter may be NaN, as Python floats or
+    numpy values: the status document becomes null there, and is strict JSON everywhere."""
+    import json
+
+    from gateway.status import to_json
+
+    def strict(text: str) -> object:
+        return json.loads(text, parse_constant=lambda c: pytest.fail(f"{c} in the status JSON"))
+
+    assert strict(to_json({"a": 1.5, "b": [np.float64(2.0), np.int32(3)], "c": np.arange(2.0)})) == {"a": 1.5, "b": [2.0, 3], "c": [0.0, 1.0]}
+    doc = {"wrench": {"condition": float("inf"), "force_n": [1.0, float("nan"), 2.0]}, "x": np.float32("nan"),
+           "y": np.array([1.0, -np.inf]), "n": 4, "s": "ok", "t": (np.bool_(True), None)}
+    assert strict(to_json(doc)) == {"wrench": {"condition": None, "force_n": [1.0, None, 2.0]}, "x": None, "y": [1.0, None], "n": 4, "s": "ok", "t": [True, None]}
+    with pytest.raises(TypeError, match="object is not JSON serializable"):
+        to_json({"o": object()})
