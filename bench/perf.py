@@ -50,7 +50,7 @@ import numpy as np
 from bench.perf_peer import other_cpus
 from estimator import kernels
 from gateway.config import load_config
-from gateway.loop import set_process_affinity
+from gateway.loop import set_process_affinity, thread_ids
 from gateway.config.schema import Config
 
 REPO = Path(__file__).resolve().parents[1]
@@ -455,9 +455,9 @@ def _placement(pid: int, own_core: int) -> dict[str, Any]:
     on ``own_core``."""
     def threads(p: int) -> dict[int, set[int]]:
         out = {}
-        for tid in os.listdir(f"/proc/{p}/task"):
+        for tid in thread_ids(p):
             try:
-                out[int(tid)] = os.sched_getaffinity(int(tid))
+                out[tid] = os.sched_getaffinity(tid)
             except ProcessLookupError:
                 pass
         return out

@@ -46,6 +46,12 @@ def set_thread_timer_slack(slack_ns: int) -> bool:
         return False
 
 
+def thread_ids(pid: int | None = None) -> list[int]:
+    """The thread ids of process ``pid`` (None: this one), from ``/proc/PID/task`` (Linux).
+    A thread may end between this listing and what is done with it."""
+    return [int(tid) for tid in os.listdir(f"/proc/{'self' if pid is None else pid}/task")]
+
+
 def set_process_affinity(cpus: set[int]) -> list[int]:
     """Every thread of this process onto ``cpus`` (Linux): affinity is per thread, so
     ``sched_setaffinity(0)`` would move only the caller, and Zenoh's runtime threads and the
@@ -57,9 +63,9 @@ def set_process_affinity(cpus: set[int]) -> list[int]:
     processes already started keep theirs.  Returns the caller's CPUs after; raises
     ``OSError`` / ``ValueError`` as ``os.sched_setaffinity`` does (the caller's first)."""
     os.sched_setaffinity(0, cpus)
-    for tid in os.listdir("/proc/self/task"):
+    for tid in thread_ids():
         try:
-            os.sched_setaffinity(int(tid), cpus)
+            os.sched_setaffinity(tid, cpus)
         except ProcessLookupError:  # the thread ended since the listing
             pass
     return sorted(os.sched_getaffinity(0))
