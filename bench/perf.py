@@ -519,6 +519,16 @@ def _median_pair(pairs: list[tuple[dict[str, Any], dict[str, Any]]]) -> tuple[di
     return ranked[len(ranked) // 2]
 
 
+def _added(run: dict[str, Any]) -> float:
+    """A phase-locked run's frame → subscriber p50 over the bare hop measured just before it (µs)."""
+    return float(run["latency_frame_to_subscriber_us"]["p50"] - run["bare_zenoh_just_before"]["p50"])
+
+
+def _median_added(runs: list[dict[str, Any]]) -> dict[str, Any]:
+    """The run whose added latency (:func:`_added`) is the median of the runs' (the upper one of an even count)."""
+    return sorted(runs, key=_added)[len(runs) // 2]
+
+
 def bare_loop(seconds: float, rate_hz: float, spin_us: float, timer_slack_us: float, say: Say, own_core: int | None = None, realtime: int = 0) -> dict[str, Any]:
     """The bare loop's process; ``own_core`` / ``realtime`` as :func:`deployed_latency`'s cycle."""
     args = [sys.executable, "-m", "bench.perf_peer", "loop", "--rate", f"{rate_hz:g}", "--spin-us", f"{spin_us:g}", "--timer-slack-us", f"{timer_slack_us:g}", "--seconds", f"{seconds:g}"]
@@ -698,12 +708,20 @@ def main(quick: bool, json_path: Path | None, say: Say = print) -> int:
     say("2. latency of the daemon as deployed: frames from a sensor process on its own (drifting) clock, through the kernel; the cycle free-running, then phase-locked; then the sensor as a thread of the daemon's process:")
     free = deployed_latency(configs["grips6"], g, base_s, say, phase_lock=False)
     # the two target rows also get a bare hop measured just before them: this VM's hop moved
-    # between 93 and 235 µs p50 within an hour, more than the target
-    hop_locked = bare_zenoh(base_s / 2, g.gateway.rate_hz, say)
-    locked = deployed_latency(configs["grips6"], g, base_s, say, phase_lock=True)
+    # between 93 and 235 µs p50 within an hour, more than the target.  The phase-locked row is
+    # alternating pairs (a hop, then the daemon), its figure the median pair's (until
+    # 2026-12-17 one pair: +59 to +105 µs in four runs on one path, the spread the host's)
+    locked_pairs = []
+    for _ in range(n_pairs):
+        hop_k = bare_zenoh(base_s / 2, g.gateway.rate_hz, say)
+        run_k = deployed_latency(configs["grips6"], g, base_s / 2, say, phase_lock=True)
+        run_k["bare_zenoh_just_before"] = hop_k
+        locked_pairs.append(run_k)
+    locked = _median_added(locked_pairs)
+    hop_locked = locked["bare_zenoh_just_before"]
     hop_busy = bare_zenoh(base_s / 2, g.gateway.rate_hz, say)
     locked_busy = deployed_latency(configs["grips6"], g, base_s, say, phase_lock=True, busy_wait=True)
-    locked["bare_zenoh_just_before"], locked_busy["bare_zenoh_just_before"] = hop_locked, hop_busy
+    locked_busy["bare_zenoh_just_before"] = hop_busy
     locked_thread = deployed_latency(configs["grips6"], g, base_s, say, phase_lock=True, sensor="thread")
     gw_lat = locked["latency_frame_to_subscriber_us"]
     result["latency_us"] = {
@@ -722,7 +740,9 @@ def main(quick: bool, json_path: Path | None, say: Say = print) -> int:
         "ratio_p50": gw_lat["p50"] / hop["p50"],
         "added_p50_us": gw_lat["p50"] - hop["p50"],
         "added_p50_us_free_running": free["latency_frame_to_subscriber_us"]["p50"] - hop["p50"],
-        "added_p50_us_vs_hop_just_before": gw_lat["p50"] - hop_locked["p50"],
+        "added_p50_us_vs_hop_just_before": gw_lat["p50"] - hop_locked["p50"],  # the median pair's
+        "phase_locked_pairs": [{"gateway_p50": x["latency_frame_to_subscriber_us"]["p50"], "bare_zenoh_p50": x["bare_zenoh_just_before"]["p50"], "added_p50_us": _added(x),
+                                "frame_to_publish_p50": x["frame_to_publish_us"]["p50"], "publish_to_subscriber_p50": x["latency_publish_to_subscriber_us"]["p50"]} for x in locked_pairs],
         "added_p50_us_busy_wait_vs_hop_just_before": locked_busy["latency_frame_to_subscriber_us"]["p50"] - hop_busy["p50"],
     }
     result["deployed_latency_runs"] = {"free_running": free, "phase_locked": locked, "phase_locked_busy_wait": locked_busy, "phase_locked_sensor_thread": locked_thread}
@@ -824,11 +844,12 @@ def _own_core_text(row: dict[str, Any]) -> str:
 def summary_markdown(r: dict[str, Any]) -> str:
     lat, jit = r["latency_us"], r["jitter"]
     pairs_text = ", ".join(f"×{x['ratio_p99']:.2f}" for x in jit["pairs"])
+    locked_pairs_text = ", ".join(f"{x['added_p50_us']:+.0f}" for x in lat["phase_locked_pairs"])
     lines = [
         "| measure | gateway | baseline (same run) | ratio / added | target |",
         "|---|---|---|---|---|",
         f"| estimator step, grips6 momentum (µs, p50 / p99) | {r['estimator_cpu_us']['grips6/momentum']['p50']:.1f} / {r['estimator_cpu_us']['grips6/momentum']['p99']:.1f} | — | — | ≤ 50 p50 |",
-        f"| frame → subscriber, as deployed, phase-locked (µs, p50 / p99 / max) | {lat['gateway']['p50']:.0f} / {lat['gateway']['p99']:.0f} / {lat['gateway']['max']:.0f} | bare Zenoh hop {lat['bare_zenoh']['p50']:.0f} / {lat['bare_zenoh']['p99']:.0f} / {lat['bare_zenoh']['max']:.0f} | ×{lat['ratio_p50']:.2f}, +{lat['added_p50_us']:.0f} µs p50 (+{lat['added_p50_us_vs_hop_just_before']:.0f} vs a hop measured just before: {r['deployed_latency_runs']['phase_locked']['bare_zenoh_just_before']['p50']:.0f}) | ≤ +100 µs p50 |",
+        f"| frame → subscriber, as deployed, phase-locked (µs, p50 / p99 / max) | {lat['gateway']['p50']:.0f} / {lat['gateway']['p99']:.0f} / {lat['gateway']['max']:.0f} | bare Zenoh hop {lat['bare_zenoh']['p50']:.0f} / {lat['bare_zenoh']['p99']:.0f} / {lat['bare_zenoh']['max']:.0f} | ×{lat['ratio_p50']:.2f}, +{lat['added_p50_us']:.0f} µs p50 (+{lat['added_p50_us_vs_hop_just_before']:.0f} vs a hop measured just before: {r['deployed_latency_runs']['phase_locked']['bare_zenoh_just_before']['p50']:.0f}; the median of {len(lat['phase_locked_pairs'])} alternating pairs: {locked_pairs_text}) | ≤ +100 µs p50 |",
         f"| frame → subscriber, as deployed, free-running grid (µs, p50 / p99) | {lat['gateway_free_running']['p50']:.0f} / {lat['gateway_free_running']['p99']:.0f} | bare Zenoh hop {lat['bare_zenoh']['p50']:.0f} / {lat['bare_zenoh']['p99']:.0f} | +{lat['added_p50_us_free_running']:.0f} µs p50 | — |",
         f"| frame → publish, phase-locked / busy wait / free-running (µs, p50) | {lat['gateway_frame_to_publish']['p50']:.0f} / {lat['gateway_busy_wait_frame_to_publish']['p50']:.0f} / {lat['gateway_free_running_frame_to_publish']['p50']:.0f} | — | — | — |",
         f"| pipeline step, grips6 (µs, p50): back to back / once per ms asleep between / busy between | {r['step_paced_us']['back_to_back']['p50']:.0f} / {r['step_paced_us']['paced_asleep']['p50']:.0f} / {r['step_paced_us']['paced_busy']['p50']:.0f} | Python reference, back to back {r['step_paced_us']['back_to_back_python_reference']['p50']:.0f} | ×{r['step_paced_us']['back_to_back']['p50'] / r['step_paced_us']['back_to_back_python_reference']['p50']:.2f} | — |",

@@ -47,6 +47,9 @@ def test_bench_perf_quick_writes_the_documented_json(tmp_path: Path) -> None:
         hop = runs[k]["bare_zenoh_just_before"]
         assert hop["n"] > 500 and 0.0 < hop["p50"] <= hop["p99"], (k, hop)
     assert math.isclose(lat["added_p50_us_vs_hop_just_before"], lat["gateway"]["p50"] - runs["phase_locked"]["bare_zenoh_just_before"]["p50"])
+    pairs = lat["phase_locked_pairs"]  # the phase-locked row is the median of alternating (hop, daemon) pairs: one in --quick
+    assert len(pairs) == 1 and all(math.isclose(x["added_p50_us"], x["gateway_p50"] - x["bare_zenoh_p50"]) for x in pairs), pairs
+    assert math.isclose(lat["added_p50_us_vs_hop_just_before"], sorted(x["added_p50_us"] for x in pairs)[len(pairs) // 2])
     assert runs["phase_locked"]["sensor_bitrate_bps"] == 1e6 and runs["phase_locked_sensor_thread"]["sensor_bitrate_bps"] == 0.0
     assert all(res["step_paced_us"][k]["n"] == 500 for k in ("back_to_back", "paced_asleep", "paced_busy", "back_to_back_python_reference"))
     assert res["step_paced_us"]["compiled"] is kernels.enabled() and res["machine"]["compiled_kernels"] is kernels.enabled()
@@ -98,6 +101,20 @@ def test_bench_perf_quick_writes_the_documented_json(tmp_path: Path) -> None:
         assert rt["realtime"]["priority"] == 50 and rt["simulator"]["realtime"] == {"priority": 40, "error": None}, (rt["realtime"], rt["simulator"])
     assert 0.0 <= res["jitter"]["with_embedded_sim_realtime_overrun_pct"] <= 100.0
     assert "| measure | gateway | baseline (same run) |" in r.stdout
+
+
+def test_the_phase_locked_latency_is_the_median_pairs() -> None:
+    """Of alternating (hop, daemon) pairs, the row quotes the pair whose added latency is the
+    median: not the best, not the worst, and the pair's own hop."""
+    from bench.perf import _added, _median_added
+
+    def run(gateway_p50: float, hop_p50: float) -> dict[str, dict[str, float]]:
+        return {"latency_frame_to_subscriber_us": {"p50": gateway_p50}, "bare_zenoh_just_before": {"p50": hop_p50}}
+
+    runs = [run(300.0, 150.0), run(200.0, 160.0), run(260.0, 170.0)]  # +150, +40, +90
+    assert _median_added(runs) is runs[2] and _added(runs[2]) == 90.0
+    assert _median_added(runs[:1]) is runs[0]
+    assert _median_added(runs[1:]) is runs[2]  # an even count: the upper of the two
 
 
 def test_the_sustained_rate_is_the_highest_with_every_lower_rate_under_a_tenth_of_a_percent() -> None:
