@@ -652,6 +652,17 @@ def sustained_rate_hz(rows: list[dict[str, Any]], key: str = "overrun_pct") -> f
     return best
 
 
+def own_core_jitter(alone: list[dict[str, Any]], rate_hz: float) -> dict[str, Any] | None:
+    """The cycle lateness of the rate sweep's own-core row at ``rate_hz`` next to its bare
+    loop's (placed the same, the same SCHED_FIFO priority): the jitter pair of the deployment
+    the README recommends.  None without such a row."""
+    row = next((x for x in alone if x["rate_hz"] == rate_hz), None)
+    if row is None:
+        return None
+    return {"rate_hz": rate_hz, "own_core": row["own_core"], "gateway_p50_us": row["lateness_us"]["p50"], "gateway_p99_us": row["lateness_us"]["p99"],
+            "bare_p50_us": row["bare_lateness_us"]["p50"], "bare_p99_us": row["bare_lateness_us"]["p99"], "ratio_p99": _ratio_p99(row, {"lateness_us": row["bare_lateness_us"]})}
+
+
 def machine() -> dict[str, Any]:
     cpu = "unknown"
     try:
@@ -814,6 +825,7 @@ def main(quick: bool, json_path: Path | None, say: Say = print) -> int:
     result["own_core"] = own
     result["max_rate_hz_own_core"] = sustained_rate_hz(alone) if alone else None
     result["max_rate_hz_own_core_bare_loop"] = sustained_rate_hz(alone, "bare_overrun_pct") if alone else None
+    result["jitter"]["own_core"] = own_core_jitter(alone, g.gateway.rate_hz)
     result["wall_s"] = time.monotonic() - t_start
 
     say("")
@@ -849,15 +861,16 @@ def summary_markdown(r: dict[str, Any]) -> str:
         "| measure | gateway | baseline (same run) | ratio / added | target |",
         "|---|---|---|---|---|",
         f"| estimator step, grips6 momentum (µs, p50 / p99) | {r['estimator_cpu_us']['grips6/momentum']['p50']:.1f} / {r['estimator_cpu_us']['grips6/momentum']['p99']:.1f} | — | — | ≤ 50 p50 |",
-        f"| frame → subscriber, as deployed, phase-locked (µs, p50 / p99 / max) | {lat['gateway']['p50']:.0f} / {lat['gateway']['p99']:.0f} / {lat['gateway']['max']:.0f} | bare Zenoh hop {lat['bare_zenoh']['p50']:.0f} / {lat['bare_zenoh']['p99']:.0f} / {lat['bare_zenoh']['max']:.0f} | ×{lat['ratio_p50']:.2f}, +{lat['added_p50_us']:.0f} µs p50 (+{lat['added_p50_us_vs_hop_just_before']:.0f} vs a hop measured just before: {r['deployed_latency_runs']['phase_locked']['bare_zenoh_just_before']['p50']:.0f}; the median of {len(lat['phase_locked_pairs'])} alternating pairs: {locked_pairs_text}) | ≤ +100 µs p50 |",
-        f"| frame → subscriber, as deployed, free-running grid (µs, p50 / p99) | {lat['gateway_free_running']['p50']:.0f} / {lat['gateway_free_running']['p99']:.0f} | bare Zenoh hop {lat['bare_zenoh']['p50']:.0f} / {lat['bare_zenoh']['p99']:.0f} | +{lat['added_p50_us_free_running']:.0f} µs p50 | — |",
+        f"| frame → subscriber, as deployed, phase-locked (µs, p50 / p99 / max) | {lat['gateway']['p50']:.0f} / {lat['gateway']['p99']:.0f} / {lat['gateway']['max']:.0f} | bare Zenoh hop {lat['bare_zenoh']['p50']:.0f} / {lat['bare_zenoh']['p99']:.0f} / {lat['bare_zenoh']['max']:.0f} | ×{lat['ratio_p50']:.2f}, {lat['added_p50_us']:+.0f} µs p50 ({lat['added_p50_us_vs_hop_just_before']:+.0f} vs a hop measured just before: {r['deployed_latency_runs']['phase_locked']['bare_zenoh_just_before']['p50']:.0f}; the median of {len(lat['phase_locked_pairs'])} alternating pairs: {locked_pairs_text}) | ≤ +100 µs p50 |",
+        f"| frame → subscriber, as deployed, free-running grid (µs, p50 / p99) | {lat['gateway_free_running']['p50']:.0f} / {lat['gateway_free_running']['p99']:.0f} | bare Zenoh hop {lat['bare_zenoh']['p50']:.0f} / {lat['bare_zenoh']['p99']:.0f} | {lat['added_p50_us_free_running']:+.0f} µs p50 | — |",
         f"| frame → publish, phase-locked / busy wait / free-running (µs, p50) | {lat['gateway_frame_to_publish']['p50']:.0f} / {lat['gateway_busy_wait_frame_to_publish']['p50']:.0f} / {lat['gateway_free_running_frame_to_publish']['p50']:.0f} | — | — | — |",
         f"| pipeline step, grips6 (µs, p50): back to back / once per ms asleep between / busy between | {r['step_paced_us']['back_to_back']['p50']:.0f} / {r['step_paced_us']['paced_asleep']['p50']:.0f} / {r['step_paced_us']['paced_busy']['p50']:.0f} | Python reference, back to back {r['step_paced_us']['back_to_back_python_reference']['p50']:.0f} | ×{r['step_paced_us']['back_to_back']['p50'] / r['step_paced_us']['back_to_back_python_reference']['p50']:.2f} | — |",
-        f"| frame → subscriber, as deployed, phase-locked with `busy_wait` (µs, p50 / p99) | {lat['gateway_busy_wait']['p50']:.0f} / {lat['gateway_busy_wait']['p99']:.0f} | bare Zenoh hop {lat['bare_zenoh']['p50']:.0f} / {lat['bare_zenoh']['p99']:.0f} | +{lat['added_p50_us_busy_wait']:.0f} µs p50 (+{lat['added_p50_us_busy_wait_vs_hop_just_before']:.0f} vs a hop measured just before: {r['deployed_latency_runs']['phase_locked_busy_wait']['bare_zenoh_just_before']['p50']:.0f}) | ≤ +100 µs p50 |",
-        f"| frame → subscriber, phase-locked, sensor a thread of the daemon's process (µs, p50 / p99) | {lat['gateway_sensor_thread']['p50']:.0f} / {lat['gateway_sensor_thread']['p99']:.0f} | bare Zenoh hop {lat['bare_zenoh']['p50']:.0f} / {lat['bare_zenoh']['p99']:.0f} | +{lat['gateway_sensor_thread']['p50'] - lat['bare_zenoh']['p50']:.0f} µs p50 | — |",
-        f"| publish → subscriber, phase-locked (µs, p50 / p99) | {lat['gateway_publish_to_subscriber']['p50']:.0f} / {lat['gateway_publish_to_subscriber']['p99']:.0f} | bare Zenoh hop {lat['bare_zenoh']['p50']:.0f} / {lat['bare_zenoh']['p99']:.0f} | +{lat['gateway_publish_to_subscriber']['p50'] - lat['bare_zenoh']['p50']:.0f} µs p50 | — |",
+        f"| frame → subscriber, as deployed, phase-locked with `busy_wait` (µs, p50 / p99) | {lat['gateway_busy_wait']['p50']:.0f} / {lat['gateway_busy_wait']['p99']:.0f} | bare Zenoh hop {lat['bare_zenoh']['p50']:.0f} / {lat['bare_zenoh']['p99']:.0f} | {lat['added_p50_us_busy_wait']:+.0f} µs p50 ({lat['added_p50_us_busy_wait_vs_hop_just_before']:+.0f} vs a hop measured just before: {r['deployed_latency_runs']['phase_locked_busy_wait']['bare_zenoh_just_before']['p50']:.0f}) | ≤ +100 µs p50 |",
+        f"| frame → subscriber, phase-locked, sensor a thread of the daemon's process (µs, p50 / p99) | {lat['gateway_sensor_thread']['p50']:.0f} / {lat['gateway_sensor_thread']['p99']:.0f} | bare Zenoh hop {lat['bare_zenoh']['p50']:.0f} / {lat['bare_zenoh']['p99']:.0f} | {lat['gateway_sensor_thread']['p50'] - lat['bare_zenoh']['p50']:+.0f} µs p50 | — |",
+        f"| publish → subscriber, phase-locked (µs, p50 / p99) | {lat['gateway_publish_to_subscriber']['p50']:.0f} / {lat['gateway_publish_to_subscriber']['p99']:.0f} | bare Zenoh hop {lat['bare_zenoh']['p50']:.0f} / {lat['bare_zenoh']['p99']:.0f} | {lat['gateway_publish_to_subscriber']['p50'] - lat['bare_zenoh']['p50']:+.0f} µs p50 | — |",
         f"| frame → subscriber, simulator embedded (µs, p50 / p99) | {lat['gateway_embedded_sim']['p50']:.0f} / {lat['gateway_embedded_sim']['p99']:.0f} | — | — | — |",
         f"| cycle lateness at 1 kHz, daemon as deployed (µs, p50 / p99) | {jit['gateway_p50_us']:.0f} / {jit['gateway_p99_us']:.0f} | bare loop {jit['bare_p50_us']:.0f} / {jit['bare_p99_us']:.0f} | ×{jit['ratio_p99']:.2f} p99, the median of {len(jit['pairs'])} alternating pairs ({pairs_text}) | ≤ ×1.3 p99 |",
+        *([f"| cycle lateness at {oj['rate_hz'] / 1e3:g} kHz, the daemon alone on CPU {oj['own_core']} at SCHED_FIFO {OWN_CORE_PRIORITY}, sensor-fed (µs, p50 / p99) | {oj['gateway_p50_us']:.0f} / {oj['gateway_p99_us']:.0f} | bare loop placed the same {oj['bare_p50_us']:.0f} / {oj['bare_p99_us']:.0f} | ×{oj['ratio_p99']:.2f} p99 | ≤ ×1.3 p99 |" for oj in [jit.get("own_core")] if oj]),
         f"| cycle lateness at 1 kHz, simulator embedded (µs, p50 / p99) | {jit['with_embedded_sim_p50_us']:.0f} / {jit['with_embedded_sim_p99_us']:.0f} | bare loop {jit['bare_p50_us']:.0f} / {jit['bare_p99_us']:.0f} | ×{jit['with_embedded_sim_ratio_p99']:.2f} p99 | — |",
         f"| overruns at 1 kHz: sensor-fed as deployed, free-running / phase-locked; the jitter pairs (sensor-fed, free-running); simulator embedded | {r['deployed_latency_runs']['free_running']['overrun_pct']:.3f} % / {r['deployed_latency_runs']['phase_locked']['overrun_pct']:.3f} %; {jit['gateway_overrun_pct']:.3f} %; {jit['with_embedded_sim_overrun_pct']:.3f} % | bare loop {jit['bare_overrun_pct']:.3f} % | — | < 0.1 % |",
         f"| simulator embedded, SCHED_FIFO cycle 50 / plant 40 ({_rt_text(r['daemon_1khz_realtime'])}): overruns, lateness p99 | {jit['with_embedded_sim_realtime_overrun_pct']:.3f} %, {jit['with_embedded_sim_realtime_p99_us']:.0f} µs | bare loop {jit['bare_overrun_pct']:.3f} %, {jit['bare_p99_us']:.0f} µs | — | — |",

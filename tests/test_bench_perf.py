@@ -91,6 +91,11 @@ def test_bench_perf_quick_writes_the_documented_json(tmp_path: Path) -> None:
     assert res["max_rate_hz"] in (0.0, 1000.0, 2000.0, 4000.0) and res["max_rate_hz_bare_loop"] in (0.0, 1000.0, 2000.0, 4000.0)
     if own is not None:
         assert res["max_rate_hz_own_core"] in (0.0, 1000.0, 2000.0, 4000.0) and res["max_rate_hz_own_core_bare_loop"] in (0.0, 1000.0, 2000.0, 4000.0)
+        oj, own1 = res["jitter"]["own_core"], next(x for x in res["rates"] if x["own_core"] is not None and x["rate_hz"] == 1000.0)
+        assert oj["own_core"] == own and oj["gateway_p99_us"] == own1["lateness_us"]["p99"] and oj["bare_p99_us"] == own1["bare_lateness_us"]["p99"], oj
+        assert math.isclose(oj["ratio_p99"], oj["gateway_p99_us"] / max(oj["bare_p99_us"], 1e-9))
+    else:
+        assert res["jitter"]["own_core"] is None
     assert 50.0 < res["rss_mb"] < 1000.0 and math.isfinite(res["rss_slope_mb_per_min"])
     assert 50.0 < res["rss_simulator_process_mb"] < 1000.0 and 50.0 < res["rss_mb_as_deployed"] < 1000.0  # the child is measured apart
     assert res["daemon_1khz"]["exit_code"] == 0 and res["daemon_1khz_without_sim"]["exit_code"] == 0
