@@ -159,8 +159,8 @@ class CycleStats:
 
     def lateness_percentiles(self) -> tuple[float, float]:
         """(p50, p99) of the ring's lateness (µs), as ``np.percentile``'s default (linear)
-        method gives them.  Called by the monitor while it holds the GIL the cycle needs, so it
-        partitions a preallocated copy around the four ranks it reads instead of calling
+        method gives them.  Called by the monitor each status period, in the cycle's process:
+        it partitions a preallocated copy around the four ranks it reads instead of calling
         ``np.percentile`` (measured here on the 8192-sample ring: 46 µs against 90 µs)."""
         n = min(self._i, len(self.lateness_us))
         if n == 0:

@@ -68,7 +68,7 @@ def to_json(st: dict[str, Any]) -> str:
     """The status as JSON; a non-finite float (a singular pose's ``condition``, a NaN counter)
     becomes ``null``, so the document stays valid JSON.  Encoded once in the common case: a
     walk of the whole document before encoding it (as this did until 2026-12-17) was a third
-    of the monitor's status build, which holds the GIL the cycle needs."""
+    of the monitor's status build, CPU spent in the cycle's process each status period."""
     try:
         return json.dumps(st, default=_plain, allow_nan=False)
     except ValueError:  # a NaN or ±inf somewhere: encode a sanitized copy
