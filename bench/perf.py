@@ -529,10 +529,15 @@ def _median_added(runs: list[dict[str, Any]]) -> dict[str, Any]:
     return sorted(runs, key=_added)[len(runs) // 2]
 
 
-def bare_loop(seconds: float, rate_hz: float, spin_us: float, timer_slack_us: float, say: Say, own_core: int | None = None, realtime: int = 0) -> dict[str, Any]:
-    """The bare loop's process; ``own_core`` / ``realtime`` as :func:`deployed_latency`'s cycle."""
+def bare_loop(seconds: float, rate_hz: float, spin_us: float, timer_slack_us: float, say: Say, own_core: int | None = None, realtime: int = 0,
+              sensor_config: Path | None = None, sensor_ppm: float = 100.0, bitrate_bps: float = 1.0e6) -> dict[str, Any]:
+    """The bare loop's process; ``own_core`` / ``realtime`` as :func:`deployed_latency`'s cycle.
+    ``sensor_config``: the sensor process beside it, as :func:`deployed_latency` runs it beside
+    the daemon (the same frames, drift and bit rate; ``perf_peer loop --sensor-config``), so
+    that the pair differs by the daemon only."""
     args = [sys.executable, "-m", "bench.perf_peer", "loop", "--rate", f"{rate_hz:g}", "--spin-us", f"{spin_us:g}", "--timer-slack-us", f"{timer_slack_us:g}", "--seconds", f"{seconds:g}"]
     args += (["--own-core", str(own_core)] if own_core is not None else []) + (["--realtime", str(realtime)] if realtime else [])
+    args += ["--sensor-config", str(sensor_config), "--sensor-ppm", f"{sensor_ppm:g}", "--bitrate", f"{bitrate_bps:g}"] if sensor_config is not None else []
     steal0 = cpu_steal_ms()
     r = subprocess.run(args, cwd=REPO, capture_output=True, text=True, timeout=seconds + 60)
     steal = steal_between(steal0, cpu_steal_ms())  # the process's start (~0.3 s) included
@@ -542,6 +547,7 @@ def bare_loop(seconds: float, rate_hz: float, spin_us: float, timer_slack_us: fl
     out["steal_ms"] = steal
     out["overrun_pct"] = 100.0 * out["overruns"] / max(out["cycles"], 1)
     where = "" if own_core is None else f" on CPU {own_core}" + (f" at SCHED_FIFO {out['realtime_priority']}" if out["realtime_priority"] else "")
+    where += ", the sensor process beside it" if sensor_config is not None else ""
     say(f"  bare loop at {rate_hz:g} Hz{where}: lateness p50 {out['lateness_us']['p50']:.0f} µs, p99 {out['lateness_us']['p99']:.0f} µs, overruns {out['overrun_pct']:.3f} %")
     return out
 
@@ -711,9 +717,13 @@ def main(quick: bool, json_path: Path | None, say: Say = print) -> int:
     # and the bare loop in alternating pairs (this VM's state changes within minutes: one pair
     # read x0.27 and another x1.69 on the same code); the ratio is the median of the pairs'
     # ratios, each pair's figures are kept.  Until 2026-12-17 the daemon of these pairs had no
-    # bus feed (every sample no_data: less work per cycle than a deployed one)
+    # bus feed (every sample no_data: less work per cycle than a deployed one).  Since
+    # 2026-12-18 each bare loop has the sensor process beside it too: the benchmark's stand-in
+    # for the CAN hardware costs these two vCPUs what a bus would not (a bare loop's p99 4.9 µs
+    # alone, 17.1 µs beside it), and the pair should differ by the daemon only
     n_pairs = 1 if quick else 3
-    pairs = [(deployed_latency(configs["grips6"], g, base_s / n_pairs, say, phase_lock=False), bare_loop(base_s / n_pairs, g.gateway.rate_hz, g.gateway.spin_us, g.gateway.timer_slack_us, say)) for _ in range(n_pairs)]
+    pairs = [(deployed_latency(configs["grips6"], g, base_s / n_pairs, say, phase_lock=False),
+              bare_loop(base_s / n_pairs, g.gateway.rate_hz, g.gateway.spin_us, g.gateway.timer_slack_us, say, sensor_config=configs["grips6"])) for _ in range(n_pairs)]
     d0, loop = _median_pair(pairs)
     hop = bare_zenoh(base_s, g.gateway.rate_hz, say)
     say("2. latency of the daemon as deployed: frames from a sensor process on its own (drifting) clock, through the kernel; the cycle free-running, then phase-locked; then the sensor as a thread of the daemon's process:")
@@ -763,7 +773,8 @@ def main(quick: bool, json_path: Path | None, say: Say = print) -> int:
         "bare_p50_us": loop["lateness_us"]["p50"],
         "bare_p99_us": loop["lateness_us"]["p99"],
         "ratio_p99": _ratio_p99(d0, loop),
-        "pairs": [{"gateway_p99_us": a["lateness_us"]["p99"], "bare_p99_us": b["lateness_us"]["p99"], "ratio_p99": _ratio_p99(a, b), "gateway_overrun_pct": a["overrun_pct"], "bare_overrun_pct": b["overrun_pct"]} for a, b in pairs],
+        "pairs": [{"gateway_p99_us": a["lateness_us"]["p99"], "bare_p99_us": b["lateness_us"]["p99"], "ratio_p99": _ratio_p99(a, b), "gateway_overrun_pct": a["overrun_pct"], "bare_overrun_pct": b["overrun_pct"],
+                   "bare_sensor_beside": b["sensor_beside"], "bare_sensor_frames_drained": b["sensor_frames_drained"]} for a, b in pairs],
         "gateway_overrun_pct": 100.0 * sum(a["overruns"] for a, _ in pairs) / max(sum(a["cycles"] for a, _ in pairs), 1),
         "bare_overrun_pct": 100.0 * sum(b["overruns"] for _, b in pairs) / max(sum(b["cycles"] for _, b in pairs), 1),
         "with_embedded_sim_p50_us": d1["lateness_us"]["p50"],
@@ -796,18 +807,18 @@ def main(quick: bool, json_path: Path | None, say: Say = print) -> int:
     own = own_core()
     for hz in RATES_HZ:  # as deployed: the sensor process feeds it (its frames at 1 kHz whatever the cycle's rate)
         fed = free if hz == g.gateway.rate_hz else deployed_latency(configs["grips6"], g, base_s, say, phase_lock=False, rate_hz=hz)
-        bare = bare_loop(base_s / 2, hz, g.gateway.spin_us, g.gateway.timer_slack_us, say)
+        bare = bare_loop(base_s / 2, hz, g.gateway.spin_us, g.gateway.timer_slack_us, say, sensor_config=configs["grips6"])
         rates.append({"rate_hz": hz, "embedded_sim": False, "feed": "sensor process", "own_core": None, "overrun_pct": fed["overrun_pct"], "lateness_us": fed["lateness_us"], "seconds": fed["seconds"],
-                      "bare_overrun_pct": bare["overrun_pct"], "bare_lateness_us": bare["lateness_us"], "steal_ms": fed["steal_ms"], "bare_steal_ms": bare["steal_ms"], "exit_code": fed["exit_code"]})
+                      "bare_overrun_pct": bare["overrun_pct"], "bare_lateness_us": bare["lateness_us"], "bare_sensor_beside": bare["sensor_beside"], "steal_ms": fed["steal_ms"], "bare_steal_ms": bare["steal_ms"], "exit_code": fed["exit_code"]})
         if own is None:
             continue
         # the same with the daemon alone on a core, its cycle at SCHED_FIFO, the sensor and the
         # subscriber on the other: the target's "otherwise idle core", as far as this machine has one
         fed = deployed_latency(configs["grips6"], g, base_s, say, phase_lock=False, rate_hz=hz, own_core=own, realtime=OWN_CORE_PRIORITY)
-        bare = bare_loop(base_s / 2, hz, g.gateway.spin_us, g.gateway.timer_slack_us, say, own_core=own, realtime=OWN_CORE_PRIORITY)
+        bare = bare_loop(base_s / 2, hz, g.gateway.spin_us, g.gateway.timer_slack_us, say, own_core=own, realtime=OWN_CORE_PRIORITY, sensor_config=configs["grips6"])
         rates.append({"rate_hz": hz, "embedded_sim": False, "feed": "sensor process", "own_core": own, "realtime": fed["realtime"], "placement": fed["placement"],
                       "overrun_pct": fed["overrun_pct"], "lateness_us": fed["lateness_us"], "seconds": fed["seconds"],
-                      "bare_overrun_pct": bare["overrun_pct"], "bare_lateness_us": bare["lateness_us"], "bare_realtime_priority": bare["realtime_priority"],
+                      "bare_overrun_pct": bare["overrun_pct"], "bare_lateness_us": bare["lateness_us"], "bare_sensor_beside": bare["sensor_beside"], "bare_realtime_priority": bare["realtime_priority"],
                       "steal_ms": fed["steal_ms"], "bare_steal_ms": bare["steal_ms"], "exit_code": fed["exit_code"]})
     rates.append({"rate_hz": g.gateway.rate_hz, "embedded_sim": True, "feed": "embedded simulator", "own_core": None, "overrun_pct": d1["overrun_pct"], "lateness_us": d1["lateness_us"], "seconds": run_s})
     for hz in RATES_HZ:
@@ -869,7 +880,7 @@ def summary_markdown(r: dict[str, Any]) -> str:
         f"| frame → subscriber, phase-locked, sensor a thread of the daemon's process (µs, p50 / p99) | {lat['gateway_sensor_thread']['p50']:.0f} / {lat['gateway_sensor_thread']['p99']:.0f} | bare Zenoh hop {lat['bare_zenoh']['p50']:.0f} / {lat['bare_zenoh']['p99']:.0f} | {lat['gateway_sensor_thread']['p50'] - lat['bare_zenoh']['p50']:+.0f} µs p50 | — |",
         f"| publish → subscriber, phase-locked (µs, p50 / p99) | {lat['gateway_publish_to_subscriber']['p50']:.0f} / {lat['gateway_publish_to_subscriber']['p99']:.0f} | bare Zenoh hop {lat['bare_zenoh']['p50']:.0f} / {lat['bare_zenoh']['p99']:.0f} | {lat['gateway_publish_to_subscriber']['p50'] - lat['bare_zenoh']['p50']:+.0f} µs p50 | — |",
         f"| frame → subscriber, simulator embedded (µs, p50 / p99) | {lat['gateway_embedded_sim']['p50']:.0f} / {lat['gateway_embedded_sim']['p99']:.0f} | — | — | — |",
-        f"| cycle lateness at 1 kHz, daemon as deployed (µs, p50 / p99) | {jit['gateway_p50_us']:.0f} / {jit['gateway_p99_us']:.0f} | bare loop {jit['bare_p50_us']:.0f} / {jit['bare_p99_us']:.0f} | ×{jit['ratio_p99']:.2f} p99, the median of {len(jit['pairs'])} alternating pairs ({pairs_text}) | ≤ ×1.3 p99 |",
+        f"| cycle lateness at 1 kHz, daemon as deployed (µs, p50 / p99) | {jit['gateway_p50_us']:.0f} / {jit['gateway_p99_us']:.0f} | bare loop, the sensor process beside it {jit['bare_p50_us']:.0f} / {jit['bare_p99_us']:.0f} | ×{jit['ratio_p99']:.2f} p99, the median of {len(jit['pairs'])} alternating pairs ({pairs_text}) | ≤ ×1.3 p99 |",
         *([f"| cycle lateness at {oj['rate_hz'] / 1e3:g} kHz, the daemon alone on CPU {oj['own_core']} at SCHED_FIFO {OWN_CORE_PRIORITY}, sensor-fed (µs, p50 / p99) | {oj['gateway_p50_us']:.0f} / {oj['gateway_p99_us']:.0f} | bare loop placed the same {oj['bare_p50_us']:.0f} / {oj['bare_p99_us']:.0f} | ×{oj['ratio_p99']:.2f} p99 | ≤ ×1.3 p99 |" for oj in [jit.get("own_core")] if oj]),
         f"| cycle lateness at 1 kHz, simulator embedded (µs, p50 / p99) | {jit['with_embedded_sim_p50_us']:.0f} / {jit['with_embedded_sim_p99_us']:.0f} | bare loop {jit['bare_p50_us']:.0f} / {jit['bare_p99_us']:.0f} | ×{jit['with_embedded_sim_ratio_p99']:.2f} p99 | — |",
         f"| overruns at 1 kHz: sensor-fed as deployed, free-running / phase-locked; the jitter pairs (sensor-fed, free-running); simulator embedded | {r['deployed_latency_runs']['free_running']['overrun_pct']:.3f} % / {r['deployed_latency_runs']['phase_locked']['overrun_pct']:.3f} %; {jit['gateway_overrun_pct']:.3f} %; {jit['with_embedded_sim_overrun_pct']:.3f} % | bare loop {jit['bare_overrun_pct']:.3f} % | — | < 0.1 % |",
@@ -887,7 +898,7 @@ def summary_markdown(r: dict[str, Any]) -> str:
     for kind in ESTIMATORS:
         a, b = r["estimator_cpu_us"][f"grips6/{kind}"], r["estimator_cpu_us"][f"pallet4/{kind}"]
         lines.append(f"| {kind} | {a['p50']:.1f} / {a['p99']:.1f} | {b['p50']:.1f} / {b['p99']:.1f} |")
-    lines += ["", "| rate | fed by | overruns | lateness p50 / p99 µs | bare loop, same rate: overruns, lateness p99 µs |", "|---|---|---|---|---|"]
+    lines += ["", "| rate | fed by | overruns | lateness p50 / p99 µs | bare loop, same rate (beside the sensor process where the daemon had it): overruns, lateness p99 µs |", "|---|---|---|---|---|"]
     for x in r["rates"]:
         bare = f"{x['bare_overrun_pct']:.3f} %, {x['bare_lateness_us']['p99']:.0f}" if "bare_overrun_pct" in x else "—"
         where = "" if x["own_core"] is None else f", the daemon alone on CPU {x['own_core']} (its cycle {_own_core_text(x)})"

@@ -34,12 +34,13 @@ import argparse
 import json
 import os
 import signal
+import socket
 import struct
 import sys
 import threading
 import time
 
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Callable
 
 from gateway.loop import CycleStats, FixedRateLoop, WallClock, set_process_affinity, set_thread_timer_slack
 from gateway.wire import WRENCH
@@ -231,8 +232,53 @@ def run_gateway(config: str, listen: str, seconds: float, phase_lock: bool, sens
         tmp.cleanup()
 
 
-def run_loop(rate_hz: float, spin_us: float, seconds: float, timer_slack_us: float, own_core: int | None = None, realtime: int = 0) -> None:
-    """``own_core`` / ``realtime``: the loop's CPU and SCHED_FIFO priority, as the daemon's cycle's."""
+def run_loop(rate_hz: float, spin_us: float, seconds: float, timer_slack_us: float, own_core: int | None = None, realtime: int = 0,
+             sensor_config: str | None = None, sensor_ppm: float = 100.0, bitrate_bps: float = 0.0) -> None:
+    """``own_core`` / ``realtime``: the loop's CPU and SCHED_FIFO priority, as the daemon's cycle's.
+    ``sensor_config``: the sensor process beside the loop, as beside the fed daemon (its frames
+    to this process's datagram socket, which each cycle empties without decoding): the
+    benchmark's stand-in for the CAN hardware wakes six times a tick on these two vCPUs, and a
+    baseline without it credits that load to the daemon (measured, eight alternating rounds
+    of 8 s, 2026-12-18 00:50: this loop's p99 lateness 4.9 µs alone, 17.1 µs with the sensor
+    beside it, median of the rounds, worse in all eight; the daemon 3.0 unfed, 9.9 fed)."""
+    import subprocess
+    import tempfile
+    from pathlib import Path
+
+    sink: socket.socket | None = None
+    peer: subprocess.Popen[str] | None = None
+    tmp: tempfile.TemporaryDirectory[str] | None = None
+    drained = [0]
+    if sensor_config is not None:
+        tmp = tempfile.TemporaryDirectory(prefix="proprio-perf-")
+        path = str(Path(tmp.name) / "can.sock")
+        sink = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+        sink.bind(path)
+        sink.setblocking(False)
+        peer = subprocess.Popen([sys.executable, "-m", "bench.perf_peer", "sensor", "--config", sensor_config, "--channel", path, "--seconds", f"{seconds + 5:g}", "--sensor-ppm", f"{sensor_ppm:g}", "--bitrate", f"{bitrate_bps:g}"],
+                                stdout=subprocess.PIPE, text=True)
+        if own_core is not None:
+            os.sched_setaffinity(peer.pid, other_cpus(own_core))
+        assert peer.stdout is not None
+        if peer.stdout.readline().strip() != "ready":
+            raise SystemExit("the sensor process failed to start")
+    try:
+        _run_loop(rate_hz, spin_us, seconds, timer_slack_us, own_core, realtime, sink, drained)
+    finally:
+        if peer is not None:
+            peer.terminate()
+            try:
+                peer.wait(5.0)
+            except subprocess.TimeoutExpired:
+                peer.kill()
+                peer.wait(5.0)
+        if sink is not None:
+            sink.close()
+        if tmp is not None:
+            tmp.cleanup()
+
+
+def _run_loop(rate_hz: float, spin_us: float, seconds: float, timer_slack_us: float, own_core: int | None, realtime: int, sink: socket.socket | None, drained: list[int]) -> None:
     if own_core is not None:
         other_cpus(own_core)  # the same check as the daemon's
         os.sched_setaffinity(0, {own_core})
@@ -247,11 +293,25 @@ def run_loop(rate_hz: float, spin_us: float, seconds: float, timer_slack_us: flo
     if timer_slack_us > 0:
         set_thread_timer_slack(int(round(timer_slack_us * 1e3)))  # as the daemon's cycle thread
     stats = CycleStats()
-    loop = FixedRateLoop(int(1e9 / rate_hz), WallClock(int(spin_us * 1000)), lambda t, dt, late: None, stats)
+
+    step: Callable[[int, float, bool], None] = lambda t, dt, late: None  # noqa: E731
+    if sink is not None:
+        recv = sink.recv
+
+        def step(t_ns: int, dt_s: float, late: bool) -> None:  # the tick's frames, emptied (EAGAIN ends it, as the ingest's drain)
+            try:
+                while True:
+                    recv(64)
+                    drained[0] += 1
+            except BlockingIOError:
+                pass
+
+    loop = FixedRateLoop(int(1e9 / rate_hz), WallClock(int(spin_us * 1000)), step, stats)
     loop.run(int(seconds * rate_hz))
     p50, p99 = stats.lateness_percentiles()
     print(json.dumps({"cycles": stats.cycles, "overruns": stats.overruns, "lateness_us": {"p50": p50, "p99": p99, "max": stats.max_lateness_us},
-                      "cpus": sorted(os.sched_getaffinity(0)), "realtime_priority": realtime, "realtime_error": realtime_error}), flush=True)
+                      "cpus": sorted(os.sched_getaffinity(0)), "realtime_priority": realtime, "realtime_error": realtime_error,
+                      "sensor_beside": sink is not None, "sensor_frames_drained": drained[0]}), flush=True)
 
 
 def main() -> None:
@@ -269,6 +329,9 @@ def main() -> None:
     p.add_argument("--seconds", type=float, default=10.0)
     p.add_argument("--own-core", type=int, default=None, help="the loop on this CPU")
     p.add_argument("--realtime", type=int, default=0, help="the loop's SCHED_FIFO priority (0: normal scheduling)")
+    p.add_argument("--sensor-config", default=None, help="run the sensor process beside the loop (its frames emptied each cycle, not decoded), as beside the fed daemon")
+    p.add_argument("--sensor-ppm", type=float, default=100.0)
+    p.add_argument("--bitrate", type=float, default=0.0, help="the sensor's frames spaced by their wire time at this bit rate (bit/s); 0: back to back")
     p = sub.add_parser("gateway")
     p.add_argument("--config", required=True)
     p.add_argument("--listen", required=True)
@@ -295,7 +358,7 @@ def main() -> None:
     elif a.cmd == "sensor":
         run_sensor(a.config, a.channel, a.seconds, a.sensor_ppm, a.bitrate)
     else:
-        run_loop(a.rate, a.spin_us, a.seconds, a.timer_slack_us, a.own_core, a.realtime)
+        run_loop(a.rate, a.spin_us, a.seconds, a.timer_slack_us, a.own_core, a.realtime, a.sensor_config, a.sensor_ppm, a.bitrate)
 
 
 if __name__ == "__main__":

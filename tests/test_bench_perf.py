@@ -54,6 +54,7 @@ def test_bench_perf_quick_writes_the_documented_json(tmp_path: Path) -> None:
     assert all(res["step_paced_us"][k]["n"] == 500 for k in ("back_to_back", "paced_asleep", "paced_busy", "back_to_back_python_reference"))
     assert res["step_paced_us"]["compiled"] is kernels.enabled() and res["machine"]["compiled_kernels"] is kernels.enabled()
     ic = res["ingest_cpu_us"]  # the compiled ingest and its baselines, the same ticks
+    assert all(x["bare_sensor_beside"] and x["bare_sensor_frames_drained"] > 1000 for x in res["jitter"]["pairs"]), res["jitter"]["pairs"]
     assert all(ic[k]["n"] == 1000 and 0.0 < ic[k]["p50"] <= ic[k]["p99"] for k in ("socket_compiled", "python_can_compiled_decode", "python_reference")), ic
     assert ic["frames_per_tick"] == 6 and ic["compiled"] is (ingest_kernel.kernel_module is not None and not ingest_kernel.DISABLED)
     assert math.isclose(ic["speedup_p50"], ic["python_reference"]["p50"] / ic["socket_compiled"]["p50"])
@@ -82,6 +83,7 @@ def test_bench_perf_quick_writes_the_documented_json(tmp_path: Path) -> None:
     for x in res["rates"]:  # as deployed: fed by the sensor process, next to a bare loop at its rate
         if not x["embedded_sim"]:
             assert x["feed"] == "sensor process" and x["exit_code"] == 0 and 0.0 <= x["bare_overrun_pct"] <= 100.0 and x["bare_lateness_us"]["p99"] > 0.0, x
+            assert x["bare_sensor_beside"] is True, x  # the pair differs by the daemon only
         if x["own_core"] is not None:  # the daemon alone on its core while it ran: every thread of it, nothing else of the run
             assert x["own_core"] == own and x["placement"]["daemon_cpus"] == [own] and x["placement"]["others_on_own_core"] == 0, x["placement"]
             assert x["placement"]["child_processes"] == 1 and x["realtime"]["affinity"] == [own], x
@@ -146,6 +148,21 @@ def test_an_own_core_run_needs_that_cpu_and_another() -> None:
             other_cpus(min(cpus))
     else:
         assert other_cpus(max(cpus)) == cpus - {max(cpus)}
+
+
+def test_the_bare_loop_can_have_the_sensor_process_beside_it() -> None:
+    """``perf_peer loop --sensor-config``: the fed daemon's sensor process runs beside the bare
+    loop, sending a tick of frames (six for grips6) per ms to the loop's socket, which each
+    cycle empties; the run says so.  Without it, nothing beside the loop."""
+    args = [sys.executable, "-m", "bench.perf_peer", "loop", "--rate", "1000", "--seconds", "1"]
+    r = subprocess.run(args + ["--sensor-config", "configs/grips6.yaml", "--bitrate", "1e6"], cwd=REPO, capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr
+    out = json.loads(r.stdout.strip().splitlines()[-1])
+    assert out["cycles"] == 1000 and out["sensor_beside"] is True
+    assert 6 * 800 <= out["sensor_frames_drained"] <= 6 * 1200, out  # ~6 per cycle: the sensor ran for the whole loop
+    r = subprocess.run(args[:-1] + ["0.2"], cwd=REPO, capture_output=True, text=True, timeout=60)
+    out = json.loads(r.stdout.strip().splitlines()[-1])
+    assert r.returncode == 0 and out["sensor_beside"] is False and out["sensor_frames_drained"] == 0, out
 
 
 def test_the_bare_loop_on_its_own_core_reports_where_it_ran() -> None:
