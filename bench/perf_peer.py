@@ -47,6 +47,8 @@ from gateway.wire import WRENCH
 from gateway.zenoh_io import open_session, realtime_publisher
 
 if TYPE_CHECKING:
+    import subprocess
+
     import can
 
     from gateway.config.schema import Config
@@ -155,6 +157,18 @@ def run_sensor(config: str, channel: str, seconds: float, sensor_ppm: float, bit
         bus.shutdown()
 
 
+def _stop_sensor(peer: subprocess.Popen[str]) -> None:
+    """End a sensor process this process started: SIGTERM, then SIGKILL after 5 s."""
+    import subprocess
+
+    peer.terminate()
+    try:
+        peer.wait(5.0)
+    except subprocess.TimeoutExpired:
+        peer.kill()
+        peer.wait(5.0)
+
+
 def run_gateway(config: str, listen: str, seconds: float, phase_lock: bool, sensor_ppm: float, sensor: str, busy_wait: bool = False, bitrate_bps: float = 0.0, rate_hz: float | None = None,
                 own_core: int | None = None, realtime: int = 0) -> None:
     """The daemon (no simulator thread) and a replaying sensor: another process on a datagram
@@ -219,12 +233,7 @@ def run_gateway(config: str, listen: str, seconds: float, phase_lock: bool, sens
     finally:
         stop.set()
         if peer is not None:
-            peer.terminate()
-            try:
-                peer.wait(5.0)
-            except subprocess.TimeoutExpired:
-                peer.kill()
-                peer.wait(5.0)
+            _stop_sensor(peer)
         if th is not None:
             th.join(2.0)
             sensor_bus.shutdown()
@@ -266,12 +275,7 @@ def run_loop(rate_hz: float, spin_us: float, seconds: float, timer_slack_us: flo
         _run_loop(rate_hz, spin_us, seconds, timer_slack_us, own_core, realtime, sink, drained)
     finally:
         if peer is not None:
-            peer.terminate()
-            try:
-                peer.wait(5.0)
-            except subprocess.TimeoutExpired:
-                peer.kill()
-                peer.wait(5.0)
+            _stop_sensor(peer)
         if sink is not None:
             sink.close()
         if tmp is not None:
