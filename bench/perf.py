@@ -43,7 +43,7 @@ import sys
 import threading
 import time
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, TypeVar
 
 import numpy as np
 
@@ -59,6 +59,10 @@ ROBOTS = ("grips6", "pallet4")
 RATES_HZ = (1000.0, 2000.0, 4000.0)
 OWN_CORE_PRIORITY = 50  # the rate sweep's own-core rows: the cycle's SCHED_FIFO priority (and the bare loop's)
 INGEST_RATES_FPS = (2000, 4000, 8000, 16000, 32000, 64000)
+# the jitter pairs of a full run: five, each side 9 s, so that the daemon's lateness ring
+# (8192 cycles, 8.2 s at 1 kHz) holds cycles of its measured window only, not its start-up
+JITTER_PAIRS = 5
+JITTER_PAIR_S = 9.0
 Say = Callable[[str], None]
 
 
@@ -312,6 +316,24 @@ def _wait(pred: Callable[[], Any], timeout_s: float, what: str, proc: subprocess
     raise TimeoutError(f"timed out after {timeout_s:g} s waiting for {what}")
 
 
+def _status_after(client: Any, t_wall_ns: int, proc: subprocess.Popen[str], timeout_s: float = 10.0) -> dict[str, Any]:
+    """The first status the daemon built after ``t_wall_ns`` (``time.time_ns``): its queryable
+    answers with the monitor's last build, up to a status period old, so the status asked for
+    at a window's edge may count cycles from before it."""
+    return _wait(lambda: (st := client.status()) is not None and st["time_ns"] >= t_wall_ns and st, timeout_s, "a status built after the window's edge", proc)
+
+
+def _window(st0: dict[str, Any], st1: dict[str, Any]) -> dict[str, Any]:
+    """The cycle counts between two statuses (the window), and whether the later one's
+    lateness percentiles come from cycles inside it only (its ring holds no more cycles than
+    the window ran): else they include the cycles before it, start-up and connection among them."""
+    cycles = st1["cycles"] - st0["cycles"]
+    overruns = st1["overruns"] - st0["overruns"]
+    samples = st1["lateness_us"].get("samples")
+    return {"cycles": cycles, "overruns": overruns, "overrun_pct": 100.0 * overruns / max(cycles, 1), "missed_cycles": st1["missed_cycles"] - st0["missed_cycles"],
+            "lateness_window_only": samples is not None and samples <= cycles, "overruns_since_start": st1["overruns"], "cycles_since_start": st1["cycles"]}
+
+
 def daemon_run(config: Path, cfg: Config, seconds: float, rss_every_s: float, say: Say, embedded_sim: bool = True, phase_lock: bool = False, realtime: tuple[int, int] | None = None) -> dict[str, Any]:
     """One daemon at its configured rate: end-to-end latency, cycle timing, RSS over time.
 
@@ -331,7 +353,7 @@ def daemon_run(config: Path, cfg: Config, seconds: float, rss_every_s: float, sa
                 _wait(lambda: (w := client.latest()) is not None and w.valid, 90.0, "a valid wrench", d.proc)
             else:
                 _wait(lambda: client.latest() is not None, 90.0, "a wrench", d.proc)
-            st0 = _wait(lambda: client.status(), 10.0, "status", d.proc)
+            st0 = _status_after(client, time.time_ns(), d.proc)
             client.clear()
             t0 = time.monotonic()
             next_rss = t0
@@ -343,14 +365,13 @@ def daemon_run(config: Path, cfg: Config, seconds: float, rss_every_s: float, sa
                     rss_children.append(d.children_rss_mb())
                     next_rss += rss_every_s
                 time.sleep(0.05)
-            st1 = _wait(lambda: client.status(), 10.0, "status", d.proc)
+            st1 = _status_after(client, time.time_ns(), d.proc)
             wrenches, _ = client.snapshot()
     finally:
         rc = d.stop()
     lat = [(t_rx - w.sample_time_ns) / 1e3 for t_rx, w in wrenches if w.valid]
     pub = [(t_rx - w.publish_time_ns) / 1e3 for t_rx, w in wrenches if w.valid]
-    cycles = st1["cycles"] - st0["cycles"]
-    overruns = st1["overruns"] - st0["overruns"]
+    win = _window(st0, st1)
     t = np.array([a for a, _ in rss])
     m = np.array([b for _, b in rss])
     half = t >= t[-1] / 2 if len(t) else np.zeros(0, bool)
@@ -366,9 +387,7 @@ def daemon_run(config: Path, cfg: Config, seconds: float, rss_every_s: float, sa
         "latency_frame_to_subscriber_us": _pct(lat),
         "latency_publish_to_subscriber_us": _pct(pub),
         "lateness_us": st1["lateness_us"],
-        "cycles": cycles,
-        "overruns": overruns,
-        "overrun_pct": 100.0 * overruns / max(cycles, 1),
+        **win,
         "rss_mb": float(np.median(m[half])) if half.any() else float("nan"),
         "rss_slope_mb_per_min": slope,
         "rss_samples": [[float(a), float(b)] for a, b in rss],
@@ -398,18 +417,19 @@ def deployed_latency(config: Path, cfg: Config, seconds: float, say: Say, phase_
         assert p.stdout is not None
         if p.stdout.readline().strip() != "ready":
             raise RuntimeError(f"the gateway peer failed: {p.stderr.read() if p.stderr else ''}")
-        steal0 = cpu_steal_ms()  # from the cycle's start, as its counts
         with _client(endpoint, cfg.gateway.zenoh.key_prefix) as client:
             _wait(lambda: (w := client.latest()) is not None and w.valid, 90.0, "a valid wrench", p)
             placement = _placement(p.pid, own_core) if own_core is not None else None
             time.sleep(1.0)  # the lock settles (~20 cycles at gain 0.05; 1 s is plenty)
+            st0 = _status_after(client, time.time_ns(), p)  # the window's counts start here
+            steal0 = cpu_steal_ms()  # over the window, as its counts
             client.clear()
             t0 = time.monotonic()
             while time.monotonic() - t0 < seconds:
                 if p.poll() is not None:
                     raise RuntimeError(f"the gateway peer exited: {p.stderr.read() if p.stderr else ''}")
                 time.sleep(0.05)
-            st = _wait(lambda: client.status(), 10.0, "status", p)
+            st = _status_after(client, time.time_ns(), p)
             steal = steal_between(steal0, cpu_steal_ms())
             rss_mb = _rss_mb(p.pid)  # the daemon's at the end of the run (the sensor is its child process, not counted)
             wrenches, _ = client.snapshot()
@@ -422,7 +442,7 @@ def deployed_latency(config: Path, cfg: Config, seconds: float, say: Say, phase_
     wait = [(w.publish_time_ns - w.sample_time_ns) / 1e3 for _, w in wrenches if w.valid]
     out = {"phase_lock": st.get("phase_lock", {}), "busy_wait": busy_wait, "sensor": sensor, "sensor_ppm": sensor_ppm, "sensor_bitrate_bps": bitrate_bps if sensor == "process" else 0.0, "seconds": seconds, "received": len(wrenches), "valid": len(lat),
            "latency_frame_to_subscriber_us": _pct(lat), "latency_publish_to_subscriber_us": _pct(pub), "frame_to_publish_us": _pct(wait),
-           "rate_hz": rate_hz or cfg.gateway.rate_hz, "overrun_pct": 100.0 * st["overruns"] / max(st["cycles"], 1), "overruns": st["overruns"], "cycles": st["cycles"], "rss_mb": rss_mb, "steal_ms": steal, "lateness_us": st["lateness_us"], "work_us_max": st["work_us_max"], "missed_cycles": st["missed_cycles"], "exit_code": rc,
+           "rate_hz": rate_hz or cfg.gateway.rate_hz, **_window(st0, st), "rss_mb": rss_mb, "steal_ms": steal, "lateness_us": st["lateness_us"], "work_us_max": st["work_us_max"], "exit_code": rc,
            "own_core": own_core, "placement": placement, "realtime": st.get("realtime", {})}
     where = "" if own_core is None else f", the daemon alone on CPU {own_core}" + (f", its cycle at SCHED_FIFO {realtime} ({'granted' if out['realtime'].get('priority') else 'denied'})" if realtime else "")
     say(f"  daemon as deployed at {out['rate_hz']:g} Hz (sensor {sensor}, {sensor_ppm:g} ppm{where}), phase lock {('on, busy wait' if busy_wait else 'on') if phase_lock else 'off'}: overruns {out['overrun_pct']:.3f} %, frame→subscriber p50 {out['latency_frame_to_subscriber_us']['p50']:.0f} µs, p99 {out['latency_frame_to_subscriber_us']['p99']:.0f} µs; frame→publish p50 {out['frame_to_publish_us']['p50']:.0f} µs; publish→subscriber p50 {out['latency_publish_to_subscriber_us']['p50']:.0f} µs")
@@ -513,20 +533,18 @@ def _ratio_p99(a: dict[str, Any], b: dict[str, Any]) -> float:
     return float(a["lateness_us"]["p99"] / max(b["lateness_us"]["p99"], 1e-9))
 
 
-def _median_pair(pairs: list[tuple[dict[str, Any], dict[str, Any]]]) -> tuple[dict[str, Any], dict[str, Any]]:
-    """The (daemon, bare loop) pair whose p99 lateness ratio is the median of the pairs'."""
-    ranked = sorted(pairs, key=lambda ab: _ratio_p99(*ab))
-    return ranked[len(ranked) // 2]
+T = TypeVar("T")
+
+
+def _median_by(items: list[T], key: Callable[[T], float]) -> T:
+    """The item whose ``key`` is the median of the items' (the upper one of an even count):
+    the jitter pair by its p99 ratio, the phase-locked run by its added latency."""
+    return sorted(items, key=key)[len(items) // 2]
 
 
 def _added(run: dict[str, Any]) -> float:
     """A phase-locked run's frame → subscriber p50 over the bare hop measured just before it (µs)."""
     return float(run["latency_frame_to_subscriber_us"]["p50"] - run["bare_zenoh_just_before"]["p50"])
-
-
-def _median_added(runs: list[dict[str, Any]]) -> dict[str, Any]:
-    """The run whose added latency (:func:`_added`) is the median of the runs' (the upper one of an even count)."""
-    return sorted(runs, key=_added)[len(runs) // 2]
 
 
 def bare_loop(seconds: float, rate_hz: float, spin_us: float, timer_slack_us: float, say: Say, own_core: int | None = None, realtime: int = 0,
@@ -720,11 +738,27 @@ def main(quick: bool, json_path: Path | None, say: Say = print) -> int:
     # bus feed (every sample no_data: less work per cycle than a deployed one).  Since
     # 2026-12-18 each bare loop has the sensor process beside it too: the benchmark's stand-in
     # for the CAN hardware costs these two vCPUs what a bus would not (a bare loop's p99 4.9 µs
-    # alone, 17.1 µs beside it), and the pair should differ by the daemon only
-    n_pairs = 1 if quick else 3
-    pairs = [(deployed_latency(configs["grips6"], g, base_s / n_pairs, say, phase_lock=False),
-              bare_loop(base_s / n_pairs, g.gateway.rate_hz, g.gateway.spin_us, g.gateway.timer_slack_us, say, sensor_config=configs["grips6"])) for _ in range(n_pairs)]
-    d0, loop = _median_pair(pairs)
+    # alone, 17.1 µs beside it), and the pair should differ by the daemon only.  Since
+    # 2026-12-18 (morning) the daemon's figures are a window's after its start-up and the
+    # client's connection (until then its lateness ring held ~2 s of them, the bare loop's
+    # none), and a full run's five pairs of 9 s swap which side runs first from pair to pair
+    pair_s = base_s if quick else JITTER_PAIR_S
+
+    def daemon_side() -> dict[str, Any]:
+        return deployed_latency(configs["grips6"], g, pair_s, say, phase_lock=False)
+
+    def bare_side() -> dict[str, Any]:
+        return bare_loop(pair_s, g.gateway.rate_hz, g.gateway.spin_us, g.gateway.timer_slack_us, say, sensor_config=configs["grips6"])
+
+    pairs: list[tuple[dict[str, Any], dict[str, Any]]] = []
+    for k in range(1 if quick else JITTER_PAIRS):
+        if k % 2 == 0:
+            a = daemon_side()
+            pairs.append((a, bare_side()))
+        else:
+            b = bare_side()
+            pairs.append((daemon_side(), b))
+    d0, loop = _median_by(pairs, lambda ab: _ratio_p99(*ab))
     hop = bare_zenoh(base_s, g.gateway.rate_hz, say)
     say("2. latency of the daemon as deployed: frames from a sensor process on its own (drifting) clock, through the kernel; the cycle free-running, then phase-locked; then the sensor as a thread of the daemon's process:")
     free = deployed_latency(configs["grips6"], g, base_s, say, phase_lock=False)
@@ -733,12 +767,12 @@ def main(quick: bool, json_path: Path | None, say: Say = print) -> int:
     # alternating pairs (a hop, then the daemon), its figure the median pair's (until
     # 2026-12-17 one pair: +59 to +105 µs in four runs on one path, the spread the host's)
     locked_pairs = []
-    for _ in range(n_pairs):
+    for _ in range(1 if quick else 3):
         hop_k = bare_zenoh(base_s / 2, g.gateway.rate_hz, say)
         run_k = deployed_latency(configs["grips6"], g, base_s / 2, say, phase_lock=True)
         run_k["bare_zenoh_just_before"] = hop_k
         locked_pairs.append(run_k)
-    locked = _median_added(locked_pairs)
+    locked = _median_by(locked_pairs, _added)
     hop_locked = locked["bare_zenoh_just_before"]
     hop_busy = bare_zenoh(base_s / 2, g.gateway.rate_hz, say)
     locked_busy = deployed_latency(configs["grips6"], g, base_s, say, phase_lock=True, busy_wait=True)
@@ -774,7 +808,8 @@ def main(quick: bool, json_path: Path | None, say: Say = print) -> int:
         "bare_p99_us": loop["lateness_us"]["p99"],
         "ratio_p99": _ratio_p99(d0, loop),
         "pairs": [{"gateway_p99_us": a["lateness_us"]["p99"], "bare_p99_us": b["lateness_us"]["p99"], "ratio_p99": _ratio_p99(a, b), "gateway_overrun_pct": a["overrun_pct"], "bare_overrun_pct": b["overrun_pct"],
-                   "bare_sensor_beside": b["sensor_beside"], "bare_sensor_frames_drained": b["sensor_frames_drained"]} for a, b in pairs],
+                   "bare_sensor_beside": b["sensor_beside"], "bare_sensor_frames_drained": b["sensor_frames_drained"],
+                   "first": "gateway" if k % 2 == 0 else "bare", "gateway_lateness_window_only": a["lateness_window_only"], "seconds": pair_s} for k, (a, b) in enumerate(pairs)],
         "gateway_overrun_pct": 100.0 * sum(a["overruns"] for a, _ in pairs) / max(sum(a["cycles"] for a, _ in pairs), 1),
         "bare_overrun_pct": 100.0 * sum(b["overruns"] for _, b in pairs) / max(sum(b["cycles"] for _, b in pairs), 1),
         "with_embedded_sim_p50_us": d1["lateness_us"]["p50"],

@@ -527,7 +527,7 @@ class Gateway:
             "cycles": self.stats.cycles,
             "overruns": self.stats.overruns,
             "missed_cycles": self.stats.missed_cycles,
-            "lateness_us": {"p50": p50, "p99": p99, "max": self.stats.max_lateness_us},
+            "lateness_us": {"p50": p50, "p99": p99, "max": self.stats.max_lateness_us, "samples": self.stats.lateness_samples},
             "work_us_max": self.stats.max_work_us,
             "frames": {**counters, "dropped": c.dropped()},
             "frames_decoded_per_s": rates["frames_decoded"],

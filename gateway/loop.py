@@ -157,12 +157,17 @@ class CycleStats:
         if us > self.max_lateness_us:
             self.max_lateness_us = us
 
+    @property
+    def lateness_samples(self) -> int:
+        """How many cycles the lateness ring holds now: the most recent ones, at most its size."""
+        return min(self._i, len(self.lateness_us))
+
     def lateness_percentiles(self) -> tuple[float, float]:
         """(p50, p99) of the ring's lateness (µs), as ``np.percentile``'s default (linear)
         method gives them.  Called by the monitor each status period, in the cycle's process:
         it partitions a preallocated copy around the four ranks it reads instead of calling
         ``np.percentile`` (measured here on the 8192-sample ring: 46 µs against 90 µs)."""
-        n = min(self._i, len(self.lateness_us))
+        n = self.lateness_samples
         if n == 0:
             return 0.0, 0.0
         a = self._scratch[:n]

@@ -67,6 +67,10 @@ def test_bench_perf_quick_writes_the_documented_json(tmp_path: Path) -> None:
     jit = res["jitter"]
     assert jit["gateway_p99_us"] > 0.0 and jit["bare_p99_us"] > 0.0 and math.isclose(jit["ratio_p99"], jit["gateway_p99_us"] / jit["bare_p99_us"])
     assert len(jit["pairs"]) == 1 and jit["ratio_p99"] in [x["ratio_p99"] for x in jit["pairs"]]  # --quick: one pair
+    assert jit["pairs"][0]["first"] == "gateway" and jit["pairs"][0]["seconds"] == 5.0
+    for run in [*runs.values(), res["daemon_1khz"]]:  # counts from a window after start-up: fewer than since the start
+        assert 0 < run["cycles"] < run["cycles_since_start"] and 0 <= run["overruns"] <= run["overruns_since_start"], run
+        assert run["lateness_us"]["samples"] > 0 and run["lateness_window_only"] is (run["lateness_us"]["samples"] <= run["cycles"]), run
     # the lowest rate tried decodes every frame (a failure here is a decoding bug); whether the
     # drain also kept time (ingest_max_fps) depends on the machine: a full run on this VM under
     # a noisy neighbour had it at 1.4 % overruns at 2000 frames/s, so ingest_max_fps read 0
@@ -113,15 +117,43 @@ def test_bench_perf_quick_writes_the_documented_json(tmp_path: Path) -> None:
 def test_the_phase_locked_latency_is_the_median_pairs() -> None:
     """Of alternating (hop, daemon) pairs, the row quotes the pair whose added latency is the
     median: not the best, not the worst, and the pair's own hop."""
-    from bench.perf import _added, _median_added
+    from bench.perf import _added, _median_by
 
     def run(gateway_p50: float, hop_p50: float) -> dict[str, dict[str, float]]:
         return {"latency_frame_to_subscriber_us": {"p50": gateway_p50}, "bare_zenoh_just_before": {"p50": hop_p50}}
 
     runs = [run(300.0, 150.0), run(200.0, 160.0), run(260.0, 170.0)]  # +150, +40, +90
-    assert _median_added(runs) is runs[2] and _added(runs[2]) == 90.0
-    assert _median_added(runs[:1]) is runs[0]
-    assert _median_added(runs[1:]) is runs[2]  # an even count: the upper of the two
+    assert _median_by(runs, _added) is runs[2] and _added(runs[2]) == 90.0
+    assert _median_by(runs[:1], _added) is runs[0]
+    assert _median_by(runs[1:], _added) is runs[2]  # an even count: the upper of the two
+
+
+def test_the_jitter_row_is_the_median_pair_by_its_ratio() -> None:
+    from bench.perf import _median_by, _ratio_p99
+
+    def pair(gw: float, bare: float) -> tuple[dict[str, dict[str, float]], dict[str, dict[str, float]]]:
+        return {"lateness_us": {"p99": gw}}, {"lateness_us": {"p99": bare}}
+
+    pairs = [pair(30.0, 10.0), pair(5.0, 10.0), pair(12.0, 10.0), pair(40.0, 50.0), pair(9.0, 3.0)]  # x3, x0.5, x1.2, x0.8, x3
+    assert _median_by(pairs, lambda ab: _ratio_p99(*ab)) is pairs[2]
+
+
+def test_a_window_counts_the_cycles_between_its_two_statuses() -> None:
+    """Overruns from the window only (not start-up); its lateness is the window's only when
+    the later status's ring holds no more cycles than the window ran."""
+    from bench.perf import _window
+
+    def st(cycles: int, overruns: int, samples: int | None) -> dict[str, object]:
+        lat: dict[str, float] = {"p50": 1.0, "p99": 9.0}
+        if samples is not None:
+            lat["samples"] = samples
+        return {"cycles": cycles, "overruns": overruns, "missed_cycles": 2 * overruns, "lateness_us": lat}
+
+    w = _window(st(3000, 40, 3000), st(13000, 45, 8192))
+    assert (w["cycles"], w["overruns"], w["missed_cycles"]) == (10000, 5, 10) and w["overrun_pct"] == 0.05 and w["lateness_window_only"] is True
+    assert (w["overruns_since_start"], w["cycles_since_start"]) == (45, 13000)
+    assert _window(st(3000, 40, 3000), st(9000, 45, 8192))["lateness_window_only"] is False  # the ring reaches back before the window
+    assert _window(st(0, 0, None), st(20000, 0, None))["lateness_window_only"] is False  # a daemon that does not say: not claimed
 
 
 def test_the_sustained_rate_is_the_highest_with_every_lower_rate_under_a_tenth_of_a_percent() -> None:

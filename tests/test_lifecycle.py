@@ -333,3 +333,4 @@ def test_a_starved_cycle_counts_overruns_and_keeps_its_grid() -> None:
     # the stall shows as the longest step, not as wake-up lateness: the loop wakes on the next
     # grid point after an overrun, so lateness stays the scheduler's jitter
     assert st["work_us_max"] >= 3500.0, st["work_us_max"]
+    assert st["lateness_us"]["samples"] == min(st["cycles"], len(gw.stats.lateness_us)), st["lateness_us"]  # how many cycles its percentiles span

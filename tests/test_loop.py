@@ -148,3 +148,4 @@ def test_lateness_percentiles_are_numpys_linear_ones_over_the_ring() -> None:
             want = np.percentile(newest, [50, 99])
             assert stats.lateness_percentiles() == pytest.approx(tuple(want), rel=1e-12, abs=1e-12), (n, ties)
             assert np.array_equal(stats.lateness_us, ring)
+            assert stats.lateness_samples == len(newest) == min(n, 512)  # what status reports beside the percentiles

@@ -5,6 +5,8 @@ The daemon as deployed (``bench.perf.deployed_latency``: fed by the sensor proce
 default free-running grid) with ``gateway.cpu_affinity`` on the last CPU and its cycle at
 SCHED_FIFO, the sensor and the subscriber on the other CPUs; then the bare loop
 (``bench.perf.bare_loop``) on that CPU at the same priority, the same sensor process beside it; alternating, ``--pairs`` times.
+The daemon's counts are those of its measured window (start-up and the subscriber's
+connection left out; ``overruns_since_start`` beside them).
 A vCPU's steal time is the time the hypervisor ran something else while it had work: a
 stall no placement inside the VM can avoid.  Prints a table and writes JSON.
 
@@ -47,7 +49,7 @@ def main() -> int:
         d = deployed_latency(config, cfg, a.seconds, quiet, phase_lock=False, rate_hz=a.rate, own_core=core, realtime=a.priority)
         b = bare_loop(a.seconds, a.rate, cfg.gateway.spin_us, cfg.gateway.timer_slack_us, quiet, own_core=core, realtime=a.priority, sensor_config=config)
         pairs.append({"daemon": {"overrun_pct": d["overrun_pct"], "overruns": d["overruns"], "cycles": d["cycles"], "lateness_us": d["lateness_us"], "work_us_max": d["work_us_max"],
-                                 "steal_ms": d["steal_ms"], "realtime": d["realtime"], "placement": d["placement"], "exit_code": d["exit_code"]},
+                                 "overruns_since_start": d["overruns_since_start"], "lateness_window_only": d["lateness_window_only"], "steal_ms": d["steal_ms"], "realtime": d["realtime"], "placement": d["placement"], "exit_code": d["exit_code"]},
                       "bare_loop": {"overrun_pct": b["overrun_pct"], "overruns": b["overruns"], "cycles": b["cycles"], "lateness_us": b["lateness_us"], "steal_ms": b["steal_ms"],
                                     "realtime_priority": b["realtime_priority"], "realtime_error": b["realtime_error"]}})
     key = str(core)
