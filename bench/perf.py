@@ -190,6 +190,75 @@ def ingest_cpu(cfg: Config, ticks: int) -> dict[str, Any]:
     return out
 
 
+def publish_cpu(cfg: Config, cycles: int) -> dict[str, Any]:
+    """CPU of the cycle's three puts, as the daemon declares them (the wrench express, τ̂ext and
+    the joint state batched; drop, real-time priority) from a listening peer session, with a
+    subscriber of all three in another process (``perf_peer sub``): one put of each per ms,
+    asleep between, the payloads a recorded stretch's messages (µs per put).  The publish part
+    of the cycle's breakdown; what the hop then takes is the latency rows'."""
+    import select
+
+    from gateway.zenoh_io import Keys, open_session, realtime_publisher
+
+    frames, pipe = _recorded_stretch(cfg, 50)
+    for k, fr in enumerate(frames):
+        for m in fr:
+            pipe.ingest.handle(m)
+        pipe.step(1.8e9 + k * 1e-3 + 3e-4, 1e-3, False, False)
+    joint, wrench, tau = pipe.pack(int((1.8e9 + len(frames) * 1e-3) * 1e9))
+    if joint is None or wrench is None or tau is None:
+        raise RuntimeError("publish_cpu: the recorded stretch produced no messages to put")
+    keys = Keys(cfg.gateway.zenoh.key_prefix)
+    endpoint = f"tcp/127.0.0.1:{_free_port()}"
+    session = open_session("peer", [endpoint], [])
+    sub = None
+    us: dict[str, list[float]] = {"wrench_express": [], "tau_ext_batched": [], "joint_state_batched": [], "all_three": []}
+    try:
+        pubs = (realtime_publisher(session, keys.wrench), realtime_publisher(session, keys.tau_ext, express=False), realtime_publisher(session, keys.joint_state, express=False))
+        sub = subprocess.Popen([sys.executable, "-m", "bench.perf_peer", "sub", "--connect", endpoint, "--prefix", keys.prefix, "--seconds", f"{cycles * 1e-3 + 60:g}"], cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        assert sub.stdout is not None
+        if sub.stdout.readline().strip() != "ready":
+            raise RuntimeError(f"the subscriber failed: {sub.stderr.read() if sub.stderr else ''}")
+        deadline = time.monotonic() + 30.0  # put until the subscriber has its first wrench (routes up), then 200 more
+        while not select.select([sub.stdout], [], [], 0)[0]:
+            if time.monotonic() > deadline or sub.poll() is not None:
+                raise RuntimeError("publish_cpu: the subscriber received nothing")
+            pubs[0].put(wrench)
+            time.sleep(1e-3)
+        if sub.stdout.readline().strip() != "first":
+            raise RuntimeError("publish_cpu: the subscriber said something else than 'first'")
+        clock = time.perf_counter_ns
+        sent = 0
+        for k in range(cycles + 200):
+            time.sleep(1e-3)  # as the cycle: asleep between, the caches cold
+            t0 = clock()
+            pubs[0].put(wrench)
+            t1 = clock()
+            pubs[1].put(tau)
+            t2 = clock()
+            pubs[2].put(joint)
+            t3 = clock()
+            sent += 1
+            if k >= 200:
+                us["wrench_express"].append((t1 - t0) / 1e3)
+                us["tau_ext_batched"].append((t2 - t1) / 1e3)
+                us["joint_state_batched"].append((t3 - t2) / 1e3)
+                us["all_three"].append((t3 - t0) / 1e3)
+        time.sleep(0.2)  # the batched streams' last batch out
+        sub.send_signal(signal.SIGTERM)
+        out_text, err = sub.communicate(timeout=30.0)
+        received = json.loads(out_text.strip().splitlines()[-1])
+    finally:
+        if sub is not None and sub.poll() is None:
+            stop_process(sub)
+        session.close()
+    out: dict[str, Any] = {k: _pct(v) for k, v in us.items()}
+    out["sent_each"] = sent  # after the first wrench arrived; the subscriber's counts include the wrenches before
+    out["received"] = received
+    out["payload_bytes"] = {"wrench": len(wrench), "tau_ext": len(tau), "joint_state": len(joint)}
+    return out
+
+
 def _timed_steps(pipe: Any, frames: list[list[Any]], first: int, count: int, between: Callable[[], None] | None, pack: bool = True) -> list[float]:
     """Ticks ``first`` … ``first + count − 1`` of a recorded stretch: each tick's frames handled,
     then ``pipe.step`` timed (µs, returned), then the messages packed (``pack``) and
@@ -726,6 +795,10 @@ def main(quick: bool, json_path: Path | None, say: Say = print) -> int:
     result["ingest_cpu_us"] = ic
     say(f"  a tick's {ic['frames_per_tick']} frames off the socket into the store (grips6, µs p50 / p99): compiled ingest reading the socket {ic['socket_compiled']['p50']:.1f} / {ic['socket_compiled']['p99']:.1f} (compiled: {'yes' if ic['compiled'] else 'NO'}); python-can + compiled decode {ic['python_can_compiled_decode']['p50']:.1f} / {ic['python_can_compiled_decode']['p99']:.1f}; the Python reference {ic['python_reference']['p50']:.1f} / {ic['python_reference']['p99']:.1f} (×{ic['speedup_p50']:.1f})")
 
+    pc = publish_cpu(cfgs["grips6"], 1000 if quick else 5000)
+    result["publish_cpu_us"] = pc
+    say(f"  the cycle's puts, a subscriber in another process (grips6, µs p50 / p99): the wrench (express) {pc['wrench_express']['p50']:.1f} / {pc['wrench_express']['p99']:.1f}; τ̂ext (batched) {pc['tau_ext_batched']['p50']:.1f} / {pc['tau_ext_batched']['p99']:.1f}; the joint state (batched) {pc['joint_state_batched']['p50']:.1f} / {pc['joint_state_batched']['p99']:.1f}; the three {pc['all_three']['p50']:.1f} / {pc['all_three']['p99']:.1f} (received {pc['received']} of {pc['sent_each']} each after the first)")
+
     g = cfgs["grips6"]
     run_s = 10.0 if quick else 180.0
     base_s = 5.0 if quick else 20.0
@@ -921,6 +994,7 @@ def summary_markdown(r: dict[str, Any]) -> str:
         f"| overruns at 1 kHz: sensor-fed as deployed, free-running / phase-locked; the jitter pairs (sensor-fed, free-running); simulator embedded | {r['deployed_latency_runs']['free_running']['overrun_pct']:.3f} % / {r['deployed_latency_runs']['phase_locked']['overrun_pct']:.3f} %; {jit['gateway_overrun_pct']:.3f} %; {jit['with_embedded_sim_overrun_pct']:.3f} % | bare loop {jit['bare_overrun_pct']:.3f} % | — | < 0.1 % |",
         f"| simulator embedded, SCHED_FIFO cycle 50 / plant 40 ({_rt_text(r['daemon_1khz_realtime'])}): overruns, lateness p99 | {jit['with_embedded_sim_realtime_overrun_pct']:.3f} %, {jit['with_embedded_sim_realtime_p99_us']:.0f} µs | bare loop {jit['bare_overrun_pct']:.3f} %, {jit['bare_p99_us']:.0f} µs | — | — |",
         f"| a tick's {r['ingest_cpu_us']['frames_per_tick']} frames off the socket into the store (µs, p50 / p99): compiled ingest | {r['ingest_cpu_us']['socket_compiled']['p50']:.1f} / {r['ingest_cpu_us']['socket_compiled']['p99']:.1f} | Python reference (python-can) {r['ingest_cpu_us']['python_reference']['p50']:.1f} / {r['ingest_cpu_us']['python_reference']['p99']:.1f}; python-can + compiled decode {r['ingest_cpu_us']['python_can_compiled_decode']['p50']:.1f} | ×{r['ingest_cpu_us']['speedup_p50']:.1f} p50 | — |",
+        f"| the cycle's puts, a subscriber in another process (µs p50): the wrench, express / τ̂ext and the joint state, batched / all three (and their p99) | {r['publish_cpu_us']['wrench_express']['p50']:.1f} / {r['publish_cpu_us']['tau_ext_batched']['p50']:.1f} and {r['publish_cpu_us']['joint_state_batched']['p50']:.1f} / {r['publish_cpu_us']['all_three']['p50']:.1f} ({r['publish_cpu_us']['all_three']['p99']:.1f}) | — | — | — |",
         f"| zero-loss ingest (frames/s) | {r['ingest_max_fps']} | — | — | ≥ 8000 |",
         f"| highest rate with < 0.1 % overruns (and at every lower rate), as deployed (sensor-fed) / simulator embedded | {r['max_rate_hz']:g} Hz / {r['max_rate_hz_with_embedded_sim']:g} Hz | bare loop {r['max_rate_hz_bare_loop']:g} Hz | — | 1 kHz; say what 2 and 4 do |",
         *([f"| overruns at 1 kHz, the daemon alone on CPU {own1['own_core']} (its cycle {_own_core_text(own1)}), the sensor and the subscriber on the other CPUs; sensor-fed, free-running | {own1['overrun_pct']:.3f} % | bare loop placed the same {own1['bare_overrun_pct']:.3f} % | — | < 0.1 % on an otherwise idle core |" for own1 in r["rates"] if own1["own_core"] is not None and own1["rate_hz"] == 1000.0]),

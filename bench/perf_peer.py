@@ -15,6 +15,8 @@
   competes with the cycle for the GIL (as the embedded simulator does).  The frame →
   subscriber latency of the deployed daemon, with or without ``gateway.phase_lock``.
 * ``sensor``: that sensor process.
+* ``sub``: a subscriber of the daemon's three per-cycle streams in its own process, for
+  the CPU the cycle's puts cost with a subscriber on the other end (``bench.perf.publish_cpu``).
 * ``loop``: a bare fixed-rate loop — the daemon's :class:`gateway.loop.FixedRateLoop`
   and :class:`gateway.loop.WallClock` with the same spin, timer slack and GIL switch interval, and a
   step that does nothing — printing its lateness percentiles as JSON: the jitter
@@ -81,6 +83,38 @@ def run_pub(listen: str, key: str, rate_hz: float, seconds: float) -> None:
         loop.run()
     finally:
         session.close()
+
+
+def run_sub(connect: str, prefix: str, seconds: float) -> None:
+    """A subscriber of the daemon's three per-cycle streams (wrench, τ̂ext, joint state) under
+    ``prefix``, as the haptic master's client: it prints ``first`` when the first wrench
+    arrives, and on SIGTERM (or after ``seconds``) the samples it received per stream as JSON."""
+    from gateway.zenoh_io import Keys, open_leaf_session
+
+    keys = Keys(prefix)
+    counts = {"wrench": 0, "tau_ext": 0, "joint_state": 0}
+    first = threading.Event()
+    stop = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+
+    def counter(name: str) -> Callable[[object], None]:
+        def on(_sample: object) -> None:
+            counts[name] += 1
+            if name == "wrench" and not first.is_set():
+                first.set()
+                print("first", flush=True)
+        return on
+
+    session = open_leaf_session([connect], 30.0)
+    try:
+        subs = [session.declare_subscriber(key, counter(name)) for name, key in (("wrench", keys.wrench), ("tau_ext", keys.tau_ext), ("joint_state", keys.joint_state))]
+        print("ready", flush=True)
+        stop.wait(seconds)
+        for sub in subs:
+            sub.undeclare()
+    finally:
+        session.close()
+    print(json.dumps(counts), flush=True)
 
 
 def _sensor_frames(cfg: "Config", seconds: float) -> list[list["can.Message"]]:
@@ -326,6 +360,10 @@ def main() -> None:
     p.add_argument("--key", required=True)
     p.add_argument("--rate", type=float, default=1000.0)
     p.add_argument("--seconds", type=float, default=10.0)
+    p = sub.add_parser("sub")
+    p.add_argument("--connect", required=True)
+    p.add_argument("--prefix", required=True, help="the daemon's key prefix")
+    p.add_argument("--seconds", type=float, default=60.0)
     p = sub.add_parser("loop")
     p.add_argument("--rate", type=float, default=1000.0)
     p.add_argument("--spin-us", type=float, default=50.0)
@@ -359,6 +397,8 @@ def main() -> None:
         run_pub(a.listen, a.key, a.rate, a.seconds)
     elif a.cmd == "gateway":
         run_gateway(a.config, a.listen, a.seconds, a.phase_lock, a.sensor_ppm, a.sensor, a.busy_wait, a.bitrate, a.rate, a.own_core, a.realtime)
+    elif a.cmd == "sub":
+        run_sub(a.connect, a.prefix, a.seconds)
     elif a.cmd == "sensor":
         run_sensor(a.config, a.channel, a.seconds, a.sensor_ppm, a.bitrate)
     else:

@@ -20,6 +20,7 @@ import pytest
 from conftest import REPO
 from drivers import kernel as ingest_kernel
 from estimator import kernels
+from gateway.wire import DT, HEADER, WRENCH
 
 
 @pytest.mark.slow
@@ -53,6 +54,10 @@ def test_bench_perf_quick_writes_the_documented_json(tmp_path: Path) -> None:
     assert runs["phase_locked"]["sensor_bitrate_bps"] == 1e6 and runs["phase_locked_sensor_thread"]["sensor_bitrate_bps"] == 0.0
     assert all(res["step_paced_us"][k]["n"] == 500 for k in ("back_to_back", "paced_asleep", "paced_busy", "back_to_back_python_reference"))
     assert res["step_paced_us"]["compiled"] is kernels.enabled() and res["machine"]["compiled_kernels"] is kernels.enabled()
+    pc = res["publish_cpu_us"]  # the cycle's three puts, a subscriber in another process that received them
+    assert all(pc[k]["n"] == 1000 and 0.0 < pc[k]["p50"] <= pc[k]["p99"] for k in ("wrench_express", "tau_ext_batched", "joint_state_batched", "all_three")), pc
+    assert pc["sent_each"] == 1200 and all(pc["received"][k] >= 1200 for k in ("tau_ext", "joint_state")) and pc["received"]["wrench"] > 1200, pc  # no congestion on loopback: nothing dropped
+    assert pc["payload_bytes"] == {"wrench": WRENCH.size, "tau_ext": HEADER.size + DT.size + 8 * 6, "joint_state": HEADER.size + DT.size + 8 * 6 * 3}  # grips6's six joints: τ̂ext; q, q̇, τm
     ic = res["ingest_cpu_us"]  # the compiled ingest and its baselines, the same ticks
     assert all(x["bare_sensor_beside"] and x["bare_sensor_frames_drained"] > 1000 for x in res["jitter"]["pairs"]), res["jitter"]["pairs"]
     assert all(ic[k]["n"] == 1000 and 0.0 < ic[k]["p50"] <= ic[k]["p99"] for k in ("socket_compiled", "python_can_compiled_decode", "python_reference")), ic
