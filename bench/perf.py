@@ -246,7 +246,7 @@ def publish_cpu(cfg: Config, cycles: int) -> dict[str, Any]:
                 us["all_three"].append((t3 - t0) / 1e3)
         time.sleep(0.2)  # the batched streams' last batch out
         sub.send_signal(signal.SIGTERM)
-        out_text, err = sub.communicate(timeout=30.0)
+        out_text, _ = sub.communicate(timeout=30.0)
         received = json.loads(out_text.strip().splitlines()[-1])
     finally:
         if sub is not None and sub.poll() is None:
