@@ -639,6 +639,37 @@ def bare_loop(seconds: float, rate_hz: float, spin_us: float, timer_slack_us: fl
     return out
 
 
+def jitter_pairs(config: Path, cfg: Config, n_pairs: int, seconds: float, say: Say) -> list[tuple[dict[str, Any], dict[str, Any]]]:
+    """``n_pairs`` alternating (daemon, bare loop) runs of ``seconds`` each at the config's rate:
+    the daemon as deployed (:func:`deployed_latency`, free-running), the bare loop beside the
+    same sensor process; which side runs first swaps from pair to pair.
+
+    Why pairs: this VM's state changes within minutes (one pair read ×0.27 and another ×1.69
+    on the same code), so the row is the median pair by its p99 ratio, each pair kept.  Until
+    2026-12-17 the daemon of these pairs had no bus feed (every sample no_data: less work per
+    cycle than a deployed one).  Since 2026-12-18 each bare loop has the sensor process beside
+    it: the benchmark's stand-in for the CAN hardware costs these two vCPUs what a bus would
+    not (a bare loop's p99 4.9 µs alone, 17.1 µs beside it), and the pair should differ by the
+    daemon only.  Since 2026-12-18 (morning) the daemon's figures are a window's after its
+    start-up and the client's connection (until then its lateness ring held ~2 s of them, the
+    bare loop's none): a window of at least 8.2 s at 1 kHz holds the whole ring."""
+    def daemon_side() -> dict[str, Any]:
+        return deployed_latency(config, cfg, seconds, say, phase_lock=False)
+
+    def bare_side() -> dict[str, Any]:
+        return bare_loop(seconds, cfg.gateway.rate_hz, cfg.gateway.spin_us, cfg.gateway.timer_slack_us, say, sensor_config=config)
+
+    pairs: list[tuple[dict[str, Any], dict[str, Any]]] = []
+    for k in range(n_pairs):
+        if k % 2 == 0:
+            a = daemon_side()
+            pairs.append((a, bare_side()))
+        else:
+            b = bare_side()
+            pairs.append((daemon_side(), b))
+    return pairs
+
+
 # ----------------------------------------------------------------- 4. ingest
 def ingest_rate(cfg: Config, fps: int, seconds: float, interface: str = "virtual", channel: str | None = None, drain_hz: float = 1000.0) -> dict[str, Any]:
     """A sender thread puts ``fps`` joint frames per second (bursts every 1 ms, rolling counters)
@@ -804,33 +835,9 @@ def main(quick: bool, json_path: Path | None, say: Say = print) -> int:
     base_s = 5.0 if quick else 20.0
     say(f"2.–3., 6. the daemon at {g.gateway.rate_hz:g} Hz ({run_s:g} s), a subscriber in this process; the daemon without its embedded simulator; then the baselines:")
     d1 = daemon_run(configs["grips6"], g, run_s, 1.0 if quick else 5.0, say)
-    # jitter: the daemon as deployed (fed by the sensor process, the default free-running grid)
-    # and the bare loop in alternating pairs (this VM's state changes within minutes: one pair
-    # read x0.27 and another x1.69 on the same code); the ratio is the median of the pairs'
-    # ratios, each pair's figures are kept.  Until 2026-12-17 the daemon of these pairs had no
-    # bus feed (every sample no_data: less work per cycle than a deployed one).  Since
-    # 2026-12-18 each bare loop has the sensor process beside it too: the benchmark's stand-in
-    # for the CAN hardware costs these two vCPUs what a bus would not (a bare loop's p99 4.9 µs
-    # alone, 17.1 µs beside it), and the pair should differ by the daemon only.  Since
-    # 2026-12-18 (morning) the daemon's figures are a window's after its start-up and the
-    # client's connection (until then its lateness ring held ~2 s of them, the bare loop's
-    # none), and a full run's five pairs of 9 s swap which side runs first from pair to pair
+    # jitter: the daemon as deployed against the bare loop, the median of alternating pairs
     pair_s = base_s if quick else JITTER_PAIR_S
-
-    def daemon_side() -> dict[str, Any]:
-        return deployed_latency(configs["grips6"], g, pair_s, say, phase_lock=False)
-
-    def bare_side() -> dict[str, Any]:
-        return bare_loop(pair_s, g.gateway.rate_hz, g.gateway.spin_us, g.gateway.timer_slack_us, say, sensor_config=configs["grips6"])
-
-    pairs: list[tuple[dict[str, Any], dict[str, Any]]] = []
-    for k in range(1 if quick else JITTER_PAIRS):
-        if k % 2 == 0:
-            a = daemon_side()
-            pairs.append((a, bare_side()))
-        else:
-            b = bare_side()
-            pairs.append((daemon_side(), b))
+    pairs = jitter_pairs(configs["grips6"], g, 1 if quick else JITTER_PAIRS, pair_s, say)
     d0, loop = _median_by(pairs, lambda ab: _ratio_p99(*ab))
     hop = bare_zenoh(base_s, g.gateway.rate_hz, say)
     say("2. latency of the daemon as deployed: frames from a sensor process on its own (drifting) clock, through the kernel; the cycle free-running, then phase-locked; then the sensor as a thread of the daemon's process:")

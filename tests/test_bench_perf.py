@@ -247,6 +247,22 @@ def test_own_core_overruns_tool_writes_its_pairs(tmp_path: Path) -> None:
     assert "| pair | daemon: overruns |" in r.stdout
 
 
+def test_jitter_pairs_tool_writes_its_sets(tmp_path: Path) -> None:
+    """``tools/jitter_pairs.py``: each set's pairs alternate which side runs first, the daemon's
+    figures from its window, the set's median one of its pairs' ratios."""
+    out = tmp_path / "jitter.json"
+    r = subprocess.run([sys.executable, "tools/jitter_pairs.py", "--sets", "1", "--pairs", "2", "--seconds", "2", "--json", str(out)], cwd=REPO, capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
+    res = json.loads(out.read_text())
+    (one,) = res["sets"]
+    assert [x["first"] for x in one["pairs"]] == ["gateway", "bare"]
+    assert all(x["gateway_exit_code"] == 0 and x["bare_cycles"] == 2000 and x["gateway_cycles"] > 1000 and x["gateway_p99_us"] > 0.0 and x["bare_p99_us"] > 0.0 for x in one["pairs"]), one
+    assert all(math.isclose(x["ratio_p99"], x["gateway_p99_us"] / x["bare_p99_us"]) for x in one["pairs"])
+    assert one["median_ratio_p99"] == max(x["ratio_p99"] for x in one["pairs"])  # of two, the upper
+    assert all(x["gateway_lateness_window_only"] is False for x in one["pairs"])  # 2 s windows: the 8192-cycle ring reaches back before them
+    assert "| pair | first |" in r.stdout
+
+
 def test_the_datagram_bus_carries_frames_across_the_kernel(tmp_path: Path) -> None:
     """drivers.dgram_bus (the latency benchmark's stand-in for SocketCAN): every field of a frame
     arrives, stamped by the kernel when it was queued (after the sender's call began, before the
