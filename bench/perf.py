@@ -220,10 +220,12 @@ def publish_cpu(cfg: Config, cycles: int) -> dict[str, Any]:
         if sub.stdout.readline().strip() != "ready":
             raise RuntimeError(f"the subscriber failed: {sub.stderr.read() if sub.stderr else ''}")
         deadline = time.monotonic() + 30.0  # put until the subscriber has its first wrench (routes up), then 200 more
+        warmup = 0
         while not select.select([sub.stdout], [], [], 0)[0]:
             if time.monotonic() > deadline or sub.poll() is not None:
                 raise RuntimeError("publish_cpu: the subscriber received nothing")
             pubs[0].put(wrench)
+            warmup += 1
             time.sleep(1e-3)
         if sub.stdout.readline().strip() != "first":
             raise RuntimeError("publish_cpu: the subscriber said something else than 'first'")
@@ -253,8 +255,9 @@ def publish_cpu(cfg: Config, cycles: int) -> dict[str, Any]:
             stop_process(sub)
         session.close()
     out: dict[str, Any] = {k: _pct(v) for k, v in us.items()}
-    out["sent_each"] = sent  # after the first wrench arrived; the subscriber's counts include the wrenches before
-    out["received"] = received
+    out["sent_each"] = sent  # after the first wrench arrived
+    out["wrench_warmup_puts"] = warmup  # the wrenches put before it, which the subscriber's count includes
+    out["received"] = received  # a put under congestion is dropped, not queued (as the daemon's): fewer may arrive
     out["payload_bytes"] = {"wrench": len(wrench), "tau_ext": len(tau), "joint_state": len(joint)}
     return out
 
