@@ -201,10 +201,7 @@ def publish_cpu(cfg: Config, cycles: int) -> dict[str, Any]:
     from gateway.zenoh_io import Keys, open_session, realtime_publisher
 
     frames, pipe = _recorded_stretch(cfg, 50)
-    for k, fr in enumerate(frames):
-        for m in fr:
-            pipe.ingest.handle(m)
-        pipe.step(1.8e9 + k * 1e-3 + 3e-4, 1e-3, False, False)
+    _timed_steps(pipe, frames, 0, len(frames), None, pack=False)  # the pipeline's state after a stretch
     joint, wrench, tau = pipe.pack(int((1.8e9 + len(frames) * 1e-3) * 1e9))
     if joint is None or wrench is None or tau is None:
         raise RuntimeError("publish_cpu: the recorded stretch produced no messages to put")
@@ -664,13 +661,27 @@ def jitter_pairs(config: Path, cfg: Config, n_pairs: int, seconds: float, say: S
 
     pairs: list[tuple[dict[str, Any], dict[str, Any]]] = []
     for k in range(n_pairs):
-        if k % 2 == 0:
+        if pair_first(k) == "gateway":
             a = daemon_side()
             pairs.append((a, bare_side()))
         else:
             b = bare_side()
             pairs.append((daemon_side(), b))
     return pairs
+
+
+def pair_first(k: int) -> str:
+    """Which side of :func:`jitter_pairs`'s pair ``k`` (from 0) runs first: "gateway" or "bare"."""
+    return "gateway" if k % 2 == 0 else "bare"
+
+
+def jitter_pair_row(k: int, a: dict[str, Any], b: dict[str, Any], seconds: float) -> dict[str, Any]:
+    """What the JSON keeps of :func:`jitter_pairs`'s pair ``k``: the daemon run ``a`` and the
+    bare loop ``b``, each ``seconds`` long."""
+    return {"first": pair_first(k), "seconds": seconds, "gateway_p99_us": a["lateness_us"]["p99"], "bare_p99_us": b["lateness_us"]["p99"], "ratio_p99": _ratio_p99(a, b),
+            "gateway_overrun_pct": a["overrun_pct"], "bare_overrun_pct": b["overrun_pct"], "gateway_lateness_window_only": a["lateness_window_only"],
+            "gateway_cycles": a["cycles"], "bare_cycles": b["cycles"], "gateway_steal_ms": a["steal_ms"], "bare_steal_ms": b["steal_ms"], "gateway_exit_code": a["exit_code"],
+            "bare_sensor_beside": b["sensor_beside"], "bare_sensor_frames_drained": b["sensor_frames_drained"]}
 
 
 # ----------------------------------------------------------------- 4. ingest
@@ -890,9 +901,7 @@ def main(quick: bool, json_path: Path | None, say: Say = print) -> int:
         "bare_p50_us": loop["lateness_us"]["p50"],
         "bare_p99_us": loop["lateness_us"]["p99"],
         "ratio_p99": _ratio_p99(d0, loop),
-        "pairs": [{"gateway_p99_us": a["lateness_us"]["p99"], "bare_p99_us": b["lateness_us"]["p99"], "ratio_p99": _ratio_p99(a, b), "gateway_overrun_pct": a["overrun_pct"], "bare_overrun_pct": b["overrun_pct"],
-                   "bare_sensor_beside": b["sensor_beside"], "bare_sensor_frames_drained": b["sensor_frames_drained"],
-                   "first": "gateway" if k % 2 == 0 else "bare", "gateway_lateness_window_only": a["lateness_window_only"], "seconds": pair_s} for k, (a, b) in enumerate(pairs)],
+        "pairs": [jitter_pair_row(k, a, b, pair_s) for k, (a, b) in enumerate(pairs)],
         "gateway_overrun_pct": 100.0 * sum(a["overruns"] for a, _ in pairs) / max(sum(a["cycles"] for a, _ in pairs), 1),
         "bare_overrun_pct": 100.0 * sum(b["overruns"] for _, b in pairs) / max(sum(b["cycles"] for _, b in pairs), 1),
         "with_embedded_sim_p50_us": d1["lateness_us"]["p50"],

@@ -23,7 +23,7 @@ from typing import Any
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from bench.perf import JITTER_PAIR_S, JITTER_PAIRS, _median_by, _ratio_p99, jitter_pairs, machine  # noqa: E402
+from bench.perf import JITTER_PAIR_S, JITTER_PAIRS, _median_by, _ratio_p99, jitter_pair_row, jitter_pairs, machine  # noqa: E402
 from gateway.config import load_config  # noqa: E402
 
 
@@ -40,9 +40,7 @@ def main() -> int:
     sets: list[dict[str, Any]] = []
     for i in range(a.sets):
         pairs = jitter_pairs(config, cfg, a.pairs, a.seconds, lambda line: None)
-        rows = [{"first": "gateway" if k % 2 == 0 else "bare", "gateway_p99_us": d["lateness_us"]["p99"], "bare_p99_us": b["lateness_us"]["p99"], "ratio_p99": _ratio_p99(d, b),
-                 "gateway_lateness_window_only": d["lateness_window_only"], "gateway_overrun_pct": d["overrun_pct"], "bare_overrun_pct": b["overrun_pct"],
-                 "gateway_steal_ms": d["steal_ms"], "bare_steal_ms": b["steal_ms"], "gateway_exit_code": d["exit_code"], "bare_cycles": b["cycles"], "gateway_cycles": d["cycles"]} for k, (d, b) in enumerate(pairs)]
+        rows = [jitter_pair_row(k, d, b, a.seconds) for k, (d, b) in enumerate(pairs)]
         med = _median_by(pairs, lambda ab: _ratio_p99(*ab))
         sets.append({"median_ratio_p99": _ratio_p99(*med), "pairs": rows})
         print(f"set {i + 1}: the daemon as deployed at {cfg.gateway.rate_hz:g} Hz against the bare loop beside the sensor process, {a.seconds:g} s a side, median ×{sets[-1]['median_ratio_p99']:.2f}")
