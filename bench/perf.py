@@ -42,19 +42,20 @@ import subprocess
 import sys
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any, Callable, TypeVar
+from typing import Any, TypeVar
 
 import numpy as np
 
-from bench.perf_peer import other_cpus
-from estimator import kernels
-from gateway.config import load_config
-from gateway.loop import set_process_affinity, thread_ids
-from gateway.config.schema import Config
+from proprio.bench.perf_peer import other_cpus
+from proprio.core.config import load_config, reference_config_dir
+from proprio.core.config.schema import Config
+from proprio.core.loop import set_process_affinity, thread_ids
+from proprio.estimator import kernels
+from proprio.estimator.base import ESTIMATOR_NAMES
 
-REPO = Path(__file__).resolve().parents[1]
-ESTIMATORS = ("momentum", "direct", "luenberger", "sliding")
+ESTIMATORS = ESTIMATOR_NAMES
 ROBOTS = ("grips6", "pallet4")
 RATES_HZ = (1000.0, 2000.0, 4000.0)
 OWN_CORE_PRIORITY = 50  # the rate sweep's own-core rows: the cycle's SCHED_FIFO priority (and the bare loop's)
@@ -64,6 +65,18 @@ INGEST_RATES_FPS = (2000, 4000, 8000, 16000, 32000, 64000)
 JITTER_PAIRS = 5
 JITTER_PAIR_S = 9.0
 Say = Callable[[str], None]
+
+
+def _die_with_parent() -> None:
+    """``preexec_fn`` of every process this benchmark starts: SIGTERM it when the benchmark's
+    process dies, even by SIGKILL (a test's timeout), so no daemon outlives the run (Linux
+    ``prctl(PR_SET_PDEATHSIG)``; elsewhere a no-op)."""
+    try:
+        import ctypes
+
+        ctypes.CDLL(None, use_errno=True).prctl(1, int(signal.SIGTERM))  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):
+        pass
 
 
 def _free_port() -> int:
@@ -88,15 +101,17 @@ def _recorded_stretch(cfg: Config, cycles: int) -> tuple[list[list[Any]], Any]:
     and a fresh :class:`gateway.pipeline.Pipeline` to feed them to, as the daemon builds it."""
     import can
 
-    from gateway import build
-    from gateway.pipeline import Pipeline
-    from gateway.tare import TareControl
-    from simulator.arm import SimulatedArm
+    from proprio.core import build
+    from proprio.core.pipeline import Pipeline
+    from proprio.core.tare import TareControl
+    from proprio.simulator.arm import SimulatedArm
 
     arm = SimulatedArm(cfg)
     frames = [[can.Message(arbitration_id=i, data=d, timestamp=1.8e9 + k * 1e-3, is_extended_id=False) for i, d in arm.tick()[0]] for k in range(cycles)]
     stage = build.build_stage(cfg)
-    pipe = Pipeline(build.build_ingest(cfg), build.build_joint_state_builder(cfg), stage, TareControl(stage, 1), cfg.can.stale_after_ms * 1e-3, cfg.can.error_hold_ms * 1e-3)
+    pipe = Pipeline(
+        build.build_ingest(cfg), build.build_joint_state_builder(cfg), stage, TareControl(stage, 1), cfg.can.stale_after_ms * 1e-3, cfg.can.error_hold_ms * 1e-3
+    )
     return frames, pipe
 
 
@@ -124,7 +139,9 @@ def estimator_cpu(cfg: Config, kind: str, cycles: int) -> dict[str, Any]:
         t3 = clock()
         wm.update(builder.q_rad, est.tau_ext_nm)
         t4 = clock()
-        pipe.step(now, 1e-3, False, False)  # the whole step as the daemon runs it; the parts above were extra calls on the same state, for the breakdown only (the estimate itself is not used)
+        pipe.step(
+            now, 1e-3, False, False
+        )  # the whole step as the daemon runs it; the parts above were extra calls on the same state, for the breakdown only (the estimate itself is not used)
         t5 = clock()
         pipe.pack(int(now * 1e9))
         t6 = clock()
@@ -151,10 +168,10 @@ def ingest_cpu(cfg: Config, ticks: int) -> dict[str, Any]:
     drivers/ingest.py).  The same ticks go to the three, interleaved in one run (µs per drain)."""
     import can
 
-    from drivers import kernel
-    from drivers.dgram_bus import DatagramBus, frame_socket_pair
-    from gateway import build
-    from simulator.arm import SimulatedArm
+    from proprio.core import build
+    from proprio.drivers import kernel
+    from proprio.drivers.dgram_bus import DatagramBus, frame_socket_pair
+    from proprio.simulator.arm import SimulatedArm
 
     arm = SimulatedArm(cfg)
     templates = [[can.Message(arbitration_id=f, data=d, is_extended_id=False) for f, d in arm.tick()[0]] for _ in range(16)]  # counters 0..15
@@ -198,7 +215,7 @@ def publish_cpu(cfg: Config, cycles: int) -> dict[str, Any]:
     of the cycle's breakdown; what the hop then takes is the latency rows'."""
     import select
 
-    from gateway.zenoh_io import Keys, open_session, realtime_publisher
+    from proprio.core.zenoh_io import Keys, open_session, realtime_publisher
 
     frames, pipe = _recorded_stretch(cfg, 50)
     _timed_steps(pipe, frames, 0, len(frames), None, pack=False)  # the pipeline's state after a stretch
@@ -211,8 +228,17 @@ def publish_cpu(cfg: Config, cycles: int) -> dict[str, Any]:
     sub = None
     us: dict[str, list[float]] = {"wrench_express": [], "tau_ext_batched": [], "joint_state_batched": [], "all_three": []}
     try:
-        pubs = (realtime_publisher(session, keys.wrench), realtime_publisher(session, keys.tau_ext, express=False), realtime_publisher(session, keys.joint_state, express=False))
-        sub = subprocess.Popen([sys.executable, "-m", "bench.perf_peer", "sub", "--connect", endpoint, "--prefix", keys.prefix, "--seconds", f"{cycles * 1e-3 + 60:g}"], cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        pubs = (
+            realtime_publisher(session, keys.wrench),
+            realtime_publisher(session, keys.tau_ext, express=False),
+            realtime_publisher(session, keys.joint_state, express=False),
+        )
+        sub = subprocess.Popen(
+            [sys.executable, "-m", "proprio.bench.perf_peer", "sub", "--connect", endpoint, "--prefix", keys.prefix, "--seconds", f"{cycles * 1e-3 + 60:g}"],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
         assert sub.stdout is not None
         if sub.stdout.readline().strip() != "ready":
             raise RuntimeError(f"the subscriber failed: {sub.stderr.read() if sub.stderr else ''}")
@@ -286,11 +312,10 @@ def paced_step(cfg: Config, cycles: int, timer_slack_us: float) -> dict[str, Any
     per millisecond busy-waiting between steps: what sleeping costs the next step (caches,
     and on a VM the halted vCPU) — the daemon pays the paced figure, not the tight one;
     and, as the compiled kernels' baseline, the Python reference back to back."""
-    from gateway.loop import set_thread_timer_slack, thread_timer_slack_ns
+    from proprio.core.loop import set_thread_timer_slack, thread_timer_slack_ns
 
     warm = 300
     frames, pipe = _recorded_stretch(cfg, warm + 3 * cycles)
-    ingest = pipe.ingest
     slack_before_ns = thread_timer_slack_ns()
     set_thread_timer_slack(int(round(timer_slack_us * 1e3)))  # as the daemon's cycle thread; restored below
     clock = time.perf_counter_ns
@@ -326,8 +351,20 @@ class Daemon:
 
     def __init__(self, config: Path, rate_hz: float, extra: list[str] | None = None) -> None:
         self.endpoint = f"tcp/127.0.0.1:{_free_port()}"
-        args = [sys.executable, "-m", "gateway.cli", "run", "--config", str(config), "--listen", self.endpoint, "--set", f"gateway.rate_hz={rate_hz:g}", *(extra or [])]
-        self.proc = subprocess.Popen(args, cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+        args = [
+            sys.executable,
+            "-m",
+            "proprio.cli",
+            "run",
+            "--config",
+            str(config),
+            "--listen",
+            self.endpoint,
+            "--set",
+            f"gateway.rate_hz={rate_hz:g}",
+            *(extra or []),
+        ]
+        self.proc = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, preexec_fn=_die_with_parent)
 
     def rss_mb(self) -> float:
         """The daemon's own resident memory (MB)."""
@@ -368,7 +405,7 @@ def stop_process(p: subprocess.Popen[str], timeout_s: float = 10.0) -> int | Non
 
 
 def _client(endpoint: str, prefix: str) -> Any:
-    from gateway.client import GatewayClient
+    from proprio.core.client import GatewayClient
 
     return GatewayClient([endpoint], prefix, history=200_000, connect_timeout_s=60.0)
 
@@ -399,11 +436,27 @@ def _window(st0: dict[str, Any], st1: dict[str, Any]) -> dict[str, Any]:
     cycles = st1["cycles"] - st0["cycles"]
     overruns = st1["overruns"] - st0["overruns"]
     samples = st1["lateness_us"].get("samples")
-    return {"cycles": cycles, "overruns": overruns, "overrun_pct": 100.0 * overruns / max(cycles, 1), "missed_cycles": st1["missed_cycles"] - st0["missed_cycles"],
-            "lateness_window_only": samples is not None and samples <= cycles, "overruns_since_start": st1["overruns"], "cycles_since_start": st1["cycles"]}
+    return {
+        "cycles": cycles,
+        "overruns": overruns,
+        "overrun_pct": 100.0 * overruns / max(cycles, 1),
+        "missed_cycles": st1["missed_cycles"] - st0["missed_cycles"],
+        "lateness_window_only": samples is not None and samples <= cycles,
+        "overruns_since_start": st1["overruns"],
+        "cycles_since_start": st1["cycles"],
+    }
 
 
-def daemon_run(config: Path, cfg: Config, seconds: float, rss_every_s: float, say: Say, embedded_sim: bool = True, phase_lock: bool = False, realtime: tuple[int, int] | None = None) -> dict[str, Any]:
+def daemon_run(
+    config: Path,
+    cfg: Config,
+    seconds: float,
+    rss_every_s: float,
+    say: Say,
+    embedded_sim: bool = True,
+    phase_lock: bool = False,
+    realtime: tuple[int, int] | None = None,
+) -> dict[str, Any]:
     """One daemon at its configured rate: end-to-end latency, cycle timing, RSS over time.
 
     ``embedded_sim=False``: the daemon as deployed on a real bus, without the simulator's
@@ -456,6 +509,7 @@ def daemon_run(config: Path, cfg: Config, seconds: float, rss_every_s: float, sa
         "latency_frame_to_subscriber_us": _pct(lat),
         "latency_publish_to_subscriber_us": _pct(pub),
         "lateness_us": st1["lateness_us"],
+        "deadline_to_put_us": st1["deadline_to_put_us"],
         **win,
         "rss_mb": float(np.median(m[half])) if half.any() else float("nan"),
         "rss_slope_mb_per_min": slope,
@@ -463,23 +517,59 @@ def daemon_run(config: Path, cfg: Config, seconds: float, rss_every_s: float, sa
         "rss_children_mb": float(np.median(np.array(rss_children)[half])) if half.any() else float("nan"),  # the simulator's process
         "exit_code": rc,
     }
-    say(f"  daemon at {cfg.gateway.rate_hz:g} Hz {'with' if embedded_sim else 'without'} the embedded simulator for {seconds:g} s: frame→subscriber p50 {out['latency_frame_to_subscriber_us']['p50']:.0f} µs, lateness p99 {out['lateness_us']['p99']:.0f} µs, overruns {out['overrun_pct']:.3f} %, RSS {out['rss_mb']:.1f} MB")
+    say(
+        f"  daemon at {cfg.gateway.rate_hz:g} Hz {'with' if embedded_sim else 'without'} the embedded simulator for {seconds:g} s: frame→subscriber p50 {out['latency_frame_to_subscriber_us']['p50']:.0f} µs, lateness p99 {out['lateness_us']['p99']:.0f} µs, overruns {out['overrun_pct']:.3f} %, RSS {out['rss_mb']:.1f} MB"
+    )
     return out
 
 
-def deployed_latency(config: Path, cfg: Config, seconds: float, say: Say, phase_lock: bool, sensor: str = "process", busy_wait: bool = False, sensor_ppm: float = 100.0, bitrate_bps: float = 1.0e6, rate_hz: float | None = None,
-                     own_core: int | None = None, realtime: int = 0) -> dict[str, Any]:
+def deployed_latency(
+    config: Path,
+    cfg: Config,
+    seconds: float,
+    say: Say,
+    phase_lock: bool,
+    sensor: str = "process",
+    busy_wait: bool = False,
+    sensor_ppm: float = 100.0,
+    bitrate_bps: float = 1.0e6,
+    rate_hz: float | None = None,
+    own_core: int | None = None,
+    realtime: int = 0,
+) -> dict[str, Any]:
     """Frame → subscriber latency of the daemon as deployed (no simulator thread in its
     process; a sensor replays frames on its own drifting clock: another process whose frames
     cross the kernel, or a thread on the virtual bus), with or without the phase lock; the
     subscriber is this process.  ``own_core``: the daemon alone on that CPU, the sensor and
     this process (for the run) on the others; ``realtime``: the cycle's SCHED_FIFO priority."""
     endpoint = f"tcp/127.0.0.1:{_free_port()}"
-    args = [sys.executable, "-m", "bench.perf_peer", "gateway", "--config", str(config), "--listen", endpoint, "--seconds", f"{seconds + 60:g}", "--sensor-ppm", f"{sensor_ppm:g}", "--sensor", sensor, "--bitrate", f"{bitrate_bps:g}"] + (["--rate", f"{rate_hz:g}"] if rate_hz else []) + (["--phase-lock"] if phase_lock else []) + (["--busy-wait"] if busy_wait else [])
+    args = (
+        [
+            sys.executable,
+            "-m",
+            "proprio.bench.perf_peer",
+            "gateway",
+            "--config",
+            str(config),
+            "--listen",
+            endpoint,
+            "--seconds",
+            f"{seconds + 60:g}",
+            "--sensor-ppm",
+            f"{sensor_ppm:g}",
+            "--sensor",
+            sensor,
+            "--bitrate",
+            f"{bitrate_bps:g}",
+        ]
+        + (["--rate", f"{rate_hz:g}"] if rate_hz else [])
+        + (["--phase-lock"] if phase_lock else [])
+        + (["--busy-wait"] if busy_wait else [])
+    )
     args += (["--own-core", str(own_core)] if own_core is not None else []) + (["--realtime", str(realtime)] if realtime else [])
     mine = os.sched_getaffinity(0)
     rest = other_cpus(own_core) if own_core is not None else None  # a core not to be had fails here, before anything starts
-    p = subprocess.Popen(args, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # with every CPU: it places itself
+    p = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, preexec_fn=_die_with_parent)  # with every CPU: it places itself
     if rest is not None:
         set_process_affinity(rest)  # this process's subscriber off the daemon's core, for the run
     try:
@@ -509,12 +599,40 @@ def deployed_latency(config: Path, cfg: Config, seconds: float, say: Say, phase_
     lat = [(t_rx - w.sample_time_ns) / 1e3 for t_rx, w in wrenches if w.valid]
     pub = [(t_rx - w.publish_time_ns) / 1e3 for t_rx, w in wrenches if w.valid]
     wait = [(w.publish_time_ns - w.sample_time_ns) / 1e3 for _, w in wrenches if w.valid]
-    out = {"phase_lock": st.get("phase_lock", {}), "busy_wait": busy_wait, "sensor": sensor, "sensor_ppm": sensor_ppm, "sensor_bitrate_bps": bitrate_bps if sensor == "process" else 0.0, "seconds": seconds, "received": len(wrenches), "valid": len(lat),
-           "latency_frame_to_subscriber_us": _pct(lat), "latency_publish_to_subscriber_us": _pct(pub), "frame_to_publish_us": _pct(wait),
-           "rate_hz": rate_hz or cfg.gateway.rate_hz, **_window(st0, st), "rss_mb": rss_mb, "steal_ms": steal, "lateness_us": st["lateness_us"], "work_us_max": st["work_us_max"], "exit_code": rc,
-           "own_core": own_core, "placement": placement, "realtime": st.get("realtime", {})}
-    where = "" if own_core is None else f", the daemon alone on CPU {own_core}" + (f", its cycle at SCHED_FIFO {realtime} ({'granted' if out['realtime'].get('priority') else 'denied'})" if realtime else "")
-    say(f"  daemon as deployed at {out['rate_hz']:g} Hz (sensor {sensor}, {sensor_ppm:g} ppm{where}), phase lock {('on, busy wait' if busy_wait else 'on') if phase_lock else 'off'}: overruns {out['overrun_pct']:.3f} %, frame→subscriber p50 {out['latency_frame_to_subscriber_us']['p50']:.0f} µs, p99 {out['latency_frame_to_subscriber_us']['p99']:.0f} µs; frame→publish p50 {out['frame_to_publish_us']['p50']:.0f} µs; publish→subscriber p50 {out['latency_publish_to_subscriber_us']['p50']:.0f} µs")
+    out = {
+        "phase_lock": st.get("phase_lock", {}),
+        "busy_wait": busy_wait,
+        "sensor": sensor,
+        "sensor_ppm": sensor_ppm,
+        "sensor_bitrate_bps": bitrate_bps if sensor == "process" else 0.0,
+        "seconds": seconds,
+        "received": len(wrenches),
+        "valid": len(lat),
+        "invalid_pct": 100.0 * (len(wrenches) - len(lat)) / max(len(wrenches), 1),  # the latency counts valid wrenches only
+        "latency_frame_to_subscriber_us": _pct(lat),
+        "latency_publish_to_subscriber_us": _pct(pub),
+        "frame_to_publish_us": _pct(wait),
+        "rate_hz": rate_hz or cfg.gateway.rate_hz,
+        **_window(st0, st),
+        "rss_mb": rss_mb,
+        "steal_ms": steal,
+        "lateness_us": st["lateness_us"],
+        "deadline_to_put_us": st["deadline_to_put_us"],
+        "work_us_max": st["work_us_max"],
+        "exit_code": rc,
+        "own_core": own_core,
+        "placement": placement,
+        "realtime": st.get("realtime", {}),
+    }
+    where = (
+        ""
+        if own_core is None
+        else f", the daemon alone on CPU {own_core}"
+        + (f", its cycle at SCHED_FIFO {realtime} ({'granted' if out['realtime'].get('priority') else 'denied'})" if realtime else "")
+    )
+    say(
+        f"  daemon as deployed at {out['rate_hz']:g} Hz (sensor {sensor}, {sensor_ppm:g} ppm{where}), phase lock {('on, busy wait' if busy_wait else 'on') if phase_lock else 'off'}: overruns {out['overrun_pct']:.3f} %, frame→subscriber p50 {out['latency_frame_to_subscriber_us']['p50']:.0f} µs, p99 {out['latency_frame_to_subscriber_us']['p99']:.0f} µs; frame→publish p50 {out['frame_to_publish_us']['p50']:.0f} µs; publish→subscriber p50 {out['latency_publish_to_subscriber_us']['p50']:.0f} µs"
+    )
     return out
 
 
@@ -542,6 +660,7 @@ def _placement(pid: int, own_core: int) -> dict[str, Any]:
     """Where a running ``--own-core`` gateway peer's threads may run: the daemon's CPUs (every
     thread's), and how many threads of the sensor process and of this process may still run
     on ``own_core``."""
+
     def threads(p: int) -> dict[int, set[int]]:
         out = {}
         for tid in thread_ids(p):
@@ -555,18 +674,41 @@ def _placement(pid: int, own_core: int) -> dict[str, Any]:
     children = [int(c) for c in Path(f"/proc/{pid}/task/{pid}/children").read_text().split()]
     others = [t for c in children for t, cpus in threads(c).items() if own_core in cpus]
     others += [t for t, cpus in threads(os.getpid()).items() if own_core in cpus]
-    return {"daemon_cpus": sorted(set().union(*daemon.values())), "daemon_threads": len(daemon), "child_processes": len(children), "others_on_own_core": len(others)}
+    return {
+        "daemon_cpus": sorted(set().union(*daemon.values())),
+        "daemon_threads": len(daemon),
+        "child_processes": len(children),
+        "others_on_own_core": len(others),
+    }
 
 
 def bare_zenoh(seconds: float, rate_hz: float, say: Say) -> dict[str, Any]:
     """A bare publisher process → a subscriber here, same session settings and QoS."""
     import zenoh
 
-    from gateway.zenoh_io import open_leaf_session
+    from proprio.core.zenoh_io import open_leaf_session
 
     endpoint = f"tcp/127.0.0.1:{_free_port()}"
     key = "proprio/bench/bare"
-    p = subprocess.Popen([sys.executable, "-m", "bench.perf_peer", "pub", "--listen", endpoint, "--key", key, "--rate", f"{rate_hz:g}", "--seconds", f"{seconds + 30:g}"], cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    p = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "proprio.bench.perf_peer",
+            "pub",
+            "--listen",
+            endpoint,
+            "--key",
+            key,
+            "--rate",
+            f"{rate_hz:g}",
+            "--seconds",
+            f"{seconds + 30:g}",
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     lat: list[float] = []
     stamp = struct.Struct("<q")
     try:
@@ -597,7 +739,7 @@ def bare_zenoh(seconds: float, rate_hz: float, say: Say) -> dict[str, Any]:
     return out
 
 
-def _ratio_p99(a: dict[str, Any], b: dict[str, Any]) -> float:
+def ratio_p99(a: dict[str, Any], b: dict[str, Any]) -> float:
     """Run ``a``'s p99 cycle lateness over run ``b``'s."""
     return float(a["lateness_us"]["p99"] / max(b["lateness_us"]["p99"], 1e-9))
 
@@ -605,7 +747,7 @@ def _ratio_p99(a: dict[str, Any], b: dict[str, Any]) -> float:
 T = TypeVar("T")
 
 
-def _median_by(items: list[T], key: Callable[[T], float]) -> T:
+def median_by(items: list[T], key: Callable[[T], float]) -> T:
     """The item whose ``key`` is the median of the items' (the upper one of an even count):
     the jitter pair by its p99 ratio, the phase-locked run by its added latency."""
     return sorted(items, key=key)[len(items) // 2]
@@ -616,17 +758,42 @@ def _added(run: dict[str, Any]) -> float:
     return float(run["latency_frame_to_subscriber_us"]["p50"] - run["bare_zenoh_just_before"]["p50"])
 
 
-def bare_loop(seconds: float, rate_hz: float, spin_us: float, timer_slack_us: float, say: Say, own_core: int | None = None, realtime: int = 0,
-              sensor_config: Path | None = None, sensor_ppm: float = 100.0, bitrate_bps: float = 1.0e6) -> dict[str, Any]:
+def bare_loop(
+    seconds: float,
+    rate_hz: float,
+    spin_us: float,
+    timer_slack_us: float,
+    say: Say,
+    own_core: int | None = None,
+    realtime: int = 0,
+    sensor_config: Path | None = None,
+    sensor_ppm: float = 100.0,
+    bitrate_bps: float = 1.0e6,
+) -> dict[str, Any]:
     """The bare loop's process; ``own_core`` / ``realtime`` as :func:`deployed_latency`'s cycle.
     ``sensor_config``: the sensor process beside it, as :func:`deployed_latency` runs it beside
     the daemon (the same frames, drift and bit rate; ``perf_peer loop --sensor-config``), so
     that the pair differs by the daemon only."""
-    args = [sys.executable, "-m", "bench.perf_peer", "loop", "--rate", f"{rate_hz:g}", "--spin-us", f"{spin_us:g}", "--timer-slack-us", f"{timer_slack_us:g}", "--seconds", f"{seconds:g}"]
+    args = [
+        sys.executable,
+        "-m",
+        "proprio.bench.perf_peer",
+        "loop",
+        "--rate",
+        f"{rate_hz:g}",
+        "--spin-us",
+        f"{spin_us:g}",
+        "--timer-slack-us",
+        f"{timer_slack_us:g}",
+        "--seconds",
+        f"{seconds:g}",
+    ]
     args += (["--own-core", str(own_core)] if own_core is not None else []) + (["--realtime", str(realtime)] if realtime else [])
     args += ["--sensor-config", str(sensor_config), "--sensor-ppm", f"{sensor_ppm:g}", "--bitrate", f"{bitrate_bps:g}"] if sensor_config is not None else []
     steal0 = cpu_steal_ms()
-    r = subprocess.run(args, cwd=REPO, capture_output=True, text=True, timeout=seconds + 60)
+    r = subprocess.run(
+        args, capture_output=True, text=True, timeout=seconds + 180, preexec_fn=_die_with_parent
+    )  # its sensor process starts first: slow on a loaded host
     steal = steal_between(steal0, cpu_steal_ms())  # the process's start (~0.3 s) included
     if r.returncode != 0:
         raise RuntimeError(f"bare loop failed: {r.stderr}")
@@ -635,7 +802,9 @@ def bare_loop(seconds: float, rate_hz: float, spin_us: float, timer_slack_us: fl
     out["overrun_pct"] = 100.0 * out["overruns"] / max(out["cycles"], 1)
     where = "" if own_core is None else f" on CPU {own_core}" + (f" at SCHED_FIFO {out['realtime_priority']}" if out["realtime_priority"] else "")
     where += ", the sensor process beside it" if sensor_config is not None else ""
-    say(f"  bare loop at {rate_hz:g} Hz{where}: lateness p50 {out['lateness_us']['p50']:.0f} µs, p99 {out['lateness_us']['p99']:.0f} µs, overruns {out['overrun_pct']:.3f} %")
+    say(
+        f"  bare loop at {rate_hz:g} Hz{where}: lateness p50 {out['lateness_us']['p50']:.0f} µs, p99 {out['lateness_us']['p99']:.0f} µs, overruns {out['overrun_pct']:.3f} %"
+    )
     return out
 
 
@@ -645,14 +814,14 @@ def jitter_pairs(config: Path, cfg: Config, n_pairs: int, seconds: float, say: S
     same sensor process; which side runs first swaps from pair to pair.
 
     Why pairs: this VM's state changes within minutes (one pair read ×0.27 and another ×1.69
-    on the same code), so the row is the median pair by its p99 ratio, each pair kept.  Until
-    2026-12-17 the daemon of these pairs had no bus feed (every sample no_data: less work per
-    cycle than a deployed one).  Since 2026-12-18 each bare loop has the sensor process beside
-    it: the benchmark's stand-in for the CAN hardware costs these two vCPUs what a bus would
-    not (a bare loop's p99 4.9 µs alone, 17.1 µs beside it), and the pair should differ by the
-    daemon only.  Since 2026-12-18 (morning) the daemon's figures are a window's after its
-    start-up and the client's connection (until then its lateness ring held ~2 s of them, the
-    bare loop's none): a window of at least 8.2 s at 1 kHz holds the whole ring."""
+    on the same code), so the row is the median pair by its p99 ratio, each pair kept.  The
+    daemon is fed by the sensor process, as deployed, and each bare loop has the same sensor
+    process beside it: the benchmark's stand-in for the CAN hardware costs these two vCPUs
+    what a bus would not (a bare loop's p99 4.9 µs alone, 17.1 µs beside it), and the pair
+    should differ by the daemon only.  The daemon's figures are a window's after its start-up
+    and the client's connection (the bare loop has neither): a window of at least 8.2 s at
+    1 kHz holds the whole lateness ring."""
+
     def daemon_side() -> dict[str, Any]:
         return deployed_latency(config, cfg, seconds, say, phase_lock=False)
 
@@ -678,10 +847,25 @@ def pair_first(k: int) -> str:
 def jitter_pair_row(k: int, a: dict[str, Any], b: dict[str, Any], seconds: float) -> dict[str, Any]:
     """What the JSON keeps of :func:`jitter_pairs`'s pair ``k``: the daemon run ``a`` and the
     bare loop ``b``, each ``seconds`` long."""
-    return {"first": pair_first(k), "seconds": seconds, "gateway_p99_us": a["lateness_us"]["p99"], "bare_p99_us": b["lateness_us"]["p99"], "ratio_p99": _ratio_p99(a, b),
-            "gateway_overrun_pct": a["overrun_pct"], "bare_overrun_pct": b["overrun_pct"], "gateway_lateness_window_only": a["lateness_window_only"],
-            "gateway_cycles": a["cycles"], "bare_cycles": b["cycles"], "gateway_steal_ms": a["steal_ms"], "bare_steal_ms": b["steal_ms"], "gateway_exit_code": a["exit_code"],
-            "bare_sensor_beside": b["sensor_beside"], "bare_sensor_frames_drained": b["sensor_frames_drained"]}
+    return {
+        "first": pair_first(k),
+        "seconds": seconds,
+        "gateway_p99_us": a["lateness_us"]["p99"],
+        "bare_p99_us": b["lateness_us"]["p99"],
+        "ratio_p99": ratio_p99(a, b),
+        "gateway_deadline_to_put_us": a["deadline_to_put_us"],
+        "bare_deadline_to_end_us": b["deadline_to_end_us"],
+        "gateway_overrun_pct": a["overrun_pct"],
+        "bare_overrun_pct": b["overrun_pct"],
+        "gateway_lateness_window_only": a["lateness_window_only"],
+        "gateway_cycles": a["cycles"],
+        "bare_cycles": b["cycles"],
+        "gateway_steal_ms": a["steal_ms"],
+        "bare_steal_ms": b["steal_ms"],
+        "gateway_exit_code": a["exit_code"],
+        "bare_sensor_beside": b["sensor_beside"],
+        "bare_sensor_frames_drained": b["sensor_frames_drained"],
+    }
 
 
 # ----------------------------------------------------------------- 4. ingest
@@ -691,10 +875,10 @@ def ingest_rate(cfg: Config, fps: int, seconds: float, interface: str = "virtual
     filters as the daemon sets them); a ``drain_hz`` loop (the daemon's cycle) drains it through the ingest."""
     import can
 
-    from drivers.bus import open_bus
-    from gateway import build
-    from gateway.loop import CycleStats, FixedRateLoop, WallClock
-    from simulator.arm import SimulatedArm
+    from proprio.core import build
+    from proprio.core.loop import CycleStats, FixedRateLoop, WallClock
+    from proprio.drivers.bus import open_bus
+    from proprio.simulator.arm import SimulatedArm
 
     ingest = build.build_ingest(cfg)
     if interface == "virtual":
@@ -751,10 +935,30 @@ def ingest_rate(cfg: Config, fps: int, seconds: float, interface: str = "virtual
     c = ingest.counters
     tail = backlog[len(backlog) // 2 :]
     lost = sent[0] - c.frames_decoded
-    return {"fps": fps, "drain_hz": drain_hz, "sent": sent[0], "decoded": c.frames_decoded, "lost": lost, "frames_lost": c.frames_lost, "dropped": c.dropped(), "backlog_p99_frames": float(np.percentile(tail, 99)) if tail else 0.0, "achieved_fps": sent[0] / elapsed, "elapsed_s": elapsed, "receiver_overrun_pct": 100.0 * stats.overruns / max(stats.cycles, 1)}
+    return {
+        "fps": fps,
+        "drain_hz": drain_hz,
+        "sent": sent[0],
+        "decoded": c.frames_decoded,
+        "lost": lost,
+        "frames_lost": c.frames_lost,
+        "dropped": c.dropped(),
+        "backlog_p99_frames": float(np.percentile(tail, 99)) if tail else 0.0,
+        "achieved_fps": sent[0] / elapsed,
+        "elapsed_s": elapsed,
+        "receiver_overrun_pct": 100.0 * stats.overruns / max(stats.cycles, 1),
+    }
 
 
-def ingest_max(cfg: Config, seconds: float, say: Say, interface: str = "virtual", channel: str | None = None, rates: tuple[int, ...] = INGEST_RATES_FPS, drain_hz: float = 1000.0) -> tuple[int, list[dict[str, Any]]]:
+def ingest_max(
+    cfg: Config,
+    seconds: float,
+    say: Say,
+    interface: str = "virtual",
+    channel: str | None = None,
+    rates: tuple[int, ...] = INGEST_RATES_FPS,
+    drain_hz: float = 1000.0,
+) -> tuple[int, list[dict[str, Any]]]:
     """The highest of ``rates`` decoded with zero loss and without falling behind (stops at the first failure)."""
     results, best = [], 0
     for fps in rates:
@@ -763,7 +967,9 @@ def ingest_max(cfg: Config, seconds: float, say: Say, interface: str = "virtual"
         r["keeps_up"] = r["backlog_p99_frames"] <= 2 * fps / drain_hz and r["receiver_overrun_pct"] < 1.0  # at most 2 cycles' frames behind, the drain on time
         r["achieved"] = r["achieved_fps"] >= 0.95 * fps
         results.append(r)
-        say(f"  ingest {fps} frames/s: sent {r['sent']} (achieved {r['achieved_fps']:.0f}/s), decoded {r['decoded']}, lost {r['lost']}, backlog p99 {r['backlog_p99_frames']:.0f} frames, receiver overruns {r['receiver_overrun_pct']:.2f} %")
+        say(
+            f"  ingest {fps} frames/s: sent {r['sent']} (achieved {r['achieved_fps']:.0f}/s), decoded {r['decoded']}, lost {r['lost']}, backlog p99 {r['backlog_p99_frames']:.0f} frames, receiver overruns {r['receiver_overrun_pct']:.2f} %"
+        )
         if not (r["zero_loss"] and r["keeps_up"] and r["achieved"]):
             break
         best = fps
@@ -793,12 +999,19 @@ def sustained_rate_hz(rows: list[dict[str, Any]], key: str = "overrun_pct") -> f
 def own_core_jitter(alone: list[dict[str, Any]], rate_hz: float) -> dict[str, Any] | None:
     """The cycle lateness of the rate sweep's own-core row at ``rate_hz`` next to its bare
     loop's (placed the same, the same SCHED_FIFO priority): the jitter pair of the deployment
-    the README recommends.  None without such a row."""
+    docs/deployment.md recommends.  None without such a row."""
     row = next((x for x in alone if x["rate_hz"] == rate_hz), None)
     if row is None:
         return None
-    return {"rate_hz": rate_hz, "own_core": row["own_core"], "gateway_p50_us": row["lateness_us"]["p50"], "gateway_p99_us": row["lateness_us"]["p99"],
-            "bare_p50_us": row["bare_lateness_us"]["p50"], "bare_p99_us": row["bare_lateness_us"]["p99"], "ratio_p99": _ratio_p99(row, {"lateness_us": row["bare_lateness_us"]})}
+    return {
+        "rate_hz": rate_hz,
+        "own_core": row["own_core"],
+        "gateway_p50_us": row["lateness_us"]["p50"],
+        "gateway_p99_us": row["lateness_us"]["p99"],
+        "bare_p50_us": row["bare_lateness_us"]["p50"],
+        "bare_p99_us": row["bare_lateness_us"]["p99"],
+        "ratio_p99": ratio_p99(row, {"lateness_us": row["bare_lateness_us"]}),
+    }
 
 
 def machine() -> dict[str, Any]:
@@ -810,13 +1023,20 @@ def machine() -> dict[str, Any]:
                 break
     except OSError:
         pass
-    return {"cpu": cpu, "cpus": os.cpu_count(), "python": platform.python_version(), "kernel": platform.release(), "load_avg_at_start": os.getloadavg(), "compiled_kernels": kernels.enabled()}
+    return {
+        "cpu": cpu,
+        "cpus": os.cpu_count(),
+        "python": platform.python_version(),
+        "kernel": platform.release(),
+        "load_avg_at_start": os.getloadavg(),
+        "compiled_kernels": kernels.enabled(),
+    }
 
 
 def main(quick: bool, json_path: Path | None, say: Say = print) -> int:
     t_start = time.monotonic()
     result: dict[str, Any] = {"machine": machine(), "quick": quick}
-    configs = {r: REPO / "configs" / f"{r}.yaml" for r in ROBOTS}
+    configs = {r: reference_config_dir() / f"{r}.yaml" for r in ROBOTS}
     cfgs = {r: load_config(p) for r, p in configs.items()}
     cycles = 1000 if quick else 5000
     say(f"proprio bench perf ({'quick' if quick else 'full'}) on {result['machine']['cpu']}, {result['machine']['cpus']} CPUs")
@@ -829,44 +1049,58 @@ def main(quick: bool, json_path: Path | None, say: Say = print) -> int:
             name = f"{r}/{kind}"
             cpu[name] = {"p50": b["estimator_step"]["p50"], "p99": b["estimator_step"]["p99"]}
             breakdown[name] = b
-            say(f"  {name}: estimator step p50 {b['estimator_step']['p50']:.1f}, p99 {b['estimator_step']['p99']:.1f}; decode {b['decode']['p50']:.1f}, actuators {b['actuators']['p50']:.1f}, dynamics {b['dynamics']['p50']:.1f}, wrench map {b['wrench_map']['p50']:.1f}, pack {b['pack']['p50']:.1f}; whole cycle {b['cycle_total']['p50']:.1f}")
+            say(
+                f"  {name}: estimator step p50 {b['estimator_step']['p50']:.1f}, p99 {b['estimator_step']['p99']:.1f}; decode {b['decode']['p50']:.1f}, actuators {b['actuators']['p50']:.1f}, dynamics {b['dynamics']['p50']:.1f}, wrench map {b['wrench_map']['p50']:.1f}, pack {b['pack']['p50']:.1f}; whole cycle {b['cycle_total']['p50']:.1f}"
+            )
     result["estimator_cpu_us"] = cpu
     result["estimator_cpu_breakdown_us"] = breakdown
     paced = paced_step(cfgs["grips6"], 500 if quick else 3000, cfgs["grips6"].gateway.timer_slack_us)
     result["step_paced_us"] = paced
-    say(f"  the pipeline step (grips6): back to back p50 {paced['back_to_back']['p50']:.1f} µs (compiled kernels: {'yes' if paced['compiled'] else 'NO'}; the Python reference {paced['back_to_back_python_reference']['p50']:.1f}); once per ms, asleep between steps {paced['paced_asleep']['p50']:.1f}; busy between steps {paced['paced_busy']['p50']:.1f}")
+    say(
+        f"  the pipeline step (grips6): back to back p50 {paced['back_to_back']['p50']:.1f} µs (compiled kernels: {'yes' if paced['compiled'] else 'NO'}; the Python reference {paced['back_to_back_python_reference']['p50']:.1f}); once per ms, asleep between steps {paced['paced_asleep']['p50']:.1f}; busy between steps {paced['paced_busy']['p50']:.1f}"
+    )
 
     ic = ingest_cpu(cfgs["grips6"], 1000 if quick else 5000)
     result["ingest_cpu_us"] = ic
-    say(f"  a tick's {ic['frames_per_tick']} frames off the socket into the store (grips6, µs p50 / p99): compiled ingest reading the socket {ic['socket_compiled']['p50']:.1f} / {ic['socket_compiled']['p99']:.1f} (compiled: {'yes' if ic['compiled'] else 'NO'}); python-can + compiled decode {ic['python_can_compiled_decode']['p50']:.1f} / {ic['python_can_compiled_decode']['p99']:.1f}; the Python reference {ic['python_reference']['p50']:.1f} / {ic['python_reference']['p99']:.1f} (×{ic['speedup_p50']:.1f})")
+    say(
+        f"  a tick's {ic['frames_per_tick']} frames off the socket into the store (grips6, µs p50 / p99): compiled ingest reading the socket {ic['socket_compiled']['p50']:.1f} / {ic['socket_compiled']['p99']:.1f} (compiled: {'yes' if ic['compiled'] else 'NO'}); python-can + compiled decode {ic['python_can_compiled_decode']['p50']:.1f} / {ic['python_can_compiled_decode']['p99']:.1f}; the Python reference {ic['python_reference']['p50']:.1f} / {ic['python_reference']['p99']:.1f} (×{ic['speedup_p50']:.1f})"
+    )
 
     pc = publish_cpu(cfgs["grips6"], 1000 if quick else 5000)
     result["publish_cpu_us"] = pc
-    say(f"  the cycle's puts, a subscriber in another process (grips6, µs p50 / p99): the wrench (express) {pc['wrench_express']['p50']:.1f} / {pc['wrench_express']['p99']:.1f}; τ̂ext (batched) {pc['tau_ext_batched']['p50']:.1f} / {pc['tau_ext_batched']['p99']:.1f}; the joint state (batched) {pc['joint_state_batched']['p50']:.1f} / {pc['joint_state_batched']['p99']:.1f}; the three {pc['all_three']['p50']:.1f} / {pc['all_three']['p99']:.1f} (received {pc['received']} of {pc['sent_each']} each after the first)")
+    say(
+        f"  the cycle's puts, a subscriber in another process (grips6, µs p50 / p99): the wrench (express) {pc['wrench_express']['p50']:.1f} / {pc['wrench_express']['p99']:.1f}; τ̂ext (batched) {pc['tau_ext_batched']['p50']:.1f} / {pc['tau_ext_batched']['p99']:.1f}; the joint state (batched) {pc['joint_state_batched']['p50']:.1f} / {pc['joint_state_batched']['p99']:.1f}; the three {pc['all_three']['p50']:.1f} / {pc['all_three']['p99']:.1f} (received {pc['received']} of {pc['sent_each']} each after the first)"
+    )
 
     g = cfgs["grips6"]
-    run_s = 10.0 if quick else 180.0
+    # --quick proves every phase runs and fills the JSON (CI); 5 s phases: on a loaded host a
+    # 4 s busy-wait run kept 27 valid wrenches of 2214 (a valid sample needs a sensor on time)
+    run_s = 5.0 if quick else 180.0
     base_s = 5.0 if quick else 20.0
-    say(f"2.–3., 6. the daemon at {g.gateway.rate_hz:g} Hz ({run_s:g} s), a subscriber in this process; the daemon without its embedded simulator; then the baselines:")
+    say(
+        f"2.–3., 6. the daemon at {g.gateway.rate_hz:g} Hz ({run_s:g} s), a subscriber in this process; the daemon without its embedded simulator; then the baselines:"
+    )
     d1 = daemon_run(configs["grips6"], g, run_s, 1.0 if quick else 5.0, say)
     # jitter: the daemon as deployed against the bare loop, the median of alternating pairs
     pair_s = base_s if quick else JITTER_PAIR_S
     pairs = jitter_pairs(configs["grips6"], g, 1 if quick else JITTER_PAIRS, pair_s, say)
-    d0, loop = _median_by(pairs, lambda ab: _ratio_p99(*ab))
+    d0, loop = median_by(pairs, lambda ab: ratio_p99(*ab))
     hop = bare_zenoh(base_s, g.gateway.rate_hz, say)
-    say("2. latency of the daemon as deployed: frames from a sensor process on its own (drifting) clock, through the kernel; the cycle free-running, then phase-locked; then the sensor as a thread of the daemon's process:")
+    say(
+        "2. latency of the daemon as deployed: frames from a sensor process on its own (drifting) clock, through the kernel; the cycle free-running, then phase-locked; then the sensor as a thread of the daemon's process:"
+    )
     free = deployed_latency(configs["grips6"], g, base_s, say, phase_lock=False)
     # the two target rows also get a bare hop measured just before them: this VM's hop moved
     # between 93 and 235 µs p50 within an hour, more than the target.  The phase-locked row is
-    # alternating pairs (a hop, then the daemon), its figure the median pair's (until
-    # 2026-12-17 one pair: +59 to +105 µs in four runs on one path, the spread the host's)
+    # alternating pairs (a hop, then the daemon), its figure the median pair's (one pair
+    # read +59 to +105 µs in four runs on one path: the spread is the host's)
     locked_pairs = []
     for _ in range(1 if quick else 3):
         hop_k = bare_zenoh(base_s / 2, g.gateway.rate_hz, say)
         run_k = deployed_latency(configs["grips6"], g, base_s / 2, say, phase_lock=True)
         run_k["bare_zenoh_just_before"] = hop_k
         locked_pairs.append(run_k)
-    locked = _median_by(locked_pairs, _added)
+    locked = median_by(locked_pairs, _added)
     hop_locked = locked["bare_zenoh_just_before"]
     hop_busy = bare_zenoh(base_s / 2, g.gateway.rate_hz, say)
     locked_busy = deployed_latency(configs["grips6"], g, base_s, say, phase_lock=True, busy_wait=True)
@@ -890,28 +1124,46 @@ def main(quick: bool, json_path: Path | None, say: Say = print) -> int:
         "added_p50_us": gw_lat["p50"] - hop["p50"],
         "added_p50_us_free_running": free["latency_frame_to_subscriber_us"]["p50"] - hop["p50"],
         "added_p50_us_vs_hop_just_before": gw_lat["p50"] - hop_locked["p50"],  # the median pair's
-        "phase_locked_pairs": [{"gateway_p50": x["latency_frame_to_subscriber_us"]["p50"], "bare_zenoh_p50": x["bare_zenoh_just_before"]["p50"], "added_p50_us": _added(x),
-                                "frame_to_publish_p50": x["frame_to_publish_us"]["p50"], "publish_to_subscriber_p50": x["latency_publish_to_subscriber_us"]["p50"]} for x in locked_pairs],
+        "phase_locked_pairs": [
+            {
+                "gateway_p50": x["latency_frame_to_subscriber_us"]["p50"],
+                "bare_zenoh_p50": x["bare_zenoh_just_before"]["p50"],
+                "added_p50_us": _added(x),
+                "frame_to_publish_p50": x["frame_to_publish_us"]["p50"],
+                "publish_to_subscriber_p50": x["latency_publish_to_subscriber_us"]["p50"],
+            }
+            for x in locked_pairs
+        ],
         "added_p50_us_busy_wait_vs_hop_just_before": locked_busy["latency_frame_to_subscriber_us"]["p50"] - hop_busy["p50"],
     }
-    result["deployed_latency_runs"] = {"free_running": free, "phase_locked": locked, "phase_locked_busy_wait": locked_busy, "phase_locked_sensor_thread": locked_thread}
+    result["deployed_latency_runs"] = {
+        "free_running": free,
+        "phase_locked": locked,
+        "phase_locked_busy_wait": locked_busy,
+        "phase_locked_sensor_thread": locked_thread,
+    }
     result["jitter"] = {  # the daemon as deployed (no simulator thread in its process): the median pair
         "gateway_p50_us": d0["lateness_us"]["p50"],
         "gateway_p99_us": d0["lateness_us"]["p99"],
         "bare_p50_us": loop["lateness_us"]["p50"],
         "bare_p99_us": loop["lateness_us"]["p99"],
-        "ratio_p99": _ratio_p99(d0, loop),
+        "ratio_p99": ratio_p99(d0, loop),
+        # what the master sees: each cycle's deadline → its wrench put (a stall included, which
+        # lateness alone hides: an overrun moves the next deadline), against the bare loop's
+        # deadline → the end of its (empty) step
+        "gateway_deadline_to_put_us": d0["deadline_to_put_us"],
+        "bare_deadline_to_end_us": loop["deadline_to_end_us"],
         "pairs": [jitter_pair_row(k, a, b, pair_s) for k, (a, b) in enumerate(pairs)],
         "gateway_overrun_pct": 100.0 * sum(a["overruns"] for a, _ in pairs) / max(sum(a["cycles"] for a, _ in pairs), 1),
         "bare_overrun_pct": 100.0 * sum(b["overruns"] for _, b in pairs) / max(sum(b["cycles"] for _, b in pairs), 1),
         "with_embedded_sim_p50_us": d1["lateness_us"]["p50"],
         "with_embedded_sim_p99_us": d1["lateness_us"]["p99"],
-        "with_embedded_sim_ratio_p99": _ratio_p99(d1, loop),
+        "with_embedded_simratio_p99": ratio_p99(d1, loop),
         "with_embedded_sim_overrun_pct": d1["overrun_pct"],
     }
     # the same with SCHED_FIFO for the cycle (50) and the simulator's process (40): what the
     # scheduler's wake-up latency costs when the plant is a busy process beside the daemon
-    d1rt = daemon_run(configs["grips6"], g, 5.0 if quick else 30.0, 5.0, say, realtime=(50, 40))
+    d1rt = daemon_run(configs["grips6"], g, base_s if quick else 30.0, 5.0, say, realtime=(50, 40))
     result["jitter"]["with_embedded_sim_realtime_p99_us"] = d1rt["lateness_us"]["p99"]
     result["jitter"]["with_embedded_sim_realtime_overrun_pct"] = d1rt["overrun_pct"]
     result["daemon_1khz_realtime"] = d1rt
@@ -927,7 +1179,9 @@ def main(quick: bool, json_path: Path | None, say: Say = print) -> int:
     result["ingest_max_fps"] = best
     result["ingest"] = ing
 
-    say("5. control rates: the daemon as deployed (the sensor process, the default free-running grid) next to a bare loop at the same rate, then with the embedded simulator:")
+    say(
+        "5. control rates: the daemon as deployed (the sensor process, the default free-running grid) next to a bare loop at the same rate, then with the embedded simulator:"
+    )
     from dataclasses import replace
 
     rates = []
@@ -935,24 +1189,77 @@ def main(quick: bool, json_path: Path | None, say: Say = print) -> int:
     for hz in RATES_HZ:  # as deployed: the sensor process feeds it (its frames at 1 kHz whatever the cycle's rate)
         fed = free if hz == g.gateway.rate_hz else deployed_latency(configs["grips6"], g, base_s, say, phase_lock=False, rate_hz=hz)
         bare = bare_loop(base_s / 2, hz, g.gateway.spin_us, g.gateway.timer_slack_us, say, sensor_config=configs["grips6"])
-        rates.append({"rate_hz": hz, "embedded_sim": False, "feed": "sensor process", "own_core": None, "overrun_pct": fed["overrun_pct"], "lateness_us": fed["lateness_us"], "seconds": fed["seconds"],
-                      "bare_overrun_pct": bare["overrun_pct"], "bare_lateness_us": bare["lateness_us"], "bare_sensor_beside": bare["sensor_beside"], "steal_ms": fed["steal_ms"], "bare_steal_ms": bare["steal_ms"], "exit_code": fed["exit_code"]})
+        rates.append(
+            {
+                "rate_hz": hz,
+                "embedded_sim": False,
+                "feed": "sensor process",
+                "own_core": None,
+                "overrun_pct": fed["overrun_pct"],
+                "lateness_us": fed["lateness_us"],
+                "seconds": fed["seconds"],
+                "bare_overrun_pct": bare["overrun_pct"],
+                "bare_lateness_us": bare["lateness_us"],
+                "bare_sensor_beside": bare["sensor_beside"],
+                "steal_ms": fed["steal_ms"],
+                "bare_steal_ms": bare["steal_ms"],
+                "exit_code": fed["exit_code"],
+            }
+        )
         if own is None:
             continue
         # the same with the daemon alone on a core, its cycle at SCHED_FIFO, the sensor and the
         # subscriber on the other: the target's "otherwise idle core", as far as this machine has one
         fed = deployed_latency(configs["grips6"], g, base_s, say, phase_lock=False, rate_hz=hz, own_core=own, realtime=OWN_CORE_PRIORITY)
-        bare = bare_loop(base_s / 2, hz, g.gateway.spin_us, g.gateway.timer_slack_us, say, own_core=own, realtime=OWN_CORE_PRIORITY, sensor_config=configs["grips6"])
-        rates.append({"rate_hz": hz, "embedded_sim": False, "feed": "sensor process", "own_core": own, "realtime": fed["realtime"], "placement": fed["placement"],
-                      "overrun_pct": fed["overrun_pct"], "lateness_us": fed["lateness_us"], "seconds": fed["seconds"],
-                      "bare_overrun_pct": bare["overrun_pct"], "bare_lateness_us": bare["lateness_us"], "bare_sensor_beside": bare["sensor_beside"], "bare_realtime_priority": bare["realtime_priority"],
-                      "steal_ms": fed["steal_ms"], "bare_steal_ms": bare["steal_ms"], "exit_code": fed["exit_code"]})
-    rates.append({"rate_hz": g.gateway.rate_hz, "embedded_sim": True, "feed": "embedded simulator", "own_core": None, "overrun_pct": d1["overrun_pct"], "lateness_us": d1["lateness_us"], "seconds": run_s})
+        bare = bare_loop(
+            base_s / 2, hz, g.gateway.spin_us, g.gateway.timer_slack_us, say, own_core=own, realtime=OWN_CORE_PRIORITY, sensor_config=configs["grips6"]
+        )
+        rates.append(
+            {
+                "rate_hz": hz,
+                "embedded_sim": False,
+                "feed": "sensor process",
+                "own_core": own,
+                "realtime": fed["realtime"],
+                "placement": fed["placement"],
+                "overrun_pct": fed["overrun_pct"],
+                "lateness_us": fed["lateness_us"],
+                "seconds": fed["seconds"],
+                "bare_overrun_pct": bare["overrun_pct"],
+                "bare_lateness_us": bare["lateness_us"],
+                "bare_sensor_beside": bare["sensor_beside"],
+                "bare_realtime_priority": bare["realtime_priority"],
+                "steal_ms": fed["steal_ms"],
+                "bare_steal_ms": bare["steal_ms"],
+                "exit_code": fed["exit_code"],
+            }
+        )
+    rates.append(
+        {
+            "rate_hz": g.gateway.rate_hz,
+            "embedded_sim": True,
+            "feed": "embedded simulator",
+            "own_core": None,
+            "overrun_pct": d1["overrun_pct"],
+            "lateness_us": d1["lateness_us"],
+            "seconds": run_s,
+        }
+    )
     for hz in RATES_HZ:
         if hz == g.gateway.rate_hz:
             continue
-        dr = daemon_run(configs["grips6"], replace(g, gateway=replace(g.gateway, rate_hz=hz)), 5.0 if quick else 20.0, 10.0, say, embedded_sim=True)
-        rates.append({"rate_hz": hz, "embedded_sim": True, "feed": "embedded simulator", "own_core": None, "overrun_pct": dr["overrun_pct"], "lateness_us": dr["lateness_us"], "seconds": dr["seconds"]})
+        dr = daemon_run(configs["grips6"], replace(g, gateway=replace(g.gateway, rate_hz=hz)), base_s if quick else 20.0, 10.0, say, embedded_sim=True)
+        rates.append(
+            {
+                "rate_hz": hz,
+                "embedded_sim": True,
+                "feed": "embedded simulator",
+                "own_core": None,
+                "overrun_pct": dr["overrun_pct"],
+                "lateness_us": dr["lateness_us"],
+                "seconds": dr["seconds"],
+            }
+        )
     rates.sort(key=lambda r: (r["embedded_sim"], r["own_core"] is not None, r["rate_hz"]))
     shared = [r for r in rates if not r["embedded_sim"] and r["own_core"] is None]
     alone = [r for r in rates if r["own_core"] is not None]
@@ -987,37 +1294,60 @@ def _own_core_text(row: dict[str, Any]) -> str:
     sched = f"SCHED_FIFO {prio}" if prio else f"normal scheduling: {row.get('realtime', {}).get('error')}"
     placed = row.get("placement") or {}
     core = str(row.get("own_core"))
-    steal = "" if core not in row.get("steal_ms", {}) else f"; the hypervisor's steal on CPU {core}: {row['steal_ms'][core]:.0f} ms in {row['seconds']:g} s, {row['bare_steal_ms'].get(core, float('nan')):.0f} ms in the bare loop's run"
+    steal = (
+        ""
+        if core not in row.get("steal_ms", {})
+        else f"; the hypervisor's steal on CPU {core}: {row['steal_ms'][core]:.0f} ms in {row['seconds']:g} s, {row['bare_steal_ms'].get(core, float('nan')):.0f} ms in the bare loop's run"
+    )
     return sched + steal + ("" if placed.get("others_on_own_core", 0) == 0 else f"; {placed['others_on_own_core']} other threads allowed there")
 
 
 def summary_markdown(r: dict[str, Any]) -> str:
-    lat, jit = r["latency_us"], r["jitter"]
+    lat, jit, runs = r["latency_us"], r["jitter"], r["deployed_latency_runs"]
     pairs_text = ", ".join(f"×{x['ratio_p99']:.2f}" for x in jit["pairs"])
     locked_pairs_text = ", ".join(f"{x['added_p50_us']:+.0f}" for x in lat["phase_locked_pairs"])
     lines = [
         "| measure | gateway | baseline (same run) | ratio / added | target |",
         "|---|---|---|---|---|",
         f"| estimator step, grips6 momentum (µs, p50 / p99) | {r['estimator_cpu_us']['grips6/momentum']['p50']:.1f} / {r['estimator_cpu_us']['grips6/momentum']['p99']:.1f} | — | — | ≤ 50 p50 |",
-        f"| frame → subscriber, as deployed, phase-locked (µs, p50 / p99 / max) | {lat['gateway']['p50']:.0f} / {lat['gateway']['p99']:.0f} / {lat['gateway']['max']:.0f} | bare Zenoh hop {lat['bare_zenoh']['p50']:.0f} / {lat['bare_zenoh']['p99']:.0f} / {lat['bare_zenoh']['max']:.0f} | ×{lat['ratio_p50']:.2f}, {lat['added_p50_us']:+.0f} µs p50 ({lat['added_p50_us_vs_hop_just_before']:+.0f} vs a hop measured just before: {r['deployed_latency_runs']['phase_locked']['bare_zenoh_just_before']['p50']:.0f}; the median of {len(lat['phase_locked_pairs'])} alternating pairs: {locked_pairs_text}) | ≤ +100 µs p50 |",
-        f"| frame → subscriber, as deployed, free-running grid (µs, p50 / p99) | {lat['gateway_free_running']['p50']:.0f} / {lat['gateway_free_running']['p99']:.0f} | bare Zenoh hop {lat['bare_zenoh']['p50']:.0f} / {lat['bare_zenoh']['p99']:.0f} | {lat['added_p50_us_free_running']:+.0f} µs p50 | — |",
+        f"| frame → subscriber, the shipped default (free-running grid, phase lock off) (µs, p50 / p99; invalid samples, not counted) | {lat['gateway_free_running']['p50']:.0f} / {lat['gateway_free_running']['p99']:.0f}; {runs['free_running']['invalid_pct']:.1f} % invalid | bare Zenoh hop {lat['bare_zenoh']['p50']:.0f} / {lat['bare_zenoh']['p99']:.0f} | {lat['added_p50_us_free_running']:+.0f} µs p50 | ≤ +100 µs p50 |",
+        f"| frame → subscriber, `gateway.phase_lock` on (µs, p50 / p99 / max; invalid samples, not counted) | {lat['gateway']['p50']:.0f} / {lat['gateway']['p99']:.0f} / {lat['gateway']['max']:.0f}; {runs['phase_locked']['invalid_pct']:.1f} % invalid | bare Zenoh hop {lat['bare_zenoh']['p50']:.0f} / {lat['bare_zenoh']['p99']:.0f} / {lat['bare_zenoh']['max']:.0f} | ×{lat['ratio_p50']:.2f}, {lat['added_p50_us']:+.0f} µs p50 ({lat['added_p50_us_vs_hop_just_before']:+.0f} vs a hop measured just before: {runs['phase_locked']['bare_zenoh_just_before']['p50']:.0f}; the median of {len(lat['phase_locked_pairs'])} alternating pairs: {locked_pairs_text}) | ≤ +100 µs p50 |",
         f"| frame → publish, phase-locked / busy wait / free-running (µs, p50) | {lat['gateway_frame_to_publish']['p50']:.0f} / {lat['gateway_busy_wait_frame_to_publish']['p50']:.0f} / {lat['gateway_free_running_frame_to_publish']['p50']:.0f} | — | — | — |",
         f"| pipeline step, grips6 (µs, p50): back to back / once per ms asleep between / busy between | {r['step_paced_us']['back_to_back']['p50']:.0f} / {r['step_paced_us']['paced_asleep']['p50']:.0f} / {r['step_paced_us']['paced_busy']['p50']:.0f} | Python reference, back to back {r['step_paced_us']['back_to_back_python_reference']['p50']:.0f} | ×{r['step_paced_us']['back_to_back']['p50'] / r['step_paced_us']['back_to_back_python_reference']['p50']:.2f} | — |",
         f"| frame → subscriber, as deployed, phase-locked with `busy_wait` (µs, p50 / p99) | {lat['gateway_busy_wait']['p50']:.0f} / {lat['gateway_busy_wait']['p99']:.0f} | bare Zenoh hop {lat['bare_zenoh']['p50']:.0f} / {lat['bare_zenoh']['p99']:.0f} | {lat['added_p50_us_busy_wait']:+.0f} µs p50 ({lat['added_p50_us_busy_wait_vs_hop_just_before']:+.0f} vs a hop measured just before: {r['deployed_latency_runs']['phase_locked_busy_wait']['bare_zenoh_just_before']['p50']:.0f}) | ≤ +100 µs p50 |",
         f"| frame → subscriber, phase-locked, sensor a thread of the daemon's process (µs, p50 / p99) | {lat['gateway_sensor_thread']['p50']:.0f} / {lat['gateway_sensor_thread']['p99']:.0f} | bare Zenoh hop {lat['bare_zenoh']['p50']:.0f} / {lat['bare_zenoh']['p99']:.0f} | {lat['gateway_sensor_thread']['p50'] - lat['bare_zenoh']['p50']:+.0f} µs p50 | — |",
         f"| publish → subscriber, phase-locked (µs, p50 / p99) | {lat['gateway_publish_to_subscriber']['p50']:.0f} / {lat['gateway_publish_to_subscriber']['p99']:.0f} | bare Zenoh hop {lat['bare_zenoh']['p50']:.0f} / {lat['bare_zenoh']['p99']:.0f} | {lat['gateway_publish_to_subscriber']['p50'] - lat['bare_zenoh']['p50']:+.0f} µs p50 | — |",
         f"| frame → subscriber, simulator embedded (µs, p50 / p99) | {lat['gateway_embedded_sim']['p50']:.0f} / {lat['gateway_embedded_sim']['p99']:.0f} | — | — | — |",
+        f"| deadline → wrench put at 1 kHz, daemon as deployed (µs, p50 / p99 / max) | {jit['gateway_deadline_to_put_us']['p50']:.0f} / {jit['gateway_deadline_to_put_us']['p99']:.0f} / {jit['gateway_deadline_to_put_us']['max']:.0f} | bare loop, deadline → end of its step {jit['bare_deadline_to_end_us']['p50']:.0f} / {jit['bare_deadline_to_end_us']['p99']:.0f} / {jit['bare_deadline_to_end_us']['max']:.0f} | the median jitter pair's | — |",
         f"| cycle lateness at 1 kHz, daemon as deployed (µs, p50 / p99) | {jit['gateway_p50_us']:.0f} / {jit['gateway_p99_us']:.0f} | bare loop, the sensor process beside it {jit['bare_p50_us']:.0f} / {jit['bare_p99_us']:.0f} | ×{jit['ratio_p99']:.2f} p99, the median of {len(jit['pairs'])} alternating pairs ({pairs_text}) | ≤ ×1.3 p99 |",
-        *([f"| cycle lateness at {oj['rate_hz'] / 1e3:g} kHz, the daemon alone on CPU {oj['own_core']} at SCHED_FIFO {OWN_CORE_PRIORITY}, sensor-fed (µs, p50 / p99) | {oj['gateway_p50_us']:.0f} / {oj['gateway_p99_us']:.0f} | bare loop placed the same {oj['bare_p50_us']:.0f} / {oj['bare_p99_us']:.0f} | ×{oj['ratio_p99']:.2f} p99 | ≤ ×1.3 p99 |" for oj in [jit.get("own_core")] if oj]),
-        f"| cycle lateness at 1 kHz, simulator embedded (µs, p50 / p99) | {jit['with_embedded_sim_p50_us']:.0f} / {jit['with_embedded_sim_p99_us']:.0f} | bare loop {jit['bare_p50_us']:.0f} / {jit['bare_p99_us']:.0f} | ×{jit['with_embedded_sim_ratio_p99']:.2f} p99 | — |",
+        *(
+            [
+                f"| cycle lateness at {oj['rate_hz'] / 1e3:g} kHz, the daemon alone on CPU {oj['own_core']} at SCHED_FIFO {OWN_CORE_PRIORITY}, sensor-fed (µs, p50 / p99) | {oj['gateway_p50_us']:.0f} / {oj['gateway_p99_us']:.0f} | bare loop placed the same {oj['bare_p50_us']:.0f} / {oj['bare_p99_us']:.0f} | ×{oj['ratio_p99']:.2f} p99 | ≤ ×1.3 p99 |"
+                for oj in [jit.get("own_core")]
+                if oj
+            ]
+        ),
+        f"| cycle lateness at 1 kHz, simulator embedded (µs, p50 / p99) | {jit['with_embedded_sim_p50_us']:.0f} / {jit['with_embedded_sim_p99_us']:.0f} | bare loop {jit['bare_p50_us']:.0f} / {jit['bare_p99_us']:.0f} | ×{jit['with_embedded_simratio_p99']:.2f} p99 | — |",
         f"| overruns at 1 kHz: sensor-fed as deployed, free-running / phase-locked; the jitter pairs (sensor-fed, free-running); simulator embedded | {r['deployed_latency_runs']['free_running']['overrun_pct']:.3f} % / {r['deployed_latency_runs']['phase_locked']['overrun_pct']:.3f} %; {jit['gateway_overrun_pct']:.3f} %; {jit['with_embedded_sim_overrun_pct']:.3f} % | bare loop {jit['bare_overrun_pct']:.3f} % | — | < 0.1 % |",
         f"| simulator embedded, SCHED_FIFO cycle 50 / plant 40 ({_rt_text(r['daemon_1khz_realtime'])}): overruns, lateness p99 | {jit['with_embedded_sim_realtime_overrun_pct']:.3f} %, {jit['with_embedded_sim_realtime_p99_us']:.0f} µs | bare loop {jit['bare_overrun_pct']:.3f} %, {jit['bare_p99_us']:.0f} µs | — | — |",
         f"| a tick's {r['ingest_cpu_us']['frames_per_tick']} frames off the socket into the store (µs, p50 / p99): compiled ingest | {r['ingest_cpu_us']['socket_compiled']['p50']:.1f} / {r['ingest_cpu_us']['socket_compiled']['p99']:.1f} | Python reference (python-can) {r['ingest_cpu_us']['python_reference']['p50']:.1f} / {r['ingest_cpu_us']['python_reference']['p99']:.1f}; python-can + compiled decode {r['ingest_cpu_us']['python_can_compiled_decode']['p50']:.1f} | ×{r['ingest_cpu_us']['speedup_p50']:.1f} p50 | — |",
         f"| the cycle's puts, a subscriber in another process (µs p50): the wrench, express / τ̂ext and the joint state, batched / all three (and their p99) | {r['publish_cpu_us']['wrench_express']['p50']:.1f} / {r['publish_cpu_us']['tau_ext_batched']['p50']:.1f} and {r['publish_cpu_us']['joint_state_batched']['p50']:.1f} / {r['publish_cpu_us']['all_three']['p50']:.1f} ({r['publish_cpu_us']['all_three']['p99']:.1f}) | — | — | — |",
         f"| zero-loss ingest (frames/s) | {r['ingest_max_fps']} | — | — | ≥ 8000 |",
         f"| highest rate with < 0.1 % overruns (and at every lower rate), as deployed (sensor-fed) / simulator embedded | {r['max_rate_hz']:g} Hz / {r['max_rate_hz_with_embedded_sim']:g} Hz | bare loop {r['max_rate_hz_bare_loop']:g} Hz | — | 1 kHz; say what 2 and 4 do |",
-        *([f"| overruns at 1 kHz, the daemon alone on CPU {own1['own_core']} (its cycle {_own_core_text(own1)}), the sensor and the subscriber on the other CPUs; sensor-fed, free-running | {own1['overrun_pct']:.3f} % | bare loop placed the same {own1['bare_overrun_pct']:.3f} % | — | < 0.1 % on an otherwise idle core |" for own1 in r["rates"] if own1["own_core"] is not None and own1["rate_hz"] == 1000.0]),
-        *([f"| the same, the daemon alone on CPU {r['own_core']} (its cycle at SCHED_FIFO {OWN_CORE_PRIORITY}), the sensor and the subscriber on the other CPUs | {r['max_rate_hz_own_core']:g} Hz | bare loop, the same placement {r['max_rate_hz_own_core_bare_loop']:g} Hz | — | 1 kHz on an otherwise idle core |"] if r.get("own_core") is not None else []),
+        *(
+            [
+                f"| overruns at 1 kHz, the daemon alone on CPU {own1['own_core']} (its cycle {_own_core_text(own1)}), the sensor and the subscriber on the other CPUs; sensor-fed, free-running | {own1['overrun_pct']:.3f} % | bare loop placed the same {own1['bare_overrun_pct']:.3f} % | — | < 0.1 % on an otherwise idle core |"
+                for own1 in r["rates"]
+                if own1["own_core"] is not None and own1["rate_hz"] == 1000.0
+            ]
+        ),
+        *(
+            [
+                f"| the same, the daemon alone on CPU {r['own_core']} (its cycle at SCHED_FIFO {OWN_CORE_PRIORITY}), the sensor and the subscriber on the other CPUs | {r['max_rate_hz_own_core']:g} Hz | bare loop, the same placement {r['max_rate_hz_own_core_bare_loop']:g} Hz | — | 1 kHz on an otherwise idle core |"
+            ]
+            if r.get("own_core") is not None
+            else []
+        ),
         f"| RSS (MB) / slope (MB/min): the daemon; beside it the simulator's process, and the daemon as deployed | {r['rss_mb']:.1f} / {r['rss_slope_mb_per_min']:+.3f} | simulator process {r['rss_simulator_process_mb']:.1f}; as deployed {r['rss_mb_as_deployed']:.1f} | — | ≤ 200, flat |",
         "",
         "| estimator | grips6 p50 / p99 µs | pallet4 p50 / p99 µs |",
@@ -1026,9 +1356,15 @@ def summary_markdown(r: dict[str, Any]) -> str:
     for kind in ESTIMATORS:
         a, b = r["estimator_cpu_us"][f"grips6/{kind}"], r["estimator_cpu_us"][f"pallet4/{kind}"]
         lines.append(f"| {kind} | {a['p50']:.1f} / {a['p99']:.1f} | {b['p50']:.1f} / {b['p99']:.1f} |")
-    lines += ["", "| rate | fed by | overruns | lateness p50 / p99 µs | bare loop, same rate (beside the sensor process where the daemon had it): overruns, lateness p99 µs |", "|---|---|---|---|---|"]
+    lines += [
+        "",
+        "| rate | fed by | overruns | lateness p50 / p99 µs | bare loop, same rate (beside the sensor process where the daemon had it): overruns, lateness p99 µs |",
+        "|---|---|---|---|---|",
+    ]
     for x in r["rates"]:
         bare = f"{x['bare_overrun_pct']:.3f} %, {x['bare_lateness_us']['p99']:.0f}" if "bare_overrun_pct" in x else "—"
         where = "" if x["own_core"] is None else f", the daemon alone on CPU {x['own_core']} (its cycle {_own_core_text(x)})"
-        lines.append(f"| {x['rate_hz']:g} Hz | {x['feed']}{'' if x['embedded_sim'] else ' (as deployed)'}{where} | {x['overrun_pct']:.3f} % | {x['lateness_us']['p50']:.0f} / {x['lateness_us']['p99']:.0f} | {bare} |")
+        lines.append(
+            f"| {x['rate_hz']:g} Hz | {x['feed']}{'' if x['embedded_sim'] else ' (as deployed)'}{where} | {x['overrun_pct']:.3f} % | {x['lateness_us']['p50']:.0f} / {x['lateness_us']['p99']:.0f} | {bare} |"
+        )
     return "\n".join(lines)

@@ -41,19 +41,19 @@ import struct
 import sys
 import threading
 import time
+from collections.abc import Callable
+from typing import TYPE_CHECKING
 
-from typing import TYPE_CHECKING, Callable
-
-from gateway.loop import CycleStats, FixedRateLoop, WallClock, set_process_affinity, set_thread_timer_slack
-from gateway.wire import WRENCH
-from gateway.zenoh_io import open_session, realtime_publisher
+from proprio.core.loop import CycleStats, FixedRateLoop, WallClock, set_thread_timer_slack
+from proprio.core.wire import WRENCH
+from proprio.core.zenoh_io import open_session, realtime_publisher
 
 if TYPE_CHECKING:
     import subprocess
 
     import can
 
-    from gateway.config.schema import Config
+    from proprio.core.config.schema import Config
 
 STAMP = struct.Struct("<q")
 
@@ -74,7 +74,12 @@ def run_pub(listen: str, key: str, rate_hz: float, seconds: float) -> None:
         pub = realtime_publisher(session, key)
         payload = bytearray(WRENCH.size)
         period = int(1e9 / rate_hz)
-        loop = FixedRateLoop(period, WallClock(50_000), lambda t, dt, late: (STAMP.pack_into(payload, 0, time.time_ns()), pub.put(bytes(payload))))
+
+        def put_stamped(t_ns: int, dt_s: float, late: bool) -> None:
+            STAMP.pack_into(payload, 0, time.time_ns())
+            pub.put(bytes(payload))
+
+        loop = FixedRateLoop(period, WallClock(50_000), put_stamped)
         loop.stop_event = stop
         print("ready", flush=True)
         timer = threading.Timer(seconds, stop.set)
@@ -89,7 +94,7 @@ def run_sub(connect: str, prefix: str, seconds: float) -> None:
     """A subscriber of the daemon's three per-cycle streams (wrench, τ̂ext, joint state) under
     ``prefix``, as the haptic master's client: it prints ``first`` when the first wrench
     arrives, and on SIGTERM (or after ``seconds``) the samples it received per stream as JSON."""
-    from gateway.zenoh_io import Keys, open_leaf_session
+    from proprio.core.zenoh_io import Keys, open_leaf_session
 
     keys = Keys(prefix)
     counts = {"wrench": 0, "tau_ext": 0, "joint_state": 0}
@@ -103,11 +108,15 @@ def run_sub(connect: str, prefix: str, seconds: float) -> None:
             if name == "wrench" and not first.is_set():
                 first.set()
                 print("first", flush=True)
+
         return on
 
     session = open_leaf_session([connect], 30.0)
     try:
-        subs = [session.declare_subscriber(key, counter(name)) for name, key in (("wrench", keys.wrench), ("tau_ext", keys.tau_ext), ("joint_state", keys.joint_state))]
+        subs = [
+            session.declare_subscriber(key, counter(name))
+            for name, key in (("wrench", keys.wrench), ("tau_ext", keys.tau_ext), ("joint_state", keys.joint_state))
+        ]
         print("ready", flush=True)
         stop.wait(seconds)
         for sub in subs:
@@ -117,24 +126,24 @@ def run_sub(connect: str, prefix: str, seconds: float) -> None:
     print(json.dumps(counts), flush=True)
 
 
-def _sensor_frames(cfg: "Config", seconds: float) -> list[list["can.Message"]]:
+def _sensor_frames(cfg: Config, seconds: float) -> list[list[can.Message]]:
     """The simulated arm's frames, tick by tick, encoded before the run (the replay sends only)."""
     import can
 
-    from simulator.arm import SimulatedArm
+    from proprio.simulator.arm import SimulatedArm
 
     arm = SimulatedArm(cfg)
     ticks = int(min(seconds + 5.0, 40.0) * cfg.simulator.frame_rate_hz)  # replayed in a loop beyond that
     return [[can.Message(arbitration_id=fid, data=data, is_extended_id=False) for fid, data in arm.tick()[0]] for _ in range(ticks)]
 
 
-def wire_time_s(msg: "can.Message", bitrate_bps: float) -> float:
+def wire_time_s(msg: can.Message, bitrate_bps: float) -> float:
     """The time a classic CAN data frame occupies the wire (s): 47 bits of framing (67 with a
     29-bit id) plus 8 per data byte, bit stuffing not counted (so a lower bound)."""
     return ((67 if msg.is_extended_id else 47) + 8 * msg.dlc) / bitrate_bps
 
 
-def _sensor_loop(cfg: "Config", bus: "can.BusABC", seconds: float, sensor_ppm: float, stop: threading.Event, bitrate_bps: float = 0.0) -> FixedRateLoop:
+def _sensor_loop(cfg: Config, bus: can.BusABC, seconds: float, sensor_ppm: float, stop: threading.Event, bitrate_bps: float = 0.0) -> FixedRateLoop:
     """A loop sending one tick of frames per sensor period; its clock runs ``sensor_ppm`` fast.
     ``bitrate_bps`` > 0: each frame is sent no earlier than its slot on a bus of that bit rate
     (from when the tick's first frame was out, the wire time of the frames before it), as a
@@ -172,8 +181,8 @@ def _sensor_loop(cfg: "Config", bus: "can.BusABC", seconds: float, sensor_ppm: f
 
 def run_sensor(config: str, channel: str, seconds: float, sensor_ppm: float, bitrate_bps: float = 0.0) -> None:
     """The sensor as its own process: frames to the daemon's datagram socket at ``channel``."""
-    from drivers.dgram_bus import DatagramBus
-    from gateway.config import load_config
+    from proprio.core.config import load_config
+    from proprio.drivers.dgram_bus import DatagramBus
 
     cfg = load_config(config)
     bus = DatagramBus(channel, bind=False)
@@ -203,8 +212,19 @@ def _stop_sensor(peer: subprocess.Popen[str]) -> None:
         peer.wait(5.0)
 
 
-def run_gateway(config: str, listen: str, seconds: float, phase_lock: bool, sensor_ppm: float, sensor: str, busy_wait: bool = False, bitrate_bps: float = 0.0, rate_hz: float | None = None,
-                own_core: int | None = None, realtime: int = 0) -> None:
+def run_gateway(
+    config: str,
+    listen: str,
+    seconds: float,
+    phase_lock: bool,
+    sensor_ppm: float,
+    sensor: str,
+    busy_wait: bool = False,
+    bitrate_bps: float = 0.0,
+    rate_hz: float | None = None,
+    own_core: int | None = None,
+    realtime: int = 0,
+) -> None:
     """The daemon (no simulator thread) and a replaying sensor: another process on a datagram
     socket, or a thread on the same virtual bus.  The sensor's clock runs ``sensor_ppm`` fast
     against the host's, as a real one drifts: over a run its frames slide through every phase
@@ -218,11 +238,16 @@ def run_gateway(config: str, listen: str, seconds: float, phase_lock: bool, sens
 
     import can
 
-    from gateway.config import load_config
-    from gateway.daemon import Gateway
+    from proprio.core.config import load_config
+    from proprio.gateway.daemon import Gateway
 
     cfg = load_config(config)
-    cfg = replace(cfg, gateway=replace(cfg.gateway, rate_hz=rate_hz or cfg.gateway.rate_hz, phase_lock=replace(cfg.gateway.phase_lock, enabled=phase_lock, busy_wait=busy_wait)))
+    cfg = replace(
+        cfg,
+        gateway=replace(
+            cfg.gateway, rate_hz=rate_hz or cfg.gateway.rate_hz, phase_lock=replace(cfg.gateway.phase_lock, enabled=phase_lock, busy_wait=busy_wait)
+        ),
+    )
     sensor_cpus: set[int] | None = None
     if own_core is not None:  # the daemon moves itself there when its cycle starts (run())
         sensor_cpus = other_cpus(own_core)
@@ -232,23 +257,46 @@ def run_gateway(config: str, listen: str, seconds: float, phase_lock: bool, sens
     stop = threading.Event()
     tmp = tempfile.TemporaryDirectory(prefix="proprio-perf-")
     if sensor == "process":
-        from drivers.dgram_bus import DatagramBus
+        from proprio.drivers.dgram_bus import DatagramBus
 
         path = str(Path(tmp.name) / "can.sock")
-        gw = Gateway(cfg, listen=[listen], embed_sim=False, status_sink=lambda line: None)
-        gw._open_bus = lambda: DatagramBus(path, bind=True)  # type: ignore[method-assign]
+        gw = Gateway(cfg, listen=[listen], embed_sim=False, status_sink=lambda line: None, bus_factory=lambda: DatagramBus(path, bind=True))
     else:
         channel = f"perf-sensor-{time.monotonic_ns()}"
         cfg = replace(cfg, can=replace(cfg.can, interface="virtual", channel=channel))
         gw = Gateway(cfg, listen=[listen], embed_sim=False, status_sink=lambda line: None)
         sensor_bus = can.Bus(interface="virtual", channel=channel)
         sensor_loop = _sensor_loop(cfg, sensor_bus, seconds, sensor_ppm, stop)
-    signal.signal(signal.SIGTERM, lambda *_: (stop.set(), gw.request_stop()))
+
+    def stop_all(*_: object) -> None:
+        stop.set()
+        gw.request_stop()
+
+    signal.signal(signal.SIGTERM, stop_all)
     gw.start()  # opens the bus: the sensor's socket exists from here
     peer: subprocess.Popen[str] | None = None
     th: threading.Thread | None = None
     if sensor == "process":
-        peer = subprocess.Popen([sys.executable, "-m", "bench.perf_peer", "sensor", "--config", config, "--channel", path, "--seconds", f"{seconds:g}", "--sensor-ppm", f"{sensor_ppm:g}", "--bitrate", f"{bitrate_bps:g}"], stdout=subprocess.PIPE, text=True)
+        peer = subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "proprio.bench.perf_peer",
+                "sensor",
+                "--config",
+                config,
+                "--channel",
+                path,
+                "--seconds",
+                f"{seconds:g}",
+                "--sensor-ppm",
+                f"{sensor_ppm:g}",
+                "--bitrate",
+                f"{bitrate_bps:g}",
+            ],
+            stdout=subprocess.PIPE,
+            text=True,
+        )
         if sensor_cpus is not None:  # before it starts a thread (its interpreter is still starting)
             os.sched_setaffinity(peer.pid, sensor_cpus)
         assert peer.stdout is not None
@@ -259,7 +307,7 @@ def run_gateway(config: str, listen: str, seconds: float, phase_lock: bool, sens
         th = threading.Thread(target=sensor_loop.run, name="sensor", daemon=True)
         th.start()
     print("ready", flush=True)
-    timer = threading.Timer(seconds, lambda: (stop.set(), gw.request_stop()))
+    timer = threading.Timer(seconds, stop_all)
     timer.daemon = True  # a SIGTERM before it fires must not leave the process waiting for it
     timer.start()
     try:
@@ -275,14 +323,23 @@ def run_gateway(config: str, listen: str, seconds: float, phase_lock: bool, sens
         tmp.cleanup()
 
 
-def run_loop(rate_hz: float, spin_us: float, seconds: float, timer_slack_us: float, own_core: int | None = None, realtime: int = 0,
-             sensor_config: str | None = None, sensor_ppm: float = 100.0, bitrate_bps: float = 0.0) -> None:
+def run_loop(
+    rate_hz: float,
+    spin_us: float,
+    seconds: float,
+    timer_slack_us: float,
+    own_core: int | None = None,
+    realtime: int = 0,
+    sensor_config: str | None = None,
+    sensor_ppm: float = 100.0,
+    bitrate_bps: float = 0.0,
+) -> None:
     """``own_core`` / ``realtime``: the loop's CPU and SCHED_FIFO priority, as the daemon's cycle's.
     ``sensor_config``: the sensor process beside the loop, as beside the fed daemon (its frames
     to this process's datagram socket, which each cycle empties without decoding): the
     benchmark's stand-in for the CAN hardware wakes six times a tick on these two vCPUs, and a
     baseline without it credits that load to the daemon (measured, eight alternating rounds
-    of 8 s, 2026-12-18 00:50: this loop's p99 lateness 4.9 µs alone, 17.1 µs with the sensor
+    of 8 s: this loop's p99 lateness 4.9 µs alone, 17.1 µs with the sensor
     beside it, median of the rounds, worse in all eight; the daemon 3.0 unfed, 9.9 fed)."""
     import subprocess
     import tempfile
@@ -298,8 +355,26 @@ def run_loop(rate_hz: float, spin_us: float, seconds: float, timer_slack_us: flo
         sink = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
         sink.bind(path)
         sink.setblocking(False)
-        peer = subprocess.Popen([sys.executable, "-m", "bench.perf_peer", "sensor", "--config", sensor_config, "--channel", path, "--seconds", f"{seconds + 5:g}", "--sensor-ppm", f"{sensor_ppm:g}", "--bitrate", f"{bitrate_bps:g}"],
-                                stdout=subprocess.PIPE, text=True)
+        peer = subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "proprio.bench.perf_peer",
+                "sensor",
+                "--config",
+                sensor_config,
+                "--channel",
+                path,
+                "--seconds",
+                f"{seconds + 5:g}",
+                "--sensor-ppm",
+                f"{sensor_ppm:g}",
+                "--bitrate",
+                f"{bitrate_bps:g}",
+            ],
+            stdout=subprocess.PIPE,
+            text=True,
+        )
         if own_core is not None:
             os.sched_setaffinity(peer.pid, other_cpus(own_core))
         assert peer.stdout is not None
@@ -316,7 +391,9 @@ def run_loop(rate_hz: float, spin_us: float, seconds: float, timer_slack_us: flo
             tmp.cleanup()
 
 
-def _run_loop(rate_hz: float, spin_us: float, seconds: float, timer_slack_us: float, own_core: int | None, realtime: int, sink: socket.socket | None, drained: list[int]) -> None:
+def _run_loop(
+    rate_hz: float, spin_us: float, seconds: float, timer_slack_us: float, own_core: int | None, realtime: int, sink: socket.socket | None, drained: list[int]
+) -> None:
     if own_core is not None:
         other_cpus(own_core)  # the same check as the daemon's
         os.sched_setaffinity(0, {own_core})
@@ -347,9 +424,22 @@ def _run_loop(rate_hz: float, spin_us: float, seconds: float, timer_slack_us: fl
     loop = FixedRateLoop(int(1e9 / rate_hz), WallClock(int(spin_us * 1000)), step, stats)
     loop.run(int(seconds * rate_hz))
     p50, p99 = stats.lateness_percentiles()
-    print(json.dumps({"cycles": stats.cycles, "overruns": stats.overruns, "lateness_us": {"p50": p50, "p99": p99, "max": stats.max_lateness_us},
-                      "cpus": sorted(os.sched_getaffinity(0)), "realtime_priority": realtime, "realtime_error": realtime_error,
-                      "sensor_beside": sink is not None, "sensor_frames_drained": drained[0]}), flush=True)
+    print(
+        json.dumps(
+            {
+                "cycles": stats.cycles,
+                "overruns": stats.overruns,
+                "lateness_us": {"p50": p50, "p99": p99, "max": stats.max_lateness_us},
+                "deadline_to_end_us": stats.response.summary(),  # deadline → the end of its step (the loop records it)
+                "cpus": sorted(os.sched_getaffinity(0)),
+                "realtime_priority": realtime,
+                "realtime_error": realtime_error,
+                "sensor_beside": sink is not None,
+                "sensor_frames_drained": drained[0],
+            }
+        ),
+        flush=True,
+    )
 
 
 def main() -> None:
@@ -371,7 +461,9 @@ def main() -> None:
     p.add_argument("--seconds", type=float, default=10.0)
     p.add_argument("--own-core", type=int, default=None, help="the loop on this CPU")
     p.add_argument("--realtime", type=int, default=0, help="the loop's SCHED_FIFO priority (0: normal scheduling)")
-    p.add_argument("--sensor-config", default=None, help="run the sensor process beside the loop (its frames emptied each cycle, not decoded), as beside the fed daemon")
+    p.add_argument(
+        "--sensor-config", default=None, help="run the sensor process beside the loop (its frames emptied each cycle, not decoded), as beside the fed daemon"
+    )
     p.add_argument("--sensor-ppm", type=float, default=100.0)
     p.add_argument("--bitrate", type=float, default=0.0, help="the sensor's frames spaced by their wire time at this bit rate (bit/s); 0: back to back")
     p = sub.add_parser("gateway")
@@ -381,7 +473,12 @@ def main() -> None:
     p.add_argument("--phase-lock", action="store_true")
     p.add_argument("--sensor-ppm", type=float, default=100.0, help="the sensor clock's drift against the host's")
     p.add_argument("--busy-wait", action="store_true", help="gateway.phase_lock.busy_wait")
-    p.add_argument("--sensor", choices=("process", "thread"), default="process", help="the sensor: its own process (frames through the kernel) or a thread on the virtual bus")
+    p.add_argument(
+        "--sensor",
+        choices=("process", "thread"),
+        default="process",
+        help="the sensor: its own process (frames through the kernel) or a thread on the virtual bus",
+    )
     p.add_argument("--bitrate", type=float, default=0.0, help="the sensor process's frames spaced by their wire time at this bit rate (bit/s); 0: back to back")
     p.add_argument("--rate", type=float, default=None, help="the cycle's rate (Hz) instead of the config's")
     p.add_argument("--own-core", type=int, default=None, help="the daemon alone on this CPU (gateway.cpu_affinity: all its threads), the sensor on the others")

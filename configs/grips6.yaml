@@ -1,6 +1,6 @@
 # proprio installation config: the reference 6-DoF hydraulic arm (Kraft GRIPS style),
 # simulated on python-can's in-process virtual bus, Zenoh on loopback.
-# Every key is documented in README.md, "Config reference". Units are in the key names.
+# Every key is documented in docs/config.md. Units are in the key names.
 robot:
   name: grips6
   urdf: grips6.urdf            # relative to this file
@@ -97,7 +97,7 @@ gateway:
     key_prefix: proprio/grips6
     config_file: null          # e.g. zenoh/acl.json5 (usrpwd + access control) or zenoh/tls.json5 (mutual TLS; listen on tls/...)
     allow_tare: false          # P/tare changes the estimate: true needs authentication in config_file
-  command:                     # a haptic master's set points on P/command (README "Command path")
+  command:                     # a haptic master's set points on P/command (docs/command-path.md)
     enabled: false             # moves the arm: true needs authentication in zenoh.config_file, as allow_tare
     key: command
     mode: pose                 # pose (tool position through the mapping and the IK) | joint (rad)

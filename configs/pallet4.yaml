@@ -78,7 +78,7 @@ gateway:
     listen: [tcp/127.0.0.1:7448]
     connect: []
     key_prefix: proprio/pallet4
-  command:                     # README "Command path"; off: true needs authentication (zenoh.config_file)
+  command:                     # docs/command-path.md; off: true needs authentication (zenoh.config_file)
     enabled: false
     mode: pose
     mapping: {scale: 4.0, offset_m: [1.60, 0.00, 0.75], rotation_rpy_rad: [0.0, 0.0, 0.0], force_scale: 0.02}

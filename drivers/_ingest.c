@@ -1,6 +1,6 @@
 /* The per-frame work of the ingest, in C: receive, decode, check, store.
  *
- * Measured on 2026-12-17's host, each sensor frame cost the cycle ~26 us of Python: ~16 us
+ * Through python-can and the Python ingest, each sensor frame costs the cycle ~26 us: ~16 us
  * to receive it through python-can (select, recvmsg, a can.Message) and ~10 us to decode it
  * and write it into the store (drivers.ingest.FrameIngest.handle) -- six frames per 1 kHz
  * tick for the reference arm, and the newest frame's share of that is latency.  This module
@@ -14,9 +14,21 @@
  * The sockets are a SocketCAN raw socket (python-can's socketcan bus: struct can_frame or
  * canfd_frame, the kernel's SO_TIMESTAMPNS stamp) or the Unix datagram link of
  * drivers.dgram_bus (its 22-byte record).  drivers.ingest.FrameIngest keeps the Python
- * implementation as the reference (it runs where this module was not built, with
- * PROPRIO_NO_KERNELS=1, and for a DBC message this plan cannot decode); tests/test_ingest_kernel.py
- * checks that both give the same store and counters, frame by frame.
+ * implementation as the reference (it runs where this module was not built, or with
+ * PROPRIO_NO_KERNELS=1); tests/test_ingest_kernel.py, tests/test_properties.py and
+ * tests/test_codec_property.py check that both give the same store and counters, frame by frame.
+ *
+ * The decode follows drivers.dbc's plan (the one codec of every path): per signal, its raw
+ * bits at any position of a frame of 0..64 bytes, Intel or Motorola, read as a two's
+ * complement integer of 1..64 bits or an IEEE float32/float64, then raw * scale + offset; a
+ * value that is not finite is a decode error, as in Python.  A message whose layout the plan
+ * lacks (multiplexed; an integer conversion exact only in Python's integers) has no plans
+ * but a Python decoder (drivers.dbc.MessageCodec.decode) that this module calls for each of
+ * its frames; the rest of the frame's work stays here.  That call allocates; nothing else
+ * per frame does.
+ *
+ * The build compiles in this file's SHA-256 (setup.py: PROPRIO_SOURCE_SHA256), exported as
+ * SOURCE_SHA256: drivers/kernel.py does not use a module built from another source.
  *
  * Only the Python C API and the buffer protocol are used (no numpy headers).  The store's
  * arrays and the counters are bound at construction and held for the kernel's life; nothing
@@ -63,16 +75,24 @@ enum { FMT_SOCKETCAN = 0, FMT_DGRAM = 1 };
 #define MAX_SIGNALS 8
 #define MAX_DATA 64
 
+/* how a signal's raw bits are read (drivers.dbc.INT, FLOAT32, FLOAT64) */
+enum { K_INT = 0, K_FLOAT32 = 1, K_FLOAT64 = 2 };
+
+/* One signal: its raw bits are (word >> shift) & mask, word the frame read as one integer,
+ * little-endian (Intel) or big-endian (big: Motorola).  A frame of at most 8 bytes is read
+ * into both words once; a longer one per signal: nbytes bytes from data[first], stepping by
+ * step (+1 Intel, -1 Motorola), the least significant first, shifted right by bit. */
 typedef struct {
-    int shift, big_endian;
+    int shift, big, first, step, nbytes, bit, kind;
     uint64_t mask, sign_bit;
     double scale, offset;
 } Plan;
 
 typedef struct {
     uint32_t frame_id;
-    int is_extended, length, joint, has_pressures, has_current, has_counter, has_status, n_plans, needs_be;
+    int is_extended, length, joint, has_pressures, has_current, has_counter, has_status, n_plans, needs_be, all_int, check_finite;
     int64_t counter_modulo;
+    PyObject *decode; /* NULL: the plans decode; else the Python decoder called per frame */
     Plan plans[MAX_SIGNALS];
 } Spec;
 
@@ -140,7 +160,66 @@ static inline int64_t py_mod(int64_t a, int64_t m)
     return r < 0 ? r + m : r;
 }
 
-/* drivers.ingest.FrameIngest.handle, step for step: the joint updated, or -1 (counted: why) */
+/* a signal's raw bits in a frame longer than 8 bytes (drivers.dbc.MessageCodec.decode's
+ * (word >> shift) & mask, the word wider than 64 bits) */
+static inline uint64_t plan_bits(const Plan *p, const unsigned char *data)
+{
+    const unsigned char *b = data + p->first;
+    int m = p->nbytes < 8 ? p->nbytes : 8;
+    uint64_t u = 0;
+    for (int i = 0; i < m; i++)
+        u |= (uint64_t)b[i * p->step] << (8 * i);
+    u >>= p->bit;
+    if (p->nbytes > 8) /* a 9th byte: bit >= 1 here, since the signal has at most 64 bits */
+        u |= (uint64_t)b[8 * p->step] << (64 - p->bit);
+    return u & p->mask;
+}
+
+/* the physical value of a signal whose raw bits are u */
+static inline double plan_value(const Plan *p, uint64_t u)
+{
+    double raw;
+    if (p->kind == K_FLOAT32) {
+        uint32_t w = (uint32_t)u;
+        float x;
+        memcpy(&x, &w, sizeof x);
+        raw = (double)x;
+    } else if (p->kind == K_FLOAT64) {
+        memcpy(&raw, &u, sizeof raw);
+    } else if (p->sign_bit && (u & p->sign_bit)) {
+        raw = (double)(int64_t)(u | ~p->mask); /* negative: sign-extended from the signal's width */
+    } else {
+        raw = (double)u;
+    }
+    return raw * p->scale + p->offset; /* no fused multiply-add (-ffp-contract=off): Python's two roundings */
+}
+
+/* The values of a message without plans, by its Python decoder: 0, -1 a decode error
+ * (counted by the caller), -2 the decoder raised what is no Exception (KeyboardInterrupt,
+ * SystemExit: left set, to propagate as the Python ingest would). */
+static int decode_in_python(const Spec *s, const Frame *f, double *vals)
+{
+    PyObject *data = PyBytes_FromStringAndSize((const char *)f->data, f->length);
+    PyObject *r = data != NULL ? PyObject_CallOneArg(s->decode, data) : NULL;
+    Py_XDECREF(data);
+    PyObject *seq = r != NULL ? PySequence_Fast(r, "decode") : NULL;
+    Py_XDECREF(r);
+    int ok = seq != NULL && PySequence_Fast_GET_SIZE(seq) == s->n_plans;
+    for (int i = 0; ok && i < s->n_plans; i++) {
+        vals[i] = PyFloat_AsDouble(PySequence_Fast_GET_ITEM(seq, i));
+        ok = !(vals[i] == -1.0 && PyErr_Occurred());
+    }
+    Py_XDECREF(seq);
+    if (ok)
+        return 0;
+    if (PyErr_Occurred() && !PyErr_ExceptionMatches(PyExc_Exception))
+        return -2;
+    PyErr_Clear();
+    return -1;
+}
+
+/* drivers.ingest.FrameIngest.handle, step for step: the joint updated, or -1 (counted: why),
+ * or -2 (a Python error set: see decode_in_python) */
 static int handle_frame(IngestKernel *k, const Frame *f)
 {
     count(k, C_FRAMES_RECEIVED, 1);
@@ -172,25 +251,44 @@ static int handle_frame(IngestKernel *k, const Frame *f)
         count(k, C_WRONG_LENGTH, 1);
         return -1;
     }
-    /* the frame as one integer, both byte orders (length <= 8: checked at construction) */
-    uint64_t le = 0, be = 0;
-    for (int i = s->length - 1; i >= 0; i--)
-        le = (le << 8) | f->data[i];
-    if (s->needs_be)
-        for (int i = 0; i < s->length; i++)
-            be = (be << 8) | f->data[i];
     double vals[MAX_SIGNALS];
-    for (int i = 0; i < s->n_plans; i++) {
-        const Plan *p = &s->plans[i];
-        uint64_t word = p->big_endian ? be : le;
-        uint64_t u = (word >> p->shift) & p->mask; /* shift in 0..63: checked at construction */
-        double raw;
-        if (p->sign_bit && (u & p->sign_bit))
-            raw = (double)(int64_t)(u | ~p->mask); /* negative: sign-extended from the signal's width */
+    if (s->decode != NULL) {
+        int r = decode_in_python(s, f, vals);
+        if (r == -2)
+            return -2;
+        if (r < 0) {
+            count(k, C_DECODE_ERRORS, 1);
+            return -1;
+        }
+    } else if (s->length <= 8) { /* the frame as one integer, both byte orders */
+        uint64_t le = 0, be = 0;
+        for (int i = s->length - 1; i >= 0; i--)
+            le = (le << 8) | f->data[i];
+        if (s->needs_be)
+            for (int i = 0; i < s->length; i++)
+                be = (be << 8) | f->data[i];
+        if (s->all_int) /* the common case, without the kind's branches */
+            for (int i = 0; i < s->n_plans; i++) {
+                const Plan *p = &s->plans[i];
+                uint64_t u = ((p->big ? be : le) >> p->shift) & p->mask;
+                double raw = (p->sign_bit && (u & p->sign_bit)) ? (double)(int64_t)(u | ~p->mask) : (double)u;
+                vals[i] = raw * p->scale + p->offset;
+            }
         else
-            raw = (double)u;
-        vals[i] = raw * p->scale + p->offset;
+            for (int i = 0; i < s->n_plans; i++) {
+                const Plan *p = &s->plans[i];
+                vals[i] = plan_value(p, ((p->big ? be : le) >> p->shift) & p->mask); /* shift + width <= 64: checked at construction */
+            }
+    } else {
+        for (int i = 0; i < s->n_plans; i++) /* every byte read lies in the frame: checked at construction */
+            vals[i] = plan_value(&s->plans[i], plan_bits(&s->plans[i], f->data));
     }
+    if (s->check_finite) /* a float signal, a conversion that may pass a double's range, or the Python decoder's */
+        for (int i = 0; i < s->n_plans; i++)
+            if (!isfinite(vals[i])) { /* NaN or ±inf: never stored */
+                count(k, C_DECODE_ERRORS, 1);
+                return -1;
+            }
     Py_ssize_t j = s->joint;
     int at = 1;
     double pa = 0.0, pb = 0.0, current = 0.0;
@@ -381,10 +479,20 @@ static void ik_release(IngestKernel *k)
     }
 }
 
+static void free_specs(IngestKernel *k)
+{
+    if (k->specs != NULL)
+        for (Py_ssize_t i = 0; i < k->n_specs; i++)
+            Py_CLEAR(k->specs[i].decode);
+    PyMem_Free(k->specs);
+    k->specs = NULL;
+    k->n_specs = 0;
+}
+
 static void ik_dealloc(IngestKernel *self)
 {
     ik_release(self);
-    PyMem_Free(self->specs);
+    free_specs(self);
     PyMem_Free(self->waiting);
     Py_TYPE(self)->tp_free((PyObject *)self);
 }
@@ -396,8 +504,69 @@ static int parse_long(PyObject *seq, Py_ssize_t i, long long *out)
     return (*out == -1 && PyErr_Occurred()) ? -1 : 0;
 }
 
+/* one plan: (shift, mask, sign_bit, scale, offset, big_endian[, kind]) -- drivers.dbc.SignalPlan's
+ * fields, the shift and mask over the frame of `length` bytes read as one integer */
+static int parse_plan(PyObject *obj, Plan *q, const Spec *s)
+{
+    PyObject *p = PySequence_Fast(obj, "plan");
+    if (p == NULL)
+        return -1;
+    Py_ssize_t n = PySequence_Fast_GET_SIZE(p);
+    int rc = -1;
+    long long shift = 0, big = 0, kind = K_INT;
+    if (n != 6 && n != 7) {
+        PyErr_SetString(PyExc_ValueError, "plan: expected 6 or 7 fields");
+        goto done;
+    }
+    if (parse_long(p, 0, &shift) < 0 || parse_long(p, 5, &big) < 0 || (n == 7 && parse_long(p, 6, &kind) < 0))
+        goto done;
+    q->mask = PyLong_AsUnsignedLongLong(PySequence_Fast_GET_ITEM(p, 1));
+    q->sign_bit = PyErr_Occurred() ? 0 : PyLong_AsUnsignedLongLong(PySequence_Fast_GET_ITEM(p, 2));
+    q->scale = PyErr_Occurred() ? 0 : PyFloat_AsDouble(PySequence_Fast_GET_ITEM(p, 3));
+    q->offset = PyErr_Occurred() ? 0 : PyFloat_AsDouble(PySequence_Fast_GET_ITEM(p, 4));
+    if (PyErr_Occurred())
+        goto done;
+    int width = 0;
+    while (width < 64 && (q->mask >> width) & 1)
+        width++;
+    if (width == 0 || (width < 64 && (q->mask >> width) != 0)) {
+        PyErr_Format(PyExc_ValueError, "spec for id 0x%x: mask 0x%llx is not 1..64 low bits", s->frame_id, (unsigned long long)q->mask);
+        goto done;
+    }
+    if (shift < 0 || shift + width > 8LL * s->length) {
+        PyErr_Format(PyExc_ValueError, "spec for id 0x%x: a %d-bit signal at shift %lld is outside the %d-byte frame", s->frame_id, width, shift, s->length);
+        goto done;
+    }
+    if (kind != K_INT && kind != K_FLOAT32 && kind != K_FLOAT64) {
+        PyErr_Format(PyExc_ValueError, "spec for id 0x%x: unknown signal kind %lld", s->frame_id, kind);
+        goto done;
+    }
+    if ((kind == K_FLOAT32 && width != 32) || (kind == K_FLOAT64 && width != 64) || (kind != K_INT && q->sign_bit)) {
+        PyErr_Format(PyExc_ValueError, "spec for id 0x%x: a float signal is an unsigned 32 or 64 bits", s->frame_id);
+        goto done;
+    }
+    if (q->sign_bit != 0 && q->sign_bit != (1ULL << (width - 1))) {
+        PyErr_Format(PyExc_ValueError, "spec for id 0x%x: sign bit 0x%llx is not the signal's top bit", s->frame_id, (unsigned long long)q->sign_bit);
+        goto done;
+    }
+    int b0 = (int)(shift >> 3);
+    q->bit = (int)(shift & 7);
+    q->nbytes = (q->bit + width + 7) / 8;
+    q->step = big ? -1 : 1;
+    q->first = big ? s->length - 1 - b0 : b0;
+    q->shift = (int)shift;
+    q->big = big != 0;
+    q->kind = (int)kind;
+    rc = 0;
+done:
+    Py_DECREF(p);
+    return rc;
+}
+
 /* one spec: (frame_id, is_extended, length, joint, has_pressures, has_current, has_counter,
- * has_status, counter_modulo, plans), plans: ((shift, mask, sign_bit, scale, offset, big_endian), ...) */
+ * has_status, counter_modulo, plans[, decode]): plans, one per signal (parse_plan); or decode,
+ * a Python callable (bytes -> the signals' values, raising for a frame it cannot decode), and
+ * no plans */
 static int parse_spec(PyObject *obj, Spec *s, Py_ssize_t n_joints)
 {
     PyObject *t = PySequence_Fast(obj, "spec");
@@ -405,8 +574,9 @@ static int parse_spec(PyObject *obj, Spec *s, Py_ssize_t n_joints)
         return -1;
     int rc = -1;
     long long v[9];
-    if (PySequence_Fast_GET_SIZE(t) != 10) {
-        PyErr_SetString(PyExc_ValueError, "spec: expected 10 fields");
+    Py_ssize_t nf = PySequence_Fast_GET_SIZE(t);
+    if (nf != 10 && nf != 11) {
+        PyErr_SetString(PyExc_ValueError, "spec: expected 10 or 11 fields");
         goto done;
     }
     for (int i = 0; i < 9; i++)
@@ -421,8 +591,13 @@ static int parse_spec(PyObject *obj, Spec *s, Py_ssize_t n_joints)
     s->has_counter = v[6] != 0;
     s->has_status = v[7] != 0;
     s->counter_modulo = v[8];
-    if (s->length < 0 || s->length > 8 || s->joint < 0 || s->joint >= n_joints || s->counter_modulo < 1) {
-        PyErr_Format(PyExc_ValueError, "spec for id 0x%x: length 0..8, joint in range and counter modulo >= 1 needed", s->frame_id);
+    if (v[2] < 0 || v[2] > MAX_DATA || v[3] < 0 || v[3] >= n_joints || s->counter_modulo < 1) {
+        PyErr_Format(PyExc_ValueError, "spec for id 0x%x: length 0..%d, joint in range and counter modulo >= 1 needed", s->frame_id, MAX_DATA);
+        goto done;
+    }
+    PyObject *decode = nf == 11 ? PySequence_Fast_GET_ITEM(t, 10) : Py_None;
+    if (decode != Py_None && !PyCallable_Check(decode)) {
+        PyErr_Format(PyExc_TypeError, "spec for id 0x%x: decode must be callable or None", s->frame_id);
         goto done;
     }
     PyObject *plans = PySequence_Fast(PySequence_Fast_GET_ITEM(t, 9), "plans");
@@ -430,49 +605,31 @@ static int parse_spec(PyObject *obj, Spec *s, Py_ssize_t n_joints)
         goto done;
     Py_ssize_t np_ = PySequence_Fast_GET_SIZE(plans);
     int needed = 1 + (s->has_pressures ? 2 : 0) + s->has_current + s->has_counter + s->has_status;
-    if (np_ > MAX_SIGNALS || np_ != needed) {
-        PyErr_Format(PyExc_ValueError, "spec for id 0x%x: %zd signal plans, %d expected", s->frame_id, np_, needed);
+    if (np_ > MAX_SIGNALS || (decode == Py_None ? np_ != needed : np_ != 0)) {
+        PyErr_Format(PyExc_ValueError, "spec for id 0x%x: %zd signal plans, %d expected", s->frame_id, np_, decode == Py_None ? needed : 0);
         Py_DECREF(plans);
         goto done;
     }
-    s->n_plans = (int)np_;
+    s->n_plans = needed;
     s->needs_be = 0;
+    s->all_int = 1;
+    s->check_finite = decode != Py_None;
     for (Py_ssize_t i = 0; i < np_; i++) {
-        PyObject *p = PySequence_Fast(PySequence_Fast_GET_ITEM(plans, i), "plan");
-        if (p == NULL || PySequence_Fast_GET_SIZE(p) != 6) {
-            if (p != NULL) {
-                PyErr_SetString(PyExc_ValueError, "plan: expected 6 fields");
-                Py_DECREF(p);
-            }
+        if (parse_plan(PySequence_Fast_GET_ITEM(plans, i), &s->plans[i], s) < 0) {
             Py_DECREF(plans);
             goto done;
         }
-        Plan *q = &s->plans[i];
-        long long shift, big;
-        if (parse_long(p, 0, &shift) < 0 || parse_long(p, 5, &big) < 0) {
-            Py_DECREF(p);
-            Py_DECREF(plans);
-            goto done;
-        }
-        q->mask = PyLong_AsUnsignedLongLong(PySequence_Fast_GET_ITEM(p, 1));
-        q->sign_bit = PyErr_Occurred() ? 0 : PyLong_AsUnsignedLongLong(PySequence_Fast_GET_ITEM(p, 2));
-        q->scale = PyErr_Occurred() ? 0 : PyFloat_AsDouble(PySequence_Fast_GET_ITEM(p, 3));
-        q->offset = PyErr_Occurred() ? 0 : PyFloat_AsDouble(PySequence_Fast_GET_ITEM(p, 4));
-        Py_DECREF(p);
-        if (PyErr_Occurred()) {
-            Py_DECREF(plans);
-            goto done;
-        }
-        if (shift < 0 || shift > 63) {
-            PyErr_Format(PyExc_ValueError, "spec for id 0x%x: signal shift %lld outside 0..63", s->frame_id, shift);
-            Py_DECREF(plans);
-            goto done;
-        }
-        q->shift = (int)shift;
-        q->big_endian = big != 0;
-        s->needs_be |= q->big_endian;
+        s->needs_be |= s->plans[i].big;
+        const Plan *q = &s->plans[i];
+        s->all_int &= q->kind == K_INT;
+        double top = q->sign_bit ? (double)q->sign_bit : (double)q->mask; /* the largest |raw| */
+        s->check_finite |= q->kind != K_INT || !(top * fabs(q->scale) + fabs(q->offset) < 1e308); /* drivers.dbc's value_bound */
     }
     Py_DECREF(plans);
+    if (decode != Py_None) {
+        Py_INCREF(decode);
+        s->decode = decode;
+    }
     rc = 0;
 done:
     Py_DECREF(t);
@@ -529,6 +686,8 @@ static int ik_init(IngestKernel *self, PyObject *args, PyObject *kw)
     PyObject *sf = PySequence_Fast(specs, "specs");
     if (sf == NULL)
         goto fail;
+    free_specs(self); /* a failed __init__ before: start over */
+    PyMem_Free(self->waiting);
     self->n_specs = PySequence_Fast_GET_SIZE(sf);
     self->specs = PyMem_Calloc((size_t)(self->n_specs > 0 ? self->n_specs : 1), sizeof(Spec));
     self->waiting = PyMem_Calloc((size_t)(n > 0 ? n : 1), 1);
@@ -546,6 +705,7 @@ static int ik_init(IngestKernel *self, PyObject *args, PyObject *kw)
     return 0;
 fail:
     ik_release(self);
+    free_specs(self);
     return -1;
 }
 
@@ -589,7 +749,8 @@ static PyObject *ik_handle(IngestKernel *self, PyObject *const *args, Py_ssize_t
     f.dlc = f.length;
     memcpy(f.data, d.buf, (size_t)(d.len < MAX_DATA ? d.len : MAX_DATA));
     PyBuffer_Release(&d);
-    return PyLong_FromLong(handle_frame(self, &f));
+    int j = handle_frame(self, &f);
+    return j == -2 ? NULL : PyLong_FromLong(j);
 }
 
 /* a socket call's leading arguments (fd, fmt) after its count; -1 with the error set */
@@ -652,7 +813,8 @@ static PyObject *ik_drain(IngestKernel *self, PyObject *const *args, Py_ssize_t 
             return NULL;
         if (r == RX_ERROR)
             return PyLong_FromLong(-1);
-        handle_frame(self, &f);
+        if (handle_frame(self, &f) == -2)
+            return NULL;
         n++;
     }
     return PyLong_FromLong(n);
@@ -723,6 +885,8 @@ static PyObject *ik_wait_for(IngestKernel *self, PyObject *const *args, Py_ssize
         if (r == RX_ERROR)
             return PyLong_FromLong(-1);
         int j = handle_frame(self, &f);
+        if (j == -2)
+            return NULL;
         if (j >= 0 && self->waiting[j]) {
             self->waiting[j] = 0;
             missing--;
@@ -792,5 +956,11 @@ PyMODINIT_FUNC PyInit__ingest(void)
         Py_DECREF(m);
         return NULL;
     }
+#ifdef PROPRIO_SOURCE_SHA256 /* the digest of this file at build time (setup.py), checked by drivers/kernel.py */
+    if (PyModule_AddStringConstant(m, "SOURCE_SHA256", PROPRIO_SOURCE_SHA256) < 0) {
+        Py_DECREF(m);
+        return NULL;
+    }
+#endif
     return m;
 }

@@ -96,7 +96,15 @@ class DatagramBus(can.BusABC):
             if level == socket.SOL_SOCKET and kind == _SO_TIMESTAMPNS and len(value) >= _TIMESPEC.size:
                 sec, nsec = _TIMESPEC.unpack_from(value)
                 ts = sec + nsec * 1e-9
-        msg = can.Message(timestamp=ts, arbitration_id=fid, is_extended_id=bool(flags & _EXTENDED), is_error_frame=bool(flags & _ERROR), dlc=dlc, data=data[:dlc], channel=self._path)
+        msg = can.Message(
+            timestamp=ts,
+            arbitration_id=fid,
+            is_extended_id=bool(flags & _EXTENDED),
+            is_error_frame=bool(flags & _ERROR),
+            dlc=dlc,
+            data=data[:dlc],
+            channel=self._path,
+        )
         return msg, False
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:

@@ -51,7 +51,15 @@ class FrameLog:
         k = int(self.meta[0])
         if k + FRAME_RECORD.size + dl > len(self.buf):
             self.buf.extend(bytes(max(len(self.buf), FRAME_RECORD.size + dl)))
-        FRAME_RECORD.pack_into(self.buf, k, msg.timestamp, msg.arbitration_id, (1 if msg.is_extended_id else 0) | (2 if msg.is_error_frame else 0) | (4 if msg.is_remote_frame else 0), msg.dlc, dl)
+        FRAME_RECORD.pack_into(
+            self.buf,
+            k,
+            msg.timestamp,
+            msg.arbitration_id,
+            (1 if msg.is_extended_id else 0) | (2 if msg.is_error_frame else 0) | (4 if msg.is_remote_frame else 0),
+            msg.dlc,
+            dl,
+        )
         k += FRAME_RECORD.size
         self.buf[k : k + dl] = data
         self.meta[0] = k + dl

@@ -11,18 +11,23 @@ duplicate and is dropped.
 
 from __future__ import annotations
 
+import logging
+import math
 import os
 import time
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Any, Callable, Sequence
+from typing import Any
 
 import can
 import numpy as np
 
-from drivers.dbc import MessageCodec
-from drivers.framelog import FrameLog
-from drivers.kernel import kernel_module, kernels_disabled
-from drivers.store import JointSampleStore
+from proprio.drivers.dbc import INT, MessageCodec, SignalError, SignalPlan
+from proprio.drivers.framelog import FrameLog
+from proprio.drivers.kernel import kernel_module, kernels_disabled
+from proprio.drivers.store import JointSampleStore
+
+_logger = logging.getLogger(__name__)
 
 COUNTER_MODULO_DEFAULT = 16
 # error classes in a Linux CAN error frame's id (linux/can/error.h), as python-can delivers them
@@ -31,11 +36,33 @@ CAN_ERR_RESTARTED = 0x100
 
 
 COUNTER_NAMES = (
-    "frames_received", "frames_decoded", "unknown_id", "wrong_length", "duplicate", "counter_jumps",
-    "frames_lost", "error_frames", "remote_frames", "decode_errors", "bus_errors", "bus_off_events",
+    "frames_received",
+    "frames_decoded",
+    "unknown_id",
+    "wrong_length",
+    "duplicate",
+    "counter_jumps",
+    "frames_lost",
+    "error_frames",
+    "remote_frames",
+    "decode_errors",
+    "bus_errors",
+    "bus_off_events",
 )  # the order drivers/_ingest.c counts them in
-(_RECEIVED, _DECODED, _UNKNOWN_ID, _WRONG_LENGTH, _DUPLICATE, _COUNTER_JUMPS, _FRAMES_LOST, _ERROR_FRAMES,
- _REMOTE_FRAMES, _DECODE_ERRORS, _BUS_ERRORS, _BUS_OFF_EVENTS) = range(len(COUNTER_NAMES))
+(
+    _RECEIVED,
+    _DECODED,
+    _UNKNOWN_ID,
+    _WRONG_LENGTH,
+    _DUPLICATE,
+    _COUNTER_JUMPS,
+    _FRAMES_LOST,
+    _ERROR_FRAMES,
+    _REMOTE_FRAMES,
+    _DECODE_ERRORS,
+    _BUS_ERRORS,
+    _BUS_OFF_EVENTS,
+) = range(len(COUNTER_NAMES))
 
 
 class IngestCounters:
@@ -83,10 +110,18 @@ for _i, _name in enumerate(COUNTER_NAMES):
     setattr(IngestCounters, _name, _counter_property(_i))
 
 
+_EXACT_INT = 2**53  # a counter or status value the store's int64 and the kernel's double both hold exactly
+
+
 @dataclass(frozen=True)
 class JointFrameSpec:
     """How one joint's frame maps into the store.  Signal order in ``codec``:
-    position, then (optional) pressure_a, pressure_b, current, counter, status."""
+    position, then (optional) pressure_a, pressure_b, current, counter, status.
+
+    SignalError (naming the signal) for a counter or status signal that is not an integer
+    signal whose values stay below 2**53 in magnitude (the store holds them as int64, the
+    compiled ingest computes them in doubles: both exactly), or a counter modulo outside
+    1..2**53; ValueError if the codec's signals do not match the flags."""
 
     joint_index: int
     codec: MessageCodec
@@ -96,21 +131,44 @@ class JointFrameSpec:
     has_status: bool
     counter_modulo: int = COUNTER_MODULO_DEFAULT
 
+    def __post_init__(self) -> None:
+        c = self.codec
+        need = 1 + 2 * self.has_pressures + self.has_current + self.has_counter + self.has_status
+        if len(c.plans) != need:
+            raise ValueError(f"joint {self.joint_index}: message {c.name} has {len(c.plans)} signals selected, its flags need {need}")
+        k = need - self.has_counter - self.has_status
+        roles = (["counter"] if self.has_counter else []) + (["status"] if self.has_status else [])
+        for role, p in zip(roles, c.plans[k:]):
+            if p.kind != INT or not p.value_bound < _EXACT_INT:
+                raise SignalError(p.name, f"{role} signal {p.name} of message {c.name} must be an integer signal with values below 2**53 in magnitude")
+        if not 1 <= self.counter_modulo <= _EXACT_INT:
+            raise SignalError(c.plans[k].name if self.has_counter else None, f"counter modulo {self.counter_modulo} outside 1..2**53")
+
 
 class FrameIngest:
     """The frames of the configured joints into ``store``; every other frame counted by reason.
 
     ``compiled``: use :mod:`drivers._ingest` (C) for the per-frame work — ``None`` (default)
-    where it was built, ``PROPRIO_NO_KERNELS`` is unset and every message is one its plan
-    decodes (no float or multiplexed signals, at most 8 bytes, counters and status within
-    ±2⁵³); ``False`` the Python implementation here, the reference.  With the kernel, a
-    SocketCAN bus (python-can's ``socketcan``) or a :class:`~drivers.dgram_bus.DatagramBus`
-    is read straight from its socket, no ``can.Message`` made per frame, unless a ``tap``
-    wants the messages (the frame ``log`` the recorder uses does not); any other bus is read
-    through python-can and each message decoded by the kernel."""
+    where it was built and ``PROPRIO_NO_KERNELS`` is unset; ``False`` the Python
+    implementation here, the reference.  Per message, not per ingest: a message whose layout
+    the kernel's plan lacks (multiplexed, or an integer signal whose conversion is exact only
+    in Python's integers) is decoded by :meth:`MessageCodec.decode <drivers.dbc.MessageCodec.decode>`,
+    called from the kernel, and the rest of its frame's work (counter, store) stays in C; the
+    other messages stay compiled.  Each such message is named in one warning at construction.
+    With the kernel, a SocketCAN bus (python-can's ``socketcan``) or a
+    :class:`~drivers.dgram_bus.DatagramBus` is read straight from its socket, no
+    ``can.Message`` made per frame, unless a ``tap`` wants the messages (the frame ``log``
+    the recorder uses does not); any other bus is read through python-can and each message
+    decoded by the kernel."""
 
-    def __init__(self, specs: Sequence[JointFrameSpec], store: JointSampleStore, max_frames_per_drain: int = 10_000,
-                 tap: Callable[[can.Message], None] | None = None, compiled: bool | None = None) -> None:
+    def __init__(
+        self,
+        specs: Sequence[JointFrameSpec],
+        store: JointSampleStore,
+        max_frames_per_drain: int = 10_000,
+        tap: Callable[[can.Message], None] | None = None,
+        compiled: bool | None = None,
+    ) -> None:
         self.specs = specs
         self.store = store
         self.counters = IngestCounters()
@@ -122,18 +180,40 @@ class FrameIngest:
         self._state = np.zeros(1, dtype=np.int64)  # [0]: a bus-off error frame was seen, and neither a restart nor data since
         self._kernel: Any = None
         if compiled is None:
-            compiled = kernel_module is not None and not kernels_disabled() and all(map(_kernel_can_decode, self.specs))
+            compiled = kernel_module is not None and not kernels_disabled()
+        #: per message the compiled path leaves to Python: its name → why
+        self.off_compiled: dict[str, str] = {}
         if compiled:
             if kernel_module is None:
                 raise RuntimeError("the compiled ingest (drivers._ingest) was not built")
-            bad = [s.codec.name for s in self.specs if not _kernel_can_decode(s)]
-            if bad:
-                raise ValueError(f"the compiled ingest cannot decode {', '.join(bad)} (float or multiplexed signals, over 8 bytes, or counters past 2**53)")
+            kspecs = []
+            for s in self.specs:
+                why = _kernel_lacks(s)
+                if why is None:
+                    kspecs.append(_kernel_spec(s))
+                    continue
+                self.off_compiled[s.codec.name] = why
+                _logger.warning("ingest: message %s (id 0x%X) is decoded in Python, the rest of the ingest compiled: %s", s.codec.name, s.codec.frame_id, why)
+                kspecs.append(_kernel_spec(s, s.codec.decode))
             st = store
             self._kernel = kernel_module.IngestKernel(
-                [_kernel_spec(s) for s in self.specs], st.position_history, st.p_a_pa, st.p_b_pa, st.current_a,
-                st.rx_time_s, st.counter, st.frames, st.status_bits, self.counters.values, self._state)
+                kspecs,
+                st.position_history,
+                st.p_a_pa,
+                st.p_b_pa,
+                st.current_a,
+                st.rx_time_s,
+                st.counter,
+                st.frames,
+                st.status_bits,
+                self.counters.values,
+                self._state,
+            )
             self.handle = self._handle_compiled  # type: ignore[method-assign]
+        else:
+            for s in self.specs:
+                if s.codec.fallback:
+                    _logger.warning("ingest: message %s (id 0x%X) is decoded by cantools: %s", s.codec.name, s.codec.frame_id, _MULTIPLEXED)
         self._socket: tuple[Any, tuple[Callable[[], int], int] | None] = (None, None)  # the bus last read, and how (one store: atomic)
 
     @property
@@ -164,16 +244,9 @@ class FrameIngest:
     def bus_off(self, value: bool) -> None:
         self._state[0] = int(bool(value))
 
-    @property
-    def frame_ids(self) -> list[int]:
-        return sorted(self._by_id)
-
     def can_filters(self) -> list[dict[str, Any]]:
         """python-can filters accepting exactly the configured ids (kernel filters on socketcan)."""
-        return [
-            {"can_id": s.codec.frame_id, "can_mask": 0x1FFFFFFF if s.codec.is_extended else 0x7FF, "extended": s.codec.is_extended}
-            for s in self.specs
-        ]
+        return [{"can_id": s.codec.frame_id, "can_mask": 0x1FFFFFFF if s.codec.is_extended else 0x7FF, "extended": s.codec.is_extended} for s in self.specs]
 
     def reads_socket(self, bus: can.BusABC | None) -> bool:
         """True if :meth:`drain` and :meth:`wait_for` read ``bus``'s socket in C (no tap, a bus the kernel knows)."""
@@ -208,7 +281,7 @@ class FrameIngest:
             try:
                 msg = recv(0.0)
             except (can.CanError, OSError, ValueError):
-                self.counters.bus_errors += 1
+                self.counters.values[_BUS_ERRORS] += 1
                 return -1
             if msg is None:
                 break
@@ -252,7 +325,7 @@ class FrameIngest:
             try:
                 msg = recv(0.0 if busy else timeout_s)
             except (can.CanError, OSError, ValueError):
-                self.counters.bus_errors += 1
+                self.counters.values[_BUS_ERRORS] += 1
                 return -1
             if msg is None:
                 if busy:
@@ -301,7 +374,7 @@ class FrameIngest:
             return -1
         try:
             vals = spec.codec.decode(data)
-        except Exception:  # a fallback (cantools) decode of a hostile frame; count, never raise
+        except Exception:  # a non-finite value, or cantools' decode of a hostile multiplexed frame: count, never raise
             c[_DECODE_ERRORS] += 1
             return -1
         st = self.store
@@ -341,23 +414,57 @@ class FrameIngest:
         return j
 
 
-_EXACT_INT = float(2**53)  # a counter or status value the kernel's int64 holds exactly, as Python's int()
+_MULTIPLEXED = "multiplexed, so cantools decodes it (the plan has no multiplexer pages)"
 
 
-def _kernel_can_decode(spec: JointFrameSpec) -> bool:
-    """The kernel's plan decodes this message exactly as :class:`MessageCodec` does."""
-    c = spec.codec
-    if c.fallback or c.length > 8 or spec.counter_modulo < 1:
+def _c_exact(p: SignalPlan) -> bool:
+    """The kernel's double arithmetic, ``(double)raw * scale + offset``, gives what Python's
+    ``raw * scale + offset`` on cantools' conversion objects gives, for every raw value."""
+    try:
+        if not (math.isfinite(float(p.scale)) and math.isfinite(float(p.offset))):
+            return False
+    except OverflowError:  # an integer past a double's range
         return False
-    ints = c.plans[1 + 2 * spec.has_pressures + spec.has_current:]  # the counter and status signals
-    return all(abs(p.offset) + abs(p.scale) * float(p.mask) < _EXACT_INT for p in ints)
+    if p.kind != INT or p.identity or isinstance(p.scale, float):
+        return True  # a float times an int is a float times the int's nearest double in both
+    m = max(-p.raw_min, p.raw_max)
+    if isinstance(p.offset, float):
+        return m <= _EXACT_INT  # raw * scale is one rounding of an exact product in both
+    return m * abs(p.scale) + abs(p.offset) <= _EXACT_INT  # Python's exact integers: a double holds every one
 
 
-def _kernel_spec(spec: JointFrameSpec) -> tuple[Any, ...]:
+def _kernel_lacks(spec: JointFrameSpec) -> str | None:
+    """Why the kernel's plan cannot decode this message exactly as :class:`MessageCodec`
+    does, or None."""
     c = spec.codec
-    plans = tuple((p.shift, p.mask, p.sign_bit, float(p.scale), float(p.offset), int(p.big_endian)) for p in c.plans)
-    return (c.frame_id, int(c.is_extended), c.length, spec.joint_index, int(spec.has_pressures), int(spec.has_current),
-            int(spec.has_counter), int(spec.has_status), spec.counter_modulo, plans)
+    if c.fallback:
+        return _MULTIPLEXED
+    for p in c.plans:
+        if p.length > 64:
+            return f"signal {p.name} is {p.length} bits wide, the compiled plan's limit is 64"
+        if not _c_exact(p):
+            return f"signal {p.name}'s conversion (scale {p.scale}, offset {p.offset}) over its {p.length}-bit raw values is exact only in Python's integers, as cantools computes it"
+    return None
+
+
+def _kernel_spec(spec: JointFrameSpec, decode: Callable[[bytes], Sequence[float]] | None = None) -> tuple[Any, ...]:
+    """The kernel's spec of one message: its plans, or (``decode``) none and the Python
+    decoder the kernel calls for each of its frames."""
+    c = spec.codec
+    plans = () if decode is not None else tuple((p.shift, p.mask, p.sign_bit, float(p.scale), float(p.offset), int(p.big_endian), p.kind) for p in c.plans)
+    return (
+        c.frame_id,
+        int(c.is_extended),
+        c.length,
+        spec.joint_index,
+        int(spec.has_pressures),
+        int(spec.has_current),
+        int(spec.has_counter),
+        int(spec.has_status),
+        spec.counter_modulo,
+        plans,
+        decode,
+    )
 
 
 def _bus_socket(bus: can.BusABC) -> tuple[Callable[[], int], int] | None:
@@ -365,7 +472,7 @@ def _bus_socket(bus: can.BusABC) -> tuple[Callable[[], int], int] | None:
     for any other bus."""
     if kernel_module is None:
         return None
-    from drivers.dgram_bus import DatagramBus
+    from proprio.drivers.dgram_bus import DatagramBus
 
     if isinstance(bus, DatagramBus):
         return bus.fileno, int(kernel_module.FMT_DGRAM)

@@ -29,7 +29,3 @@ class JointSampleStore:
         else:
             h[:-1] = h[1:]
             h[-1] = position
-
-    @property
-    def all_seen(self) -> bool:
-        return bool((self.frames > 0).all())

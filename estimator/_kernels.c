@@ -23,6 +23,9 @@
  * caller's inputs.  Nothing here allocates per call, and nothing raises except for an
  * argument of the wrong type or shape (a programming error, not a data fault): non-finite
  * data gives a false result, as in Python.
+ *
+ * The build compiles in this file's SHA-256 (setup.py: PROPRIO_SOURCE_SHA256), exported as
+ * SOURCE_SHA256: estimator/kernels.py does not use a module built from another source.
  */
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
@@ -232,10 +235,10 @@ static PyObject *jsk_update(JointStateKernel *self, PyObject *const *args, Py_ss
         case ACT_ROTARY_VANE:
             tau = (V1(pa, j) - V1(pb, j)) * p[0];
             break;
-        case ACT_LINEAR_CYLINDER: {
+        case ACT_LINEAR_CYLINDER: { /* a non-finite angle or a degenerate linkage (no length): NaN, as in Python */
             double th = q + p[4];
             double len = sqrt(p[2] * p[2] + p[3] * p[3] - 2.0 * p[2] * p[3] * cos(th));
-            tau = (V1(pa, j) * p[0] - V1(pb, j) * p[1]) * (p[2] * p[3] * sin(th) / len);
+            tau = (V1(pa, j) * p[0] - V1(pb, j) * p[1]) * (len > 0.0 ? p[2] * p[3] * sin(th) / len : NAN);
             break;
         }
         default:
@@ -258,7 +261,7 @@ static PyMethodDef jsk_methods[] = {
 };
 
 static PyTypeObject JointStateKernelType = {
-    PyVarObject_HEAD_INIT(NULL, 0).tp_name = "estimator._kernels.JointStateKernel",
+    PyVarObject_HEAD_INIT(NULL, 0).tp_name = "proprio.estimator._kernels.JointStateKernel",
     .tp_basicsize = sizeof(JointStateKernel),
     .tp_dealloc = (destructor)jsk_dealloc,
     .tp_flags = Py_TPFLAGS_DEFAULT,
@@ -385,7 +388,7 @@ static PyMethodDef mk_methods[] = {
 };
 
 static PyTypeObject MomentumKernelType = {
-    PyVarObject_HEAD_INIT(NULL, 0).tp_name = "estimator._kernels.MomentumKernel",
+    PyVarObject_HEAD_INIT(NULL, 0).tp_name = "proprio.estimator._kernels.MomentumKernel",
     .tp_basicsize = sizeof(MomentumKernel),
     .tp_dealloc = (destructor)mk_dealloc,
     .tp_flags = Py_TPFLAGS_DEFAULT,
@@ -541,7 +544,7 @@ static PyMemberDef fmk_members[] = {
 };
 
 static PyTypeObject ForceMapKernelType = {
-    PyVarObject_HEAD_INIT(NULL, 0).tp_name = "estimator._kernels.ForceMapKernel",
+    PyVarObject_HEAD_INIT(NULL, 0).tp_name = "proprio.estimator._kernels.ForceMapKernel",
     .tp_basicsize = sizeof(ForceMapKernel),
     .tp_dealloc = (destructor)fmk_dealloc,
     .tp_flags = Py_TPFLAGS_DEFAULT,
@@ -555,7 +558,7 @@ static PyTypeObject ForceMapKernelType = {
 /* ------------------------------------------------------------------ module */
 
 static struct PyModuleDef kernels_module = {
-    PyModuleDef_HEAD_INIT, "estimator._kernels", "The cycle's small-vector arithmetic in C (see estimator.kernels).", -1, NULL,
+    PyModuleDef_HEAD_INIT, "proprio.estimator._kernels", "The cycle's small-vector arithmetic in C (see estimator.kernels).", -1, NULL,
 };
 
 PyMODINIT_FUNC PyInit__kernels(void)
@@ -576,5 +579,11 @@ PyMODINIT_FUNC PyInit__kernels(void)
             return NULL;
         }
     }
+#ifdef PROPRIO_SOURCE_SHA256 /* the digest of this file at build time (setup.py), checked by estimator/kernels.py */
+    if (PyModule_AddStringConstant(m, "SOURCE_SHA256", PROPRIO_SOURCE_SHA256) < 0) {
+        Py_DECREF(m);
+        return NULL;
+    }
+#endif
     return m;
 }

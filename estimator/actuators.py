@@ -50,13 +50,20 @@ class LinearCylinder:
         self.theta0 = float(angle_offset_rad)
 
     def length_m(self, q_rad: float) -> float:
+        """L (m); NaN for a non-finite angle (``math.cos`` would raise on ±inf), as the compiled
+        kernel gives."""
         th = q_rad + self.theta0
-        return math.sqrt(self.a * self.a + self.b * self.b - 2.0 * self.a * self.b * math.cos(th))
+        if not math.isfinite(th):
+            return math.nan
+        sq = self.a * self.a + self.b * self.b - 2.0 * self.a * self.b * math.cos(th)
+        return math.sqrt(sq) if sq >= 0.0 else math.nan  # < 0 only by rounding, at a degenerate linkage (a = b, θ = 0)
 
     def lever_arm_m(self, q_rad: float) -> float:
-        """∂L/∂q in m/rad: the moment arm of the cylinder force about the joint."""
+        """∂L/∂q in m/rad: the moment arm of the cylinder force about the joint; NaN where the
+        length is not positive (a non-finite angle, a degenerate linkage) instead of raising."""
         th = q_rad + self.theta0
-        return self.a * self.b * math.sin(th) / self.length_m(q_rad)
+        length = self.length_m(q_rad)
+        return self.a * self.b * math.sin(th) / length if length > 0.0 else math.nan
 
     def torque_nm(self, q_rad: float, p_a_pa: float, p_b_pa: float, current_a: float) -> float:
         return (p_a_pa * self.area_a - p_b_pa * self.area_b) * self.lever_arm_m(q_rad)
@@ -90,4 +97,4 @@ def make_actuator(kind: str, **params: float) -> Actuator:
         cls = ACTUATORS[kind]
     except KeyError:
         raise ValueError(f"unknown actuator kind {kind!r}; known: {sorted(ACTUATORS)}") from None
-    return cls(**params)  # type: ignore[no-any-return]
+    return cls(**params)

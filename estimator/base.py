@@ -14,7 +14,7 @@ whether the result is finite.
 from __future__ import annotations
 
 import importlib
-from typing import Any, Protocol
+from typing import Any, Literal, Protocol, get_args
 
 import numpy as np
 from numpy.typing import NDArray
@@ -30,13 +30,20 @@ class Estimator(Protocol):
         """Advance one control cycle of ``dt_s`` seconds; fill ``tau_ext_nm``; False if not finite."""
 
 
+# The one list of estimator names: the config's ``estimator.kind``, the CLI's choices
+# and the benchmarks all take it from here (the default first).
+EstimatorKind = Literal["momentum", "direct", "luenberger", "sliding"]
+
 # name -> "module:Class"; modules are imported only when their estimator is chosen
 ESTIMATORS: dict[str, str] = {
-    "momentum": "estimator.momentum:MomentumObserver",
-    "direct": "estimator.direct:DirectEstimator",
-    "luenberger": "estimator.luenberger:StateObserver",
-    "sliding": "estimator.luenberger:StateObserver",
+    "momentum": "proprio.estimator.momentum:MomentumObserver",
+    "direct": "proprio.estimator.direct:DirectEstimator",
+    "luenberger": "proprio.estimator.luenberger:StateObserver",
+    "sliding": "proprio.estimator.luenberger:StateObserver",
 }
+
+
+ESTIMATOR_NAMES: tuple[str, ...] = get_args(EstimatorKind)
 
 
 def estimator_class(name: str) -> Any:

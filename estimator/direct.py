@@ -14,9 +14,9 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from estimator.differentiation import causal_sg_coefficients
-from estimator.friction import CoulombViscous
-from estimator.model import RobotModel
+from proprio.estimator.differentiation import causal_sg_coefficients
+from proprio.estimator.friction import CoulombViscous
+from proprio.estimator.model import RobotModel
 
 
 class DirectEstimator:

@@ -7,14 +7,14 @@ period); τm from each joint's actuator model.
 
 from __future__ import annotations
 
-from typing import Sequence
+from collections.abc import Sequence
 
 import numpy as np
 from numpy.typing import NDArray
 
-from estimator import kernels
-from estimator.actuators import Actuator, Electric, LinearCylinder, RotaryVane
-from estimator.differentiation import causal_sg_coefficients
+from proprio.estimator import kernels
+from proprio.estimator.actuators import Actuator, Electric, LinearCylinder, RotaryVane
+from proprio.estimator.differentiation import causal_sg_coefficients
 
 
 def _kernel_actuator(act: Actuator) -> tuple[int, list[float]] | None:
@@ -41,7 +41,7 @@ class JointStateBuilder:
         use_kernels: bool | None = None,
     ) -> None:
         """:param use_kernels: compute in :mod:`estimator._kernels` (default: where built and not
-            disabled, see :mod:`estimator.kernels`); an actuator it does not know keeps Python."""
+        disabled, see :mod:`estimator.kernels`); an actuator it does not know keeps Python."""
         n = len(actuators)
         self.actuators = list(actuators)
         self.scale = np.asarray(position_scale, dtype=float)
@@ -53,9 +53,17 @@ class JointStateBuilder:
         self.tau_m_nm = np.zeros(n)
         self._kernel = None
         acts = [_kernel_actuator(a) for a in self.actuators]
-        if (kernels.enabled() if use_kernels is None else use_kernels) and kernels.kernels is not None and all(a is not None for a in acts):
+        known = [a for a in acts if a is not None]
+        if (kernels.enabled() if use_kernels is None else use_kernels) and kernels.kernels is not None and len(known) == len(acts):
             self._kernel = kernels.kernels.JointStateKernel(
-                self.coeffs.tolist(), self.scale.tolist(), self.offset.tolist(), [a[0] for a in acts], [a[1] for a in acts], self.q_rad, self.dq_rad_s, self.tau_m_nm  # type: ignore[index]
+                self.coeffs.tolist(),
+                self.scale.tolist(),
+                self.offset.tolist(),
+                [a[0] for a in known],
+                [a[1] for a in known],
+                self.q_rad,
+                self.dq_rad_s,
+                self.tau_m_nm,
             )
 
     @property
@@ -80,4 +88,7 @@ class JointStateBuilder:
         np.dot(hist, self.coeffs, out=self.dq_rad_s)
         self.dq_rad_s *= self.scale
         # on Python floats (indexing a numpy array yields a numpy scalar, ~10× slower in scalar math)
-        self.tau_m_nm[:] = [act.torque_nm(q, pa, pb, cur) for act, q, pa, pb, cur in zip(self.actuators, self.q_rad.tolist(), p_a_pa.tolist(), p_b_pa.tolist(), current_a.tolist())]
+        self.tau_m_nm[:] = [
+            act.torque_nm(q, pa, pb, cur)
+            for act, q, pa, pb, cur in zip(self.actuators, self.q_rad.tolist(), p_a_pa.tolist(), p_b_pa.tolist(), current_a.tolist())
+        ]

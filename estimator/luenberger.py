@@ -31,8 +31,8 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from estimator.friction import CoulombViscous
-from estimator.model import RobotModel
+from proprio.estimator.friction import CoulombViscous
+from proprio.estimator.model import RobotModel
 
 
 class StateObserver:

@@ -16,16 +16,16 @@ serial arm (G = None) they are Pinocchio's own calls, with no extra work.
 
 from __future__ import annotations
 
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Sequence
-
-from numpy.typing import NDArray
 
 import numpy as np
 import pinocchio as pin
+from numpy.typing import NDArray
 
-from gateway.errors import ModelError
+from proprio.estimator.errors import ModelError
+from proprio.estimator.urdf import build_model, lock_joints
 
 
 @dataclass(frozen=True)
@@ -98,7 +98,9 @@ class RobotModel:
             pin.forwardKinematics(self.model, data, self.tree(q), self.tree(v))
             pin.updateFramePlacements(self.model, data)
 
-    def frame_jacobian(self, data: pin.Data, q: NDArray[np.float64], frame_id: int, reference: pin.ReferenceFrame = pin.LOCAL_WORLD_ALIGNED) -> NDArray[np.float64]:
+    def frame_jacobian(
+        self, data: pin.Data, q: NDArray[np.float64], frame_id: int, reference: pin.ReferenceFrame = pin.LOCAL_WORLD_ALIGNED
+    ) -> NDArray[np.float64]:
         G = self.G
         if G is None:
             return pin.computeFrameJacobian(self.model, data, q, frame_id, reference)
@@ -141,18 +143,21 @@ class RobotModel:
         gravity_m_s2: Sequence[float] = (0.0, 0.0, -9.81),
         closed_chain: dict[str, dict[str, float]] | None = None,
         loops: Sequence[tuple[str, str]] = (),
-    ) -> "RobotModel":
+        locked_joints: Mapping[str, float] | None = None,
+    ) -> RobotModel:
         """Build the model from a URDF; the joints must be one-DoF and listed in URDF order.
+
+        Continuous joints are unbounded revolute joints (``estimator.urdf.build_model``).
 
         :param closed_chain: for a spanning tree with loops: every tree joint → {actuated joint:
             coefficient} (q_tree = G·y); each actuated joint is also a tree joint mapped to itself.
-            The armature is then that of the actuated joints' tree counterparts."""
-        try:
-            model = pin.buildModelFromUrdf(str(urdf))
-        except Exception as e:  # Pinocchio raises RuntimeError/ValueError with a message
-            raise ModelError(f"cannot build a model from {urdf}: {e}") from e
+            The armature is then that of the actuated joints' tree counterparts.
+        :param locked_joints: movable URDF joints held fixed at these positions (rad or m):
+            Pinocchio's reduced model, whose tree joints are the others."""
+        urdf = Path(urdf)
+        model = lock_joints(build_model(urdf), dict(locked_joints or {}), urdf.name)
         names = tuple(model.names[i] for i in range(1, model.njoints))
-        if model.nq != model.nv or model.nv != len(names):
+        if model.nq != model.nv or model.nv != len(names):  # build_model refuses other joint types, naming them
             raise ModelError("only one-DoF revolute/prismatic joints are supported (nq == nv == number of joints)")
         if not model.existFrame(tip_frame):
             raise ModelError(f"tip frame {tip_frame!r} not in {urdf}")
@@ -182,7 +187,7 @@ class RobotModel:
         """The tree's joints (one moving body each), in the order of the regressor's blocks."""
         return tuple(self.model.names[i] for i in range(1, self.model.njoints))
 
-    def copy_with_inertia_scale(self, scale: Sequence[float]) -> "RobotModel":
+    def copy_with_inertia_scale(self, scale: Sequence[float]) -> RobotModel:
         """A copy whose link masses and inertias are multiplied per link (for model-error studies)."""
         m = self.model.copy()
         for i, s in enumerate(scale, start=1):

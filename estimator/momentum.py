@@ -14,10 +14,10 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from estimator import kernels
-from estimator.friction import CoulombViscous
-from estimator.model import RobotModel
-from estimator.numeric import all_finite
+from proprio.estimator import kernels
+from proprio.estimator.friction import CoulombViscous
+from proprio.estimator.model import RobotModel
+from proprio.estimator.numeric import all_finite
 
 
 class MomentumObserver:
@@ -43,7 +43,9 @@ class MomentumObserver:
         self._kernel = None
         if (kernels.enabled() if use_kernels is None else use_kernels) and kernels.kernels is not None:
             f = friction
-            self._kernel = kernels.kernels.MomentumKernel(self.k.tolist(), f.fc.tolist(), f.fv.tolist(), f.inv_vs.tolist(), self._integral, self._p0, self.tau_ext_nm)
+            self._kernel = kernels.kernels.MomentumKernel(
+                self.k.tolist(), f.fc.tolist(), f.fv.tolist(), f.inv_vs.tolist(), self._integral, self._p0, self.tau_ext_nm
+            )
 
     @property
     def compiled(self) -> bool:
@@ -71,7 +73,7 @@ class MomentumObserver:
         kernel = self._kernel
         if kernel is not None:  # the same step, after the dynamics, in one call
             g = robot.gravity(data, q_rad)
-            return kernel.update(c, g, robot.rnea(data, q_rad, self._zero, dq_rad_s), tau_m_nm, dq_rad_s, dt_s)  # type: ignore[no-any-return]
+            return kernel.update(c, g, robot.rnea(data, q_rad, self._zero, dq_rad_s), tau_m_nm, dq_rad_s, dt_s)
         g = self._g
         g[:] = robot.gravity(data, q_rad)  # a copy: the rnea below may reuse Pinocchio's buffers
         np.dot(c.T, dq_rad_s, out=self._beta)  # Cᵀq̇

@@ -22,9 +22,7 @@ class Flags(IntFlag):
     LATE = 1 << 9  # informational: the cycle that produced this sample missed its deadline
 
 
-INVALIDATING = (
-    Flags.STALE_JOINT | Flags.BUS_FAULT | Flags.NUMERIC_FAULT | Flags.ILL_CONDITIONED | Flags.WARMING_UP | Flags.SENSOR_FAULT | Flags.NO_DATA
-)
+INVALIDATING = Flags.STALE_JOINT | Flags.BUS_FAULT | Flags.NUMERIC_FAULT | Flags.ILL_CONDITIONED | Flags.WARMING_UP | Flags.SENSOR_FAULT | Flags.NO_DATA
 
 
 # every flag as a plain int, for the per-cycle code (IntFlag operators cost ~1 µs each there)
@@ -50,4 +48,4 @@ def finalize(flags: int) -> int:
 
 
 def describe(flags: int) -> list[str]:
-    return [f.name.lower() for f in Flags if flags & int(f) and f.name]  # type: ignore[union-attr]
+    return [f.name.lower() for f in Flags if flags & int(f) and f.name]

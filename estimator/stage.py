@@ -9,11 +9,11 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from estimator.base import Estimator
-from estimator.model import RobotModel
-from estimator.numeric import all_finite
-from estimator.quality import ILL_CONDITIONED_BIT, NUMERIC_FAULT_BIT, TARED_BIT, WARMING_UP_BIT
-from estimator.wrench import WrenchMap
+from proprio.estimator.base import Estimator
+from proprio.estimator.model import RobotModel
+from proprio.estimator.numeric import all_finite
+from proprio.estimator.quality import ILL_CONDITIONED_BIT, NUMERIC_FAULT_BIT, TARED_BIT, WARMING_UP_BIT
+from proprio.estimator.wrench import WrenchMap
 
 
 class EstimationStage:
@@ -21,7 +21,16 @@ class EstimationStage:
     :param max_force_n, max_torque_nm: an estimated tip force (torque) whose norm exceeds this is
         a diverged estimate, not a measurement: flagged NUMERIC_FAULT and the estimator reset."""
 
-    def __init__(self, robot: RobotModel, estimator: Estimator, wrench_map: WrenchMap, max_condition: float, warmup_s: float, max_force_n: float = float("inf"), max_torque_nm: float = float("inf")) -> None:
+    def __init__(
+        self,
+        robot: RobotModel,
+        estimator: Estimator,
+        wrench_map: WrenchMap,
+        max_condition: float,
+        warmup_s: float,
+        max_force_n: float = float("inf"),
+        max_torque_nm: float = float("inf"),
+    ) -> None:
         self.robot = robot
         self.estimator = estimator
         self.wrench_map = wrench_map

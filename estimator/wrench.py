@@ -24,15 +24,23 @@ import math
 import numpy as np
 from numpy.typing import NDArray
 
-from estimator import kernels
-from estimator.model import RobotModel
+from proprio.estimator import kernels
+from proprio.estimator.model import RobotModel
 
 
 class WrenchMap:
     """:param use_kernels: ``mode="force"`` in :mod:`estimator._kernels` (default: where built and
-        not disabled, see :mod:`estimator.kernels`)."""
+    not disabled, see :mod:`estimator.kernels`)."""
 
-    def __init__(self, robot: RobotModel, max_damping: float, singular_threshold: float, mode: str = "wrench", joint_torque_std_nm: NDArray[np.float64] | None = None, use_kernels: bool | None = None) -> None:
+    def __init__(
+        self,
+        robot: RobotModel,
+        max_damping: float,
+        singular_threshold: float,
+        mode: str = "wrench",
+        joint_torque_std_nm: NDArray[np.float64] | None = None,
+        use_kernels: bool | None = None,
+    ) -> None:
         if mode not in ("wrench", "force"):
             raise ValueError(f"unknown wrench map mode {mode!r}")
         self.rows = 6 if mode == "wrench" else 3

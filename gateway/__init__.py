@@ -1,1 +1,1 @@
-"""The gateway daemon: scheduling, wiring, Zenoh I/O, status and the CLI."""
+"""The application: the daemon, the command path, the estimate process, watch and the Foxglove bridge."""

@@ -36,11 +36,11 @@ import numpy as np
 import pinocchio as pin
 from numpy.typing import NDArray
 
-from estimator.model import RobotModel
-from gateway.config.schema import Config
-from gateway.errors import WireFormatError
-from gateway.wire import CMD_HAS_ORIENTATION, CMD_JOINT, CMD_POSE, CMD_POSE_COUNT, JointEncoder, decode_command
-from teleop.mapping import DampedLeastSquaresIK, WorkspaceMapping
+from proprio.core.config.schema import Config
+from proprio.core.errors import ConfigError, WireFormatError
+from proprio.core.mapping import DampedLeastSquaresIK, WorkspaceMapping
+from proprio.core.wire import CMD_HAS_ORIENTATION, CMD_JOINT, CMD_POSE, CMD_POSE_COUNT, JointEncoder, decode_command
+from proprio.estimator.model import RobotModel
 
 #: why a command was rejected (status ``command.rejected``)
 REASONS = (
@@ -76,44 +76,29 @@ class _Target:
 
 
 class _SetpointFrame:
-    """One set point message: a precompiled packer of its joints' positions and counter."""
+    """One set point message: its joints' positions and its rolling counter, packed by the one
+    DBC plan (:class:`drivers.dbc.FrameEncoder`: any byte order, integer or float signals).
+
+    Per position signal the value sent is ``(q − position_offset_rad) / position_scale`` (the
+    joint's state-frame scaling, inverted), its raw value rounded and saturated to the
+    signal's raw range; the counter's raw bits count +1 per frame, modulo its width."""
 
     def __init__(self, message: Any, joints: list[tuple[int, str, float, float]], counter: str | None) -> None:
-        by = {s.name: s for s in message.signals}
+        from proprio.drivers.dbc import FrameEncoder, MessageCodec
+
         self.msg = can.Message(arbitration_id=message.frame_id, is_extended_id=message.is_extended_frame, data=bytes(message.length), dlc=message.length)
         self.length = message.length
-        # per position signal: (joint index, shift, mask, lo, hi, 1/DBC scale, DBC offset,
-        # joint position_offset_rad, joint position_scale): raw = ((q − offset_rad)/scale − DBC offset)/DBC scale
-        self.plans: list[tuple[int, int, int, int, int, float, float, float, float]] = []
-        for idx, name, offset_rad, pscale in joints:
-            s = by[name]
-            shift, mask, lo, hi = _layout(s)
-            self.plans.append((idx, shift, mask, lo, hi, 1.0 / s.scale, float(s.offset), offset_rad, pscale))
-        self.counter = _layout(by[counter]) if counter is not None else None
-        self.count = 0
+        codec = MessageCodec(message, [name for _, name, _, _ in joints])
+        self.encoder = FrameEncoder(codec, [(name, idx, offset_rad, pscale) for idx, name, offset_rad, pscale in joints], counter)
+
+    @property
+    def count(self) -> int:
+        """The counter's raw value in the next frame."""
+        return self.encoder.count
 
     def pack(self, q_rad: NDArray[np.float64]) -> None:
-        le = 0
-        for idx, shift, mask, lo, hi, inv, sig_off, off, ps in self.plans:
-            raw = int(round(((q_rad[idx] - off) / ps - sig_off) * inv))
-            raw = lo if raw < lo else hi if raw > hi else raw
-            le |= (raw & mask) << shift
-        c = self.counter
-        if c is not None:
-            le |= (self.count & c[1]) << c[0]
-            self.count = (self.count + 1) & c[1]
-        self.msg.data = bytearray(le.to_bytes(self.length, "little"))
-
-
-def _layout(sig: Any) -> tuple[int, int, int, int]:
-    """(shift, mask, lo, hi) of an Intel (little-endian) integer signal."""
-    if sig.byte_order != "little_endian":
-        raise ValueError(f"set point signal {sig.name}: only little-endian (Intel) signals are supported")
-    n = sig.length
-    mask = (1 << n) - 1
-    if sig.is_signed:
-        return sig.start, mask, -(1 << (n - 1)), (1 << (n - 1)) - 1
-    return sig.start, mask, 0, mask
+        """Pack the set point ``q_rad`` (finite, rad; the joints' indices) into :attr:`msg`."""
+        self.msg.data = bytearray(self.encoder.pack(q_rad.tolist()))  # Python floats: numpy scalars' arithmetic costs ~3x
 
 
 def mapping_from_config(cfg: Config) -> WorkspaceMapping:
@@ -123,18 +108,28 @@ def mapping_from_config(cfg: Config) -> WorkspaceMapping:
 
 def build_setpoint_frames(cfg: Config) -> list[_SetpointFrame]:
     """The set point messages of the config's joints, grouped by frame, in first-use order."""
-    from drivers.dbc import load_dbc
+    from proprio.drivers.dbc import SignalError, load_dbc
 
     db = load_dbc(cfg.can.dbc)
     groups: dict[str, list[tuple[int, str, float, float]]] = {}
     counters: dict[str, str | None] = {}
+    first: dict[str, int] = {}
     for i, j in enumerate(cfg.joints):
         sp = j.setpoint
         if sp is None:
-            raise ValueError(f"joints[{i}] has no setpoint signals")
+            raise ConfigError(f"joints[{i}].setpoint", "required by the command path: the DBC frame and signals of the joint's set point")
         groups.setdefault(sp.frame, []).append((i, sp.position, j.position_offset_rad, j.position_scale))
         counters[sp.frame] = sp.counter
-    return [_SetpointFrame(db.get_message_by_name(f), js, counters[f]) for f, js in groups.items()]
+        first.setdefault(sp.frame, i)
+    frames = []
+    for f, js in groups.items():
+        try:
+            frames.append(_SetpointFrame(db.get_message_by_name(f), js, counters[f]))
+        except SignalError as e:  # load_config checks the same layouts first: kept so no layout can traceback here
+            i = next((i for i, name, _, _ in js if name == e.signal), first[f])
+            role = "position" if any(name == e.signal for _, name, _, _ in js) else "counter" if e.signal is not None else "frame"
+            raise ConfigError(f"joints[{i}].setpoint.{role}", f"message {f!r}: {e}") from None
+    return frames
 
 
 class CommandPath:
@@ -249,6 +244,7 @@ class CommandPath:
         elif self.holds != self._holds_seen:
             ref_q = self.q_hold_rad.copy()
         else:
+            assert self._ref_q is not None  # not engaging: a target was accepted before
             ref_q = self._ref_q
         ref_x = self._tip(ref_q)[0] if (engaging or self.holds != self._holds_seen) else self._ref_x
 

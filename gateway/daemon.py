@@ -18,28 +18,30 @@ import os
 import sys
 import threading
 import time
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 import can
 import numpy as np
 
-from drivers.bus import interface_is_up, open_bus
-from drivers.framelog import FrameLog
-from gateway import build
-from gateway.command import CommandPath
-from gateway.config import network_write_key, to_plain
-from gateway.errors import ConfigError
-from gateway.config.schema import Config
-from gateway.loop import CycleStats, FixedRateLoop, WallClock, set_process_affinity, set_thread_timer_slack
-from gateway.phase_lock import PhaseLock
-from gateway.status import Rates, flags_text, status_line, to_json
-from gateway.tare import TareControl
-from gateway.pipeline import Pipeline
-from gateway.systemd import SystemdNotifier
-from estimator.quality import Flags
-from gateway.zenoh_io import Keys, open_session, realtime_publisher
-from recording.session import SessionInfo
-from recording.pipe import PipeRecorder
+from proprio.core import build
+from proprio.core.config import network_write_key, to_plain
+from proprio.core.config.schema import Config
+from proprio.core.errors import ConfigError
+from proprio.core.loop import CycleStats, FixedRateLoop, WallClock, set_process_affinity, set_thread_timer_slack
+from proprio.core.status import Rates, flags_text, status_line, to_json
+from proprio.core.tare import TareControl
+from proprio.core.zenoh_io import Keys, open_session, realtime_publisher
+from proprio.drivers import kernel as ingest_kernel
+from proprio.drivers.bus import interface_is_up, open_bus
+from proprio.drivers.framelog import FrameLog
+from proprio.estimator import kernels
+from proprio.estimator.quality import Flags
+from proprio.gateway.command import CommandPath
+from proprio.gateway.phase_lock import PhaseLock
+from proprio.gateway.systemd import SystemdNotifier
+from proprio.recording.pipe import PipeRecorder
+from proprio.recording.session import SessionInfo
 
 log = logging.getLogger(__name__)
 
@@ -68,7 +70,9 @@ class Gateway:
     :param excite: an identification excitation (FourierTrajectory) for the embedded simulator to play.
     :param reload_config: re-reads the config (SIGHUP, :meth:`request_reload`); only ``estimator.*``
         is applied live, other changes are reported as needing a restart.
-    :param notifier: systemd notification (default: from the environment; a no-op outside systemd)."""
+    :param notifier: systemd notification (default: from the environment; a no-op outside systemd).
+    :param bus_factory: opens the CAN bus in place of the configured one (at start and at every
+        reopen after a bus fault); benchmarks and tests hand in their own buses through it."""
 
     def __init__(
         self,
@@ -82,8 +86,10 @@ class Gateway:
         excite: Any = None,
         reload_config: Callable[[], Config] | None = None,
         notifier: SystemdNotifier | None = None,
+        bus_factory: Callable[[], can.BusABC] | None = None,
     ) -> None:
         self.cfg = cfg
+        self._bus_factory = bus_factory
         z = cfg.gateway.zenoh
         self.listen = list(z.listen) if listen is None else listen
         self.connect = list(z.connect) if connect is None else connect
@@ -101,6 +107,7 @@ class Gateway:
         self.stage = build.build_stage(cfg, self.robot) if self.in_process else None
         self.period_ns = int(round(1e9 / cfg.gateway.rate_hz))
         self.stats = CycleStats()
+        self.stats.step_records_response = True  # deadline → the wrench put, recorded by _cycle
         pl = cfg.gateway.phase_lock
         self.loop = FixedRateLoop(self.period_ns, WallClock(int(cfg.gateway.spin_us * 1000)), self._cycle, self.stats)
         self.phase_lock = PhaseLock(self.period_ns, int(pl.margin_us * 1e3)) if pl.enabled else None
@@ -116,7 +123,7 @@ class Gateway:
             self.loop.ready = self._input_ready
             self.loop.ready_window_ns = int(pl.wait_us * 1e3)
         self.tare = TareControl(self.stage, int(round(cfg.estimator.tare_ms * 1e-3 * cfg.gateway.rate_hz)))
-        self.pipeline = Pipeline(self.ingest, self.builder, self.stage, self.tare, cfg.can.stale_after_ms * 1e-3, cfg.can.error_hold_ms * 1e-3)
+        self.pipeline = build.build_pipeline(cfg, self.ingest, self.builder, self.stage, self.tare)
         self.record_dir = cfg.recording.directory if record_dir is None else record_dir
         self.recorder: PipeRecorder | None = None
         self.excite = excite
@@ -145,7 +152,14 @@ class Gateway:
         self.reloads = 0
         self.last_reload: dict[str, Any] = {}
         self.notifier = notifier if notifier is not None else SystemdNotifier()
-        self.realtime: dict[str, Any] = {"priority": 0, "affinity": None, "timer_slack_us": None, "gil_switch_interval_s": None, "gc_frozen_objects": 0, "error": None}
+        self.realtime: dict[str, Any] = {
+            "priority": 0,
+            "affinity": None,
+            "timer_slack_us": None,
+            "gil_switch_interval_s": None,
+            "gc_frozen_objects": 0,
+            "error": None,
+        }
 
     @property
     def last_flags(self) -> int:
@@ -154,9 +168,19 @@ class Gateway:
 
     # ------------------------------------------------------------------ lifecycle
     def start(self) -> None:
+        kernels.announce()  # once per process: a missing or stale compiled module, loudly
+        ingest_kernel.announce()
         cfg = self.cfg
         z = cfg.gateway.zenoh  # allow_tare and command are checked again here: --listen/--connect may add unauthenticated endpoints
-        self.session = open_session(z.mode, self.listen, self.connect, z.config_file, "gateway.zenoh.config_file", network_write_key(cfg))
+        self.session = open_session(
+            z.mode,
+            self.listen,
+            self.connect,
+            z.config_file,
+            "gateway.zenoh.config_file",
+            network_write_key(cfg),
+            "--listen/--connect (gateway.zenoh.listen/connect)",
+        )
         s, k = self.session, self.keys
         self.pub_wrench = realtime_publisher(s, k.wrench) if self.in_process else None
         self.pub_tau = realtime_publisher(s, k.tau_ext, express=False) if self.in_process else None
@@ -186,7 +210,7 @@ class Gateway:
 
     def _start_sim(self) -> None:
         """The simulated arm as a child process; its ground truth published (and recorded) here."""
-        from simulator.process import SimProcess
+        from proprio.simulator.process import SimProcess
 
         cfg, s, k = self.cfg, self.session, self.keys
         truth_pub: Any = realtime_publisher(s, k.sub(cfg.simulator.truth_key), express=False)
@@ -217,6 +241,8 @@ class Gateway:
             self.ingest.log = FrameLog()
 
     def _open_bus(self) -> can.BusABC:
+        if self._bus_factory is not None:
+            return self._bus_factory()
         if self.sim is not None:
             return self.sim.open_bus()
         c = self.cfg.can
@@ -225,10 +251,8 @@ class Gateway:
     def run(self, max_cycles: int | None = None) -> None:
         """Run the cycle in the calling thread until :meth:`request_stop` (or ``max_cycles``)."""
         # bound how long another thread can hold the GIL from the cycle (1 ms; Python's default is
-        # 5).  Until the simulator became a child process (2026-12-17) its physics thread held the
-        # GIL for most of each tick and 0.2 ms was used with it embedded; with the simulator in its
-        # own process, 0.2 and 1 ms read the same (overruns at 1 kHz 0.9-2.4 % against 1.2-3.2 %,
-        # alternating 12 s runs on a loaded host): the threads left here hold the GIL for µs at a time
+        # 5 ms): the threads left in this process (Zenoh's, the monitor) hold it for µs at a time,
+        # and 0.2 and 1 ms read the same in alternating runs (the simulator runs in its own process)
         interval_s = 0.001
         if sys.getswitchinterval() > interval_s:
             sys.setswitchinterval(interval_s)
@@ -314,17 +338,22 @@ class Gateway:
         pub_ns = time.time_ns()
         wrench = p.pack_wrench(pub_ns)
         publishing = wrench is not None and self.pub_wrench is not None
+        # publishing: the wrench was packed and the estimator runs here, so the τ̂ext publisher
+        # exists and pack_rest packed τ̂ext too (the types cannot say so)
         if publishing:
-            self.pub_wrench.put(wrench)
+            self.pub_wrench.put(wrench)  # type: ignore[union-attr]
+            self.stats.record_response(time.monotonic_ns())  # the loop's clock (WallClock)
         joint, tau = p.pack_rest(pub_ns)
         rec = self.recorder
         if publishing:
-            self.pub_tau.put(tau)
+            self.pub_tau.put(tau)  # type: ignore[union-attr]
             if rec is not None:
-                rec.wrench(wrench)
-                rec.tau_ext(tau)
+                rec.wrench(wrench)  # type: ignore[arg-type]
+                rec.tau_ext(tau)  # type: ignore[arg-type]
         if joint is not None:
             self.pub_joint.put(joint)
+            if not publishing:  # the estimator runs in its own process: the joint state is this cycle's output
+                self.stats.record_response(time.monotonic_ns())
         pl = self.phase_lock
         if pl is not None:
             store = self.ingest.store
@@ -356,18 +385,18 @@ class Gateway:
         A frame that landed before the previous deadline, yet after the last cycle began, is
         this cycle's data if nothing newer comes, but no reason to start early: it belonged to
         the previous window (the lock puts each tick ``margin_us`` before a deadline) and came
-        after that cycle had started.  Starting on it (as this did until 2026-12-15) has a
+        after that cycle had started.  Starting on it would have a
         second equilibrium the lock cannot see: each cycle starts at its window's opening on
         the tick that landed just after the previous cycle began, one period late, while the
-        lock's error, taken modulo the period, reads as locked (measured: frame → publish
-        930 µs at p50 in one benchmark run of five, ~1000 µs at p99 in all).  Frames of a
+        lock's error, taken modulo the period, reads as locked (frame → publish near a whole
+        period instead of the margin).  Frames of a
         tick spread over the window's opening (a real bus takes ~0.1 ms per frame) still count.
         Frame times are compared with the wall clock, as the staleness test does."""
         bus = self.bus
         if bus is None or self.bus_fault:
             return False
         ingest = self.ingest
-        if ingest.drain(bus) < 0:  # type: ignore[arg-type]
+        if ingest.drain(bus) < 0:
             self.bus_fault = True
             return True
         store = ingest.store
@@ -376,7 +405,7 @@ class Gateway:
         before[:] = self._frames_at_cycle
         landed_before = np.less_equal(store.rx_time_s, previous_deadline_s, out=self._landed_before)
         np.copyto(before, store.frames, where=landed_before)  # those joints need a newer frame
-        got = ingest.wait_for(bus, deadline_ns, before, self._busy_wait)  # type: ignore[arg-type]
+        got = ingest.wait_for(bus, deadline_ns, before, self._busy_wait)
         if got < 0:
             self.bus_fault = True
             return True
@@ -528,28 +557,54 @@ class Gateway:
             "overruns": self.stats.overruns,
             "missed_cycles": self.stats.missed_cycles,
             "lateness_us": {"p50": p50, "p99": p99, "max": self.stats.max_lateness_us, "samples": self.stats.lateness_samples},
+            "deadline_to_put_us": self.stats.response.summary(),  # signed: a cycle started early may put before its deadline
             "work_us_max": self.stats.max_work_us,
             "frames": {**counters, "dropped": c.dropped()},
             "frames_decoded_per_s": rates["frames_decoded"],
             "published": self.published,
-            "bus": {"interface": self.cfg.can.interface, "channel": self.cfg.can.channel, "fault": self.bus_fault or bool(p.flags & Flags.BUS_FAULT), "bus_off": self.ingest.bus_off, "reopens": self.bus_reopens, "down_events": self.bus_down_events},
+            "bus": {
+                "interface": self.cfg.can.interface,
+                "channel": self.cfg.can.channel,
+                "fault": self.bus_fault or bool(p.flags & Flags.BUS_FAULT),
+                "bus_off": self.ingest.bus_off,
+                "reopens": self.bus_reopens,
+                "down_events": self.bus_down_events,
+            },
             "ingest": {"compiled": self.ingest.compiled, "reads_socket": self.ingest.reads_socket(self.bus)},
             "estimator": {"kind": self.cfg.estimator.kind, "in_process": self.in_process},
             "flags": p.flags,
             "flags_text": flags_text(p.flags),
             "faulty_joints": [n for i, n in enumerate(self.joint_names) if mask >> i & 1],
+            "samples": p.counts.as_dict(),  # invalid output samples by reason, stale episodes, estimator restarts
         }
+        st["kernels"] = {"estimator": kernels.status(), "ingest": ingest_kernel.status()}  # why an object above is not compiled
         st["reload"] = {"count": self.reloads, **self.last_reload}
         st["realtime"] = dict(self.realtime)
-        st["phase_lock"] = {"enabled": False} if self.phase_lock is None else {"enabled": True, **self.phase_lock.status(), "early_starts": self.stats.early_starts, "busy_wait": self.cfg.gateway.phase_lock.busy_wait}
+        st["phase_lock"] = (
+            {"enabled": False}
+            if self.phase_lock is None
+            else {"enabled": True, **self.phase_lock.status(), "early_starts": self.stats.early_starts, "busy_wait": self.cfg.gateway.phase_lock.busy_wait}
+        )
         st["systemd"] = {"notify": self.notifier.enabled, "watchdog_s": self.notifier.watchdog_s, "sent": self.notifier.sent, "errors": self.notifier.errors}
         if self.recorder is not None:
             st["recorder"] = self.recorder.stats()
             if (log := self.ingest.log) is not None:  # frames received but not packed (0 unless its buffer could not grow)
                 st["recorder"]["raw_frames_not_logged"] = log.not_logged
         if self.stage is not None:
-            st["estimator"]["compiled"] = {"joint_state": self.builder.compiled, "observer": bool(getattr(self.stage.estimator, "compiled", False)), "wrench_map": self.stage.wrench_map.compiled}
-            st["estimator"].update({"numeric_faults": self.stage.numeric_faults, "divergences": self.stage.divergences, "tared": self.stage.tared, "tare_wrench": self.stage.tare_wrench.tolist(), "tare_requests": self.tare.count})
+            st["estimator"]["compiled"] = {
+                "joint_state": self.builder.compiled,
+                "observer": bool(getattr(self.stage.estimator, "compiled", False)),
+                "wrench_map": self.stage.wrench_map.compiled,
+            }
+            st["estimator"].update(
+                {
+                    "numeric_faults": self.stage.numeric_faults,
+                    "divergences": self.stage.divergences,
+                    "tared": self.stage.tared,
+                    "tare_wrench": self.stage.tare_wrench.tolist(),
+                    "tare_requests": self.tare.count,
+                }
+            )
             st["wrench"] = {
                 "force_n": p.last_wrench[:3].tolist(),
                 "torque_nm": p.last_wrench[3:].tolist(),

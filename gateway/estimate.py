@@ -18,14 +18,15 @@ from typing import Any
 import numpy as np
 import zenoh
 
-from estimator.quality import Flags, finalize
-from gateway import build
-from gateway.config.schema import Config
-from gateway.errors import ConfigError, WireFormatError
-from gateway.status import to_json
-from gateway.tare import TareControl
-from gateway.wire import JointEncoder, WrenchEncoder, decode_joint
-from gateway.zenoh_io import Keys, authentication, is_loopback, make_config, realtime_publisher
+from proprio.core import build
+from proprio.core.config.schema import Config
+from proprio.core.errors import ConfigError, WireFormatError
+from proprio.core.status import to_json
+from proprio.core.tare import TareControl
+from proprio.core.wire import JointEncoder, WrenchEncoder, decode_joint
+from proprio.core.zenoh_io import Keys, authentication, is_loopback, make_config, realtime_publisher
+from proprio.estimator import kernels
+from proprio.estimator.quality import Flags, finalize
 
 log = logging.getLogger(__name__)
 
@@ -35,7 +36,7 @@ UPSTREAM_INVALID = int(Flags.STALE_JOINT | Flags.BUS_FAULT | Flags.NO_DATA)
 class EstimatorProcess:
     def __init__(self, cfg: Config, listen: list[str], connect: list[str], zenoh_config: str | Path | None = None) -> None:
         """:param zenoh_config: this process's own Zenoh config file (``--zenoh-config``: its credentials);
-            with ``gateway.zenoh.allow_tare`` it must authenticate this session's peers too."""
+        with ``gateway.zenoh.allow_tare`` it must authenticate this session's peers too."""
         self.cfg = cfg
         self.zenoh_config = zenoh_config
         self.keys = Keys(cfg.gateway.zenoh.key_prefix)
@@ -55,6 +56,7 @@ class EstimatorProcess:
         self.tare = TareControl(self.stage, int(round(cfg.estimator.tare_ms * 1e-3 * cfg.gateway.rate_hz)))
 
     def start(self) -> None:
+        kernels.announce()  # once per process: a missing or stale compiled module, loudly
         # a peer (not a client): it opens without the gateway and connects when it comes up
         tare = self.cfg.gateway.zenoh.allow_tare  # it declares the tare queryables itself in the split wiring
         endpoints = [*self.listen, *self.connect]
@@ -63,7 +65,10 @@ class EstimatorProcess:
         if not all(is_loopback(e) for e in endpoints) and authentication(conf, endpoints) is None:
             # the joint state it estimates from arrives over the network: whoever can publish it
             # changes the wrench, so off this machine the session must authenticate its peers
-            raise ConfigError("gateway.estimator_in_process", f"false (the split wiring): `proprio estimate` takes its joint state from Zenoh, and on non-loopback endpoints {[e for e in endpoints if not is_loopback(e)]} that needs an authenticating --zenoh-config (usrpwd or mutual TLS; README: Network surface and security)")
+            raise ConfigError(
+                "gateway.estimator_in_process",
+                f"false (the split wiring): `proprio estimate` takes its joint state from Zenoh, and on non-loopback endpoints {[e for e in endpoints if not is_loopback(e)]} that needs an authenticating --zenoh-config (usrpwd or mutual TLS; docs/security.md)",
+            )
         self.session = zenoh.open(conf)
         self.pub_wrench = realtime_publisher(self.session, self.keys.wrench)
         self.pub_tau = realtime_publisher(self.session, self.keys.tau_ext, express=False)
@@ -113,7 +118,14 @@ class EstimatorProcess:
         self.pub_tau.put(bytes(self.tau_enc.pack(flags, js.joint_fault_mask, js.sample_time_ns, pub_ns, js.dt_s, tau)))
 
     def status(self) -> dict[str, Any]:
-        return {"version": 1, "received": self.received, "malformed": self.malformed, "seq_gaps": self.gaps, "numeric_faults": self.stage.numeric_faults, "estimator": self.cfg.estimator.kind}
+        return {
+            "version": 1,
+            "received": self.received,
+            "malformed": self.malformed,
+            "seq_gaps": self.gaps,
+            "numeric_faults": self.stage.numeric_faults,
+            "estimator": self.cfg.estimator.kind,
+        }
 
     def run(self) -> None:
         period = self.cfg.gateway.status_period_s

@@ -29,15 +29,17 @@ from __future__ import annotations
 import json
 import threading
 import time
+from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any, Callable, Sequence
+from typing import Any
 
 import foxglove
 import zenoh
 
-from gateway.wire import HEADER
-from gateway.zenoh_io import Keys, NotReachable, open_leaf_session
-from recording import schemas
+from proprio.core.client import DASHBOARD_RATE_HZ  # the default rate, shared with `proprio watch`
+from proprio.core.wire import HEADER
+from proprio.core.zenoh_io import Keys, NotReachable, open_leaf_session
+from proprio.recording import schemas
 
 _PUBLISH_NS = HEADER.size - 8  # offset of the i64 publish time in the 32-byte wire header
 
@@ -59,12 +61,30 @@ class FoxgloveBridge:
     :param port: TCP port of the WebSocket server; 0 picks a free one (see :attr:`port`).
     :param truth: also forward the simulator's ``P/truth/wrench`` on /truth/wrench.
     :param zenoh_config: the bridge's own Zenoh config file (``--zenoh-config``: its credentials).
+    :param rate_hz: the per-cycle topics (wrench, truth, joint state, τ̂ext) are forwarded at most
+        this often (Hz, by receive time; the status always); 0 forwards every sample.  A dashboard
+        needs tens of hertz; converting and sending all 1000 a second took a quarter of a core.
 
     Counters (read them from any thread): :attr:`forwarded` (messages logged to
-    Foxglove, per topic) and :attr:`malformed` (payloads that did not decode).
+    Foxglove, per topic), :attr:`skipped` (not forwarded, by the rate) and :attr:`malformed`
+    (payloads that did not decode).
     """
 
-    def __init__(self, connect: list[str], key_prefix: str, joint_names: Sequence[str], host: str = "127.0.0.1", port: int = 8765, truth: bool = True, zenoh_config: str | Path | None = None) -> None:
+    def __init__(
+        self,
+        connect: list[str],
+        key_prefix: str,
+        joint_names: Sequence[str],
+        host: str = "127.0.0.1",
+        port: int = 8765,
+        truth: bool = True,
+        zenoh_config: str | Path | None = None,
+        rate_hz: float = DASHBOARD_RATE_HZ,
+    ) -> None:
+        if not rate_hz >= 0.0:
+            raise ValueError(f"rate_hz must be >= 0, got {rate_hz}")
+        self.rate_hz = float(rate_hz)
+        self._min_gap_ns = int(1e9 / rate_hz) if rate_hz > 0.0 else 0
         self.connect = list(connect)
         self.zenoh_config = zenoh_config
         self.keys = Keys(key_prefix)
@@ -74,6 +94,8 @@ class FoxgloveBridge:
         self.truth = truth
         self.topics: list[str] = [schemas.WRENCH, *([schemas.TRUTH] if truth else []), schemas.JOINT_STATE, schemas.TAU_EXT, schemas.STATUS]
         self.forwarded: dict[str, int] = {t: 0 for t in self.topics}
+        self.skipped: dict[str, int] = {t: 0 for t in self.topics}  # not forwarded: within 1/rate_hz of the last one
+        self._last_ns: dict[str, int] = {t: 0 for t in self.topics}
         self.malformed = 0
         self._lock = threading.Lock()  # the counters: Zenoh runs callbacks on several threads
         self._context = foxglove.Context()  # private: channels of this bridge go to this server only
@@ -154,7 +176,7 @@ class FoxgloveBridge:
         if server is not None:
             server.stop()
 
-    def __enter__(self) -> "FoxgloveBridge":
+    def __enter__(self) -> FoxgloveBridge:
         return self
 
     def __exit__(self, *exc: object) -> None:
@@ -171,10 +193,19 @@ class FoxgloveBridge:
 
     def _binary(self, topic: str, convert: Callable[[bytes], bytes]) -> Callable[[Any], None]:
         """A callback converting a wire payload with the recorder's own formatter (same bytes as in a recording)."""
+
         def on_sample(sample: Any) -> None:
             ch = self._channels.get(topic)
             if ch is None or not ch.has_sinks():
                 return
+            gap = self._min_gap_ns
+            if gap:  # decimated: a dashboard needs tens of hertz, converting every cycle's sample costs a core's share
+                now = time.monotonic_ns()
+                with self._lock:
+                    if now - self._last_ns[topic] < gap:
+                        self.skipped[topic] += 1
+                        return
+                    self._last_ns[topic] = now
             try:
                 payload = sample.payload.to_bytes()
                 msg = convert(payload)
@@ -204,14 +235,25 @@ class FoxgloveBridge:
         self._count(schemas.STATUS)
 
 
-def run_bridge(connect: list[str], key_prefix: str, joint_names: Sequence[str], host: str, port: int, stop: threading.Event, say: Callable[[str], None], connect_timeout_s: float | None = 10.0, zenoh_config: str | Path | None = None) -> int:
+def run_bridge(
+    connect: list[str],
+    key_prefix: str,
+    joint_names: Sequence[str],
+    host: str,
+    port: int,
+    stop: threading.Event,
+    say: Callable[[str], None],
+    connect_timeout_s: float | None = 10.0,
+    zenoh_config: str | Path | None = None,
+    rate_hz: float = 0.0,
+) -> int:
     """``proprio foxglove``: serve the gateway to Foxglove until ``stop`` is set; the exit code.
 
     ``say`` prints one line (it adds the ``proprio foxglove: `` prefix, like the
     other commands' ``say``).  Returns 1 with a message if no gateway is reachable
     within ``connect_timeout_s`` (s) or the server cannot bind ``host:port``.
     """
-    bridge = FoxgloveBridge(connect, key_prefix, joint_names, host=host, port=port, zenoh_config=zenoh_config)
+    bridge = FoxgloveBridge(connect, key_prefix, joint_names, host=host, port=port, zenoh_config=zenoh_config, rate_hz=rate_hz)
     try:
         bridge.start(connect_timeout_s, stop)
     except NotReachable as e:

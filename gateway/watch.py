@@ -1,21 +1,36 @@
-"""``proprio watch``: a live terminal view of the tip wrench, its validity, rates and fault counters."""
+"""``proprio watch``: a live terminal view of the tip wrench, its validity, rates and fault counters.
+
+The per-cycle topics are taken at a dashboard's rate by default (``rate_hz``,
+:data:`proprio.core.client.DASHBOARD_RATE_HZ`; ``--rate-hz 0``: every sample): the
+client drops the rest in its subscriber callbacks before decoding them, so watching a
+1 kHz gateway costs tens of decodes a second, not a thousand.  The gateway's true
+cycle rate comes from its status, never from the decimated count.
+"""
 
 from __future__ import annotations
 
+import bisect
+import math
 import time
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any, TypeVar
 
 from rich.console import Console, Group
 from rich.live import Live
 from rich.table import Table
 from rich.text import Text
 
-from estimator.quality import describe
-from gateway.client import GatewayClient
-from gateway.zenoh_io import NotReachable
+from proprio.core.client import DASHBOARD_RATE_HZ, GatewayClient
+from proprio.core.zenoh_io import NotReachable
+from proprio.estimator.quality import describe
 
 SPARK = "▁▂▃▄▅▆▇█"
+HISTORY_S = 2.0  # the sparklines' span (s)
+HISTORY_POINTS = 40  # the sparklines' width (characters)
+FULL_RATE_HZ = 1000.0  # what --rate-hz 0 is assumed to deliver, for the history's length (a 1 kHz gateway)
+
+T = TypeVar("T")
 
 
 def sparkline(values: list[float], width: int = 40) -> str:
@@ -27,10 +42,18 @@ def sparkline(values: list[float], width: int = 40) -> str:
     return "".join(SPARK[int((v - lo) / span * (len(SPARK) - 1))] for v in vals)
 
 
+def recent(samples: Sequence[T], rate_hz: float) -> list[T]:
+    """The last :data:`HISTORY_S` seconds of ``samples`` received at ``rate_hz`` (Hz; 0: every
+    sample, taken as :data:`FULL_RATE_HZ`), thinned to at most about :data:`HISTORY_POINTS`."""
+    n = max(1, round(HISTORY_S * (rate_hz or FULL_RATE_HZ)))
+    step = max(1, math.ceil(n / HISTORY_POINTS))
+    return list(samples[-n::step])
+
+
 def joint_table(client: GatewayClient, names: Sequence[str]) -> Table | None:
-    """Per-joint estimated external torque τ̂ext (with history), measured torque τm and position q."""
+    """Per-joint estimated external torque τ̂ext (N·m, with history), measured torque τm (N·m) and position q (rad)."""
     tau_hist, js_hist = client.joints_snapshot()
-    taus = tau_hist[-2000::50]
+    taus = recent(tau_hist, client.rate_hz)
     latest_tau = tau_hist[-1] if tau_hist else None
     js = js_hist[-1] if js_hist else None
     if latest_tau is None and js is None:
@@ -50,13 +73,15 @@ def joint_table(client: GatewayClient, names: Sequence[str]) -> Table | None:
 
 
 def render(client: GatewayClient, status: dict[str, Any] | None, names: Sequence[str] = ()) -> Group:
+    """One frame of the view: the latest wrench (N, N·m) with its history, the receive rate, and
+    the gateway's status (``status``: its JSON, None before the first answer)."""
     wrenches, _ = client.snapshot()
     w = wrenches[-1][1] if wrenches else None
     t = Table(title="proprio: tip wrench (environment on tool, world axes)", expand=False)
     t.add_column("axis")
     t.add_column("value", justify="right")
     t.add_column("history (last 2 s, decimated)")
-    hist = [s for _, s in wrenches[-2000::50]]
+    hist = [s for _, s in recent(wrenches, client.rate_hz)]
     if w is None:
         t.add_row("-", "no data yet", "")
     else:
@@ -66,34 +91,78 @@ def render(client: GatewayClient, status: dict[str, Any] | None, names: Sequence
     lines = []
     if w is not None:
         ok = w.valid
-        lines.append(Text(f"{'VALID' if ok else 'INVALID'}  flags: {', '.join(describe(w.flags)) or '-'}  seq {w.seq}  cond {w.condition:.1f}  age {w.data_age_ms:.2f} ms", style="bold green" if ok else "bold red"))
-        if len(wrenches) > 10:
-            (t0, s0), (t1, s1) = wrenches[-min(len(wrenches), 1000)], wrenches[-1]
-            rate = (len(wrenches[-1000:]) - 1) / max((t1 - t0) * 1e-9, 1e-9)
-            lines.append(Text(f"receive rate {rate:7.1f} Hz   seq span {s1.seq - s0.seq}"))
+        lines.append(
+            Text(
+                f"{'VALID' if ok else 'INVALID'}  flags: {', '.join(describe(w.flags)) or '-'}  seq {w.seq}  cond {w.condition:.1f}  age {w.data_age_ms:.2f} ms",
+                style="bold green" if ok else "bold red",
+            )
+        )
+        window = wrenches[bisect.bisect_left(wrenches, wrenches[-1][0] - HISTORY_S * 1e9, key=lambda x: x[0]) :]  # the last 2 s received
+        if len(window) > 10:
+            (t0, s0), (t1, s1) = window[0], window[-1]
+            dt_s = max((t1 - t0) * 1e-9, 1e-9)
+            rate = (len(window) - 1) / dt_s
+            decimated = f" (decimated to <= {client.rate_hz:g} Hz by --rate-hz; 0 = every sample)" if client.rate_hz > 0 else ""
+            lines.append(Text(f"receive rate {rate:7.1f} Hz{decimated}   seq span {s1.seq - s0.seq}: published {(s1.seq - s0.seq) / dt_s:.1f} Hz"))
     if status:
         fr = status.get("frames", {})
-        lines.append(Text(f"gateway: cycle {status.get('cycle_rate_hz', 0):.1f} Hz, overruns {status.get('overruns', 0)}, lateness p99 {status.get('lateness_us', {}).get('p99', 0):.0f} µs"))
-        lines.append(Text(
-            f"frames: decoded {fr.get('frames_decoded', 0)}, dropped {fr.get('dropped', 0)} (unknown id {fr.get('unknown_id', 0)}, wrong length {fr.get('wrong_length', 0)}, "
-            f"duplicate {fr.get('duplicate', 0)}, error {fr.get('error_frames', 0)}), lost {fr.get('frames_lost', 0)}, bus errors {fr.get('bus_errors', 0)}"
-        ))
+        lines.append(
+            Text(
+                f"gateway: cycle {status.get('cycle_rate_hz', 0):.1f} Hz, overruns {status.get('overruns', 0)}, lateness p99 {status.get('lateness_us', {}).get('p99', 0):.0f} µs, deadline → put p99 {status.get('deadline_to_put_us', {}).get('p99', 0):.0f} µs"
+            )
+        )
+        lines.append(
+            Text(
+                f"frames: decoded {fr.get('frames_decoded', 0)}, dropped {fr.get('dropped', 0)} (unknown id {fr.get('unknown_id', 0)}, wrong length {fr.get('wrong_length', 0)}, "
+                f"duplicate {fr.get('duplicate', 0)}, error {fr.get('error_frames', 0)}), lost {fr.get('frames_lost', 0)}, bus errors {fr.get('bus_errors', 0)}"
+            )
+        )
+        sm = status.get("samples")
+        if sm:
+            reasons = ", ".join(f"{k} {n}" for k, n in sm.get("invalid_by_reason", {}).items() if n)
+            share = 100.0 * sm.get("invalid", 0) / max(sm.get("samples", 0), 1)
+            lines.append(
+                Text(
+                    f"samples: {sm.get('invalid', 0)} of {sm.get('samples', 0)} invalid ({share:.2f} %{': ' + reasons if reasons else ''}), "
+                    f"{sm.get('invalid_episodes', 0)} episodes, {sm.get('stale_episodes', 0)} stale, {sm.get('estimator_restarts', 0)} estimator restarts",
+                    style="yellow" if sm.get("invalid_episodes", 0) > 1 else "",
+                )
+            )
         if status.get("faulty_joints"):
             lines.append(Text(f"faulty joints: {', '.join(status['faulty_joints'])}", style="red"))
         rec = status.get("recorder")
         if rec:
             style = "red" if rec.get("error") or rec.get("dropped") else ""
-            lines.append(Text(f"recording: {rec.get('file')}, {rec.get('written', 0)} messages, {rec.get('dropped', 0)} dropped, {rec.get('bytes', 0) / 1e6:.1f} MB{', error: ' + rec['error'] if rec.get('error') else ''}", style=style))
+            lines.append(
+                Text(
+                    f"recording: {rec.get('file')}, {rec.get('written', 0)} messages, {rec.get('dropped', 0)} dropped, {rec.get('bytes', 0) / 1e6:.1f} MB{', error: ' + rec['error'] if rec.get('error') else ''}",
+                    style=style,
+                )
+            )
     jt = joint_table(client, names)
     return Group(t, *([jt] if jt is not None else []), *lines)
 
 
-def watch(connect: list[str], key_prefix: str, once: bool = False, timeout_s: float = 5.0, zenoh_config: str | Path | None = None) -> int:
+def watch(
+    connect: list[str],
+    key_prefix: str,
+    once: bool = False,
+    timeout_s: float = 5.0,
+    zenoh_config: str | Path | None = None,
+    rate_hz: float = DASHBOARD_RATE_HZ,
+) -> int:
+    """``proprio watch``: the live view until Ctrl-C (or one snapshot with ``once``); the exit code.
+
+    :param timeout_s: with ``once``, how long (s) to wait for the gateway and a wrench (exit 1 after).
+    :param rate_hz: take the per-cycle topics at most this often (Hz); 0: every sample.
+    """
     console = Console()
     if not once:
         console.print(f"proprio watch: connecting to the gateway at {connect} (Ctrl-C to stop)")
     try:
-        client = GatewayClient(connect, key_prefix, joints=True, tau=True, connect_timeout_s=timeout_s if once else None, zenoh_config=zenoh_config)
+        client = GatewayClient(
+            connect, key_prefix, joints=True, tau=True, connect_timeout_s=timeout_s if once else None, zenoh_config=zenoh_config, rate_hz=rate_hz
+        )
     except NotReachable:
         console.print(f"no wrench: no gateway reachable at {connect} within {timeout_s:.0f} s (or it refused this client's credentials: --zenoh-config)")
         return 1
@@ -107,7 +176,7 @@ def watch(connect: list[str], key_prefix: str, once: bool = False, timeout_s: fl
             if w is None:
                 console.print(f"no wrench received on {client.keys.wrench} within {timeout_s:.0f} s (is the gateway running and reachable at {connect}?)")
                 return 1
-            time.sleep(0.3)  # a few hundred samples for the rate
+            time.sleep(max(0.3, 15.0 / rate_hz) if rate_hz > 0 else 0.3)  # enough samples (> 10) for the receive rate
             console.print(render(client, client.status(timeout_s), names))
             return 0
         status: dict[str, Any] | None = None

@@ -15,7 +15,7 @@ import numpy as np
 import scipy.linalg
 from numpy.typing import NDArray
 
-from identification.model import IdentificationModel
+from proprio.identification.model import IdentificationModel
 
 
 @dataclass(frozen=True)
@@ -42,6 +42,21 @@ class BaseParameters:
         T[np.arange(self.r), self.independent] = 1.0
         T[:, self.dependent] = self.K
         return T
+
+    def seen(self, p: int, tol: float = 1e-9) -> NDArray[np.str_]:
+        """What the data can say about each of the ``p`` full parameters, from the structure alone:
+        ``"identified"`` (θ_i is a combination of the base parameters: the data fix it),
+        ``"in_combinations"`` (it enters β only in sums with others: the data fix the sums, the
+        prior splits them), ``"unobserved"`` (it enters no base parameter: its value is the prior's,
+        e.g. the mass of a body turning about a vertical first axis)."""
+        T = self.matrix(p)
+        _, sv, Vt = np.linalg.svd(T, full_matrices=False)
+        V = Vt[sv > tol * sv.max()]
+        in_rows = np.einsum("ki,ki->i", V, V)  # ‖P·e_i‖², P the projector on T's row space
+        out = np.full(p, "in_combinations", dtype="<U15")
+        out[in_rows > 1.0 - 1e-8] = "identified"
+        out[np.abs(T).max(axis=0) == 0.0] = "unobserved"
+        return out
 
 
 def random_states(idm: IdentificationModel, samples: int, rng: np.random.Generator) -> tuple[NDArray[np.float64], ...]:

@@ -12,15 +12,16 @@ from __future__ import annotations
 
 import csv
 import math
+from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Iterable, Iterator, Sequence
+from typing import Any
 
 import numpy as np
 import scipy.signal
 from numpy.typing import NDArray
 
-from gateway.config.schema import Config
+from proprio.core.config.schema import Config
 
 
 @dataclass
@@ -48,8 +49,8 @@ class Prepared:
 
 def from_mcap(paths: Sequence[str | Path], joint_names: Sequence[str]) -> JointData:
     """``/joint_state`` of a recording (valid samples only), in the config's joint order."""
-    from recording import schemas
-    from recording.reader import RecordingFile, recording_files
+    from proprio.recording import schemas
+    from proprio.recording.reader import RecordingFile, recording_files
 
     t, q, tau = [], [], []
     for f in recording_files(paths):
@@ -96,7 +97,7 @@ def from_frames(frames: Iterable[Any], cfg: Config, source: str) -> JointData:
     A tick in which some other joint sent no new frame (lost on the bus, or in a recording the
     recorder dropped a cycle's frames: a tick's frames may straddle two cycles) gives no sample:
     its stale position would enter the derivatives as a jump.  The time axis still advances."""
-    from gateway import build
+    from proprio.core import build
 
     ingest = build.build_ingest(cfg)
     builder = build.build_joint_state_builder(cfg)
@@ -146,8 +147,8 @@ def from_frames(frames: Iterable[Any], cfg: Config, source: str) -> JointData:
 
 def from_mcap_frames(paths: Sequence[str | Path], cfg: Config) -> JointData | None:
     """:func:`from_frames` over a recording's ``/can/frames`` (None if it has none)."""
-    from recording import schemas
-    from recording.reader import RecordingFile, recording_files
+    from proprio.recording import schemas
+    from proprio.recording.reader import RecordingFile, recording_files
 
     def frames() -> Iterator[Any]:
         for f in recording_files(paths):
@@ -162,29 +163,6 @@ def from_mcap_frames(paths: Sequence[str | Path], cfg: Config) -> JointData | No
     import itertools
 
     return from_frames(itertools.chain([first], it), cfg, ", ".join(map(str, paths)))
-
-
-def from_can_log(path: str | Path, cfg: Config) -> JointData:
-    """Decode a python-can log with the config's DBC and actuator models, on a grid at the gateway rate."""
-    from recording.replay import canlog_cycles
-    from gateway import build
-
-    ingest = build.build_ingest(cfg)
-    builder = build.build_joint_state_builder(cfg)
-    t, q, tau = [], [], []
-    for c in canlog_cycles(Path(path), cfg.gateway.rate_hz):
-        for m in c.frames:
-            ingest.handle(m)
-        store = ingest.store
-        if not (store.frames > 0).all():
-            continue
-        builder.update(store.position_history, store.p_a_pa, store.p_b_pa, store.current_a)
-        t.append(c.now_s)
-        q.append(builder.q_rad.copy())
-        tau.append(builder.tau_m_nm.copy())
-    if not t:
-        raise ValueError(f"{path}: no cycle with every joint's frame")
-    return JointData(np.array(t), np.array(q), np.array(tau), source=str(path))
 
 
 def from_csv(path: str | Path, joint_names: Sequence[str]) -> JointData:
@@ -214,7 +192,9 @@ def write_csv(path: str | Path, data: JointData, joint_names: Sequence[str]) -> 
             w.writerow([repr(float(data.t_s[k]))] + [repr(float(x)) for x in data.q_rad[k]] + [repr(float(x)) for x in data.tau_nm[k]])
 
 
-def prepare(data: JointData, cutoff_hz: float = 10.0, decimate_to_hz: float = 100.0, trim_s: float = 0.5, smooth_velocity_rad_s: NDArray[np.float64] | None = None) -> Prepared:
+def prepare(
+    data: JointData, cutoff_hz: float = 10.0, decimate_to_hz: float = 100.0, trim_s: float = 0.5, smooth_velocity_rad_s: NDArray[np.float64] | None = None
+) -> Prepared:
     """Zero-phase low-pass (4th-order Butterworth, forward-backward) of q and τ, q̇ and q̈ by
     central differences of the filtered q, edges trimmed, decimated.  Offline only.
 
@@ -244,9 +224,6 @@ def prepare(data: JointData, cutoff_hz: float = 10.0, decimate_to_hz: float = 10
     return Prepared(q[sl], dq[sl], ddq[sl], tau[sl], t[sl], coulomb)
 
 
-
-
-
 def prepare_segments(data: JointData, min_segment_s: float = 3.0, max_gap_s: float = 0.05, **kw: Any) -> Prepared:
     """:func:`prepare` for data sampled live: repeated stamps dropped, each stretch without a
     gap over ``max_gap_s`` (e.g. samples dropped as invalid) resampled onto a uniform grid
@@ -269,5 +246,9 @@ def prepare_segments(data: JointData, min_segment_s: float = 3.0, max_gap_s: flo
         parts.append(prepare(JointData(grid, q, tau, data.source), **kw))
     if not parts:
         raise ValueError(f"{data.source}: no stretch of {min_segment_s:g} s without a gap over {max_gap_s:g} s")
-    coulomb = None if parts[0].coulomb is None else np.concatenate([p.coulomb for p in parts])  # type: ignore[misc]
-    return Prepared(*(np.concatenate([getattr(p, k) for p in parts]) for k in ("q", "dq", "ddq", "tau", "t_s")), coulomb)
+    coulomb = None if parts[0].coulomb is None else np.concatenate([p.coulomb for p in parts if p.coulomb is not None])
+
+    def joined(name: str) -> NDArray[np.float64]:
+        return np.concatenate([getattr(p, name) for p in parts])
+
+    return Prepared(joined("q"), joined("dq"), joined("ddq"), joined("tau"), joined("t_s"), coulomb)

@@ -18,8 +18,8 @@ import numpy as np
 import scipy.optimize
 from numpy.typing import NDArray
 
-from identification.base import BaseParameters
-from identification.model import IdentificationModel
+from proprio.identification.base import BaseParameters
+from proprio.identification.model import IdentificationModel
 
 
 @dataclass(frozen=True)
@@ -30,7 +30,7 @@ class Limits:
     ddq_max_rad_s2: NDArray[np.float64]
 
     @staticmethod
-    def of(idm: IdentificationModel, accel_rad_s2: float = 2.0, margin: float = 0.9) -> "Limits":
+    def of(idm: IdentificationModel, accel_rad_s2: float = 2.0, margin: float = 0.9) -> Limits:
         """From the URDF's limits (position range shrunk to ``margin`` of it, velocity × margin)."""
         lo, hi, vel = idm.robot.limits()
         mid, half = (lo + hi) / 2.0, (hi - lo) / 2.0 * margin
@@ -66,7 +66,7 @@ class FourierTrajectory:
         return {"f0_hz": self.f0_hz, "a": self.a.tolist(), "b": self.b.tolist(), "q0_rad": self.q0_rad.tolist()}
 
     @staticmethod
-    def from_dict(d: dict[str, object]) -> "FourierTrajectory":
+    def from_dict(d: dict[str, object]) -> FourierTrajectory:
         return FourierTrajectory(float(d["f0_hz"]), np.array(d["a"], dtype=float), np.array(d["b"], dtype=float), np.array(d["q0_rad"], dtype=float))  # type: ignore[arg-type]
 
 
@@ -76,11 +76,13 @@ def _fit_to_limits(tr: FourierTrajectory, lim: Limits, t: NDArray[np.float64]) -
     osc = q - tr.q0_rad
     lo, hi = osc.min(axis=0), osc.max(axis=0)
     half = (lim.q_max_rad - lim.q_min_rad) / 2.0
-    scale = np.minimum.reduce([
-        half / np.maximum((hi - lo) / 2.0, 1e-9),
-        lim.dq_max_rad_s / np.maximum(np.abs(dq).max(axis=0), 1e-9),
-        lim.ddq_max_rad_s2 / np.maximum(np.abs(ddq).max(axis=0), 1e-9),
-    ])
+    scale = np.minimum.reduce(
+        [
+            half / np.maximum((hi - lo) / 2.0, 1e-9),
+            lim.dq_max_rad_s / np.maximum(np.abs(dq).max(axis=0), 1e-9),
+            lim.ddq_max_rad_s2 / np.maximum(np.abs(ddq).max(axis=0), 1e-9),
+        ]
+    )
     scale = np.minimum(scale, 1e6)[:, None]
     a, b = tr.a * scale, tr.b * scale
     centre = (lim.q_min_rad + lim.q_max_rad) / 2.0 - (lo + hi) / 2.0 * scale[:, 0]
@@ -94,7 +96,17 @@ def condition(idm: IdentificationModel, base: BaseParameters, tr: FourierTraject
     return float(np.linalg.cond(W / np.where(norms > 0, norms, 1.0)))
 
 
-def design(idm: IdentificationModel, base: BaseParameters, lim: Limits, harmonics: int = 5, f0_hz: float = 0.1, candidates: int = 30, refine_evals: int = 150, samples: int = 120, seed: int = 0) -> tuple[FourierTrajectory, float]:
+def design(
+    idm: IdentificationModel,
+    base: BaseParameters,
+    lim: Limits,
+    harmonics: int = 5,
+    f0_hz: float = 0.1,
+    candidates: int = 30,
+    refine_evals: int = 150,
+    samples: int = 120,
+    seed: int = 0,
+) -> tuple[FourierTrajectory, float]:
     """The best of ``candidates`` random trajectories, refined by Powell's method; (trajectory, cond)."""
     rng = np.random.default_rng(seed)
     n = idm.n

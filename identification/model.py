@@ -12,14 +12,16 @@ not identifiable as a whole; for a closed chain Y is Gᵀ·Y_tree; :mod:`identif
 
 from __future__ import annotations
 
-from typing import Sequence
+from collections.abc import Sequence
 
 import numpy as np
 import pinocchio as pin
 from numpy.typing import NDArray
 
-from estimator.friction import CoulombViscous
-from estimator.model import RobotModel
+from proprio.core.build import build_plant_robot
+from proprio.core.config.schema import Config
+from proprio.estimator.friction import CoulombViscous
+from proprio.estimator.model import RobotModel
 
 INERTIAL_NAMES = ("m", "mcx", "mcy", "mcz", "Ixx", "Ixy", "Iyy", "Ixz", "Iyz", "Izz")
 
@@ -28,7 +30,7 @@ class IdentificationModel:
     """:param robot: gives the kinematics (and, through :meth:`theta_of`, a prior).
     :param smooth_velocity_rad_s: v_s of the Coulomb term per joint (as the estimator uses)."""
 
-    def __init__(self, robot: RobotModel, smooth_velocity_rad_s: Sequence[float]) -> None:
+    def __init__(self, robot: RobotModel, smooth_velocity_rad_s: Sequence[float] | NDArray[np.float64]) -> None:
         self.robot = robot
         self.model = robot.model
         self.data = robot.new_data()
@@ -37,7 +39,9 @@ class IdentificationModel:
         self.inv_vs = 1.0 / np.asarray(smooth_velocity_rad_s, dtype=float)
         n, nb = self.n, self.nb
         self.p = 10 * nb + 3 * n
-        self.names = [f"{j}.{k}" for j in robot.body_names for k in INERTIAL_NAMES] + [f"{j}.{k}" for k in ("armature", "coulomb", "viscous") for j in robot.joint_names]
+        self.names = [f"{j}.{k}" for j in robot.body_names for k in INERTIAL_NAMES] + [
+            f"{j}.{k}" for k in ("armature", "coulomb", "viscous") for j in robot.joint_names
+        ]
         # the actuated joints' armature sits on their tree counterparts (same names)
         self._arm_idx = np.array([robot.body_names.index(j) for j in robot.joint_names])
 
@@ -55,7 +59,9 @@ class IdentificationModel:
     def viscous(self, theta: NDArray[np.float64]) -> NDArray[np.float64]:
         return theta[10 * self.nb + 2 * self.n :]
 
-    def regressor(self, q: NDArray[np.float64], dq: NDArray[np.float64], ddq: NDArray[np.float64], coulomb: NDArray[np.float64] | None = None) -> NDArray[np.float64]:
+    def regressor(
+        self, q: NDArray[np.float64], dq: NDArray[np.float64], ddq: NDArray[np.float64], coulomb: NDArray[np.float64] | None = None
+    ) -> NDArray[np.float64]:
         """Y (n × 13n) at one sample; ``coulomb`` replaces tanh(q̇/v_s) (filtered data, see
         :func:`identification.data.prepare`)."""
         n, b = self.n, 10 * self.nb
@@ -67,7 +73,9 @@ class IdentificationModel:
         out[idx, b + 2 * n + idx] = dq
         return out
 
-    def stack(self, q: NDArray[np.float64], dq: NDArray[np.float64], ddq: NDArray[np.float64], coulomb: NDArray[np.float64] | None = None) -> NDArray[np.float64]:
+    def stack(
+        self, q: NDArray[np.float64], dq: NDArray[np.float64], ddq: NDArray[np.float64], coulomb: NDArray[np.float64] | None = None
+    ) -> NDArray[np.float64]:
         """Regressors of N samples stacked sample by sample: (N·n × 13n); rows of sample k are k·n … k·n+n−1."""
         N = len(q)
         out = np.zeros((N * self.n, self.p))
@@ -90,4 +98,13 @@ class IdentificationModel:
         arm = np.zeros(m.nv)
         arm[self._arm_idx] = theta[b : b + n]
         m.armature = arm
-        return RobotModel(model=m, tip_frame_id=robot.tip_frame_id, joint_names=robot.joint_names, G=robot.G, loops=robot.loops), theta[b + n : b + 2 * n].copy(), theta[b + 2 * n :].copy()
+        return (
+            RobotModel(model=m, tip_frame_id=robot.tip_frame_id, joint_names=robot.joint_names, G=robot.G, loops=robot.loops),
+            theta[b + n : b + 2 * n].copy(),
+            theta[b + 2 * n :].copy(),
+        )
+
+
+def model_for(cfg: Config) -> IdentificationModel:
+    """The identification model of a configured installation: its plant URDF and each joint's friction smoothing speed."""
+    return IdentificationModel(build_plant_robot(cfg), [j.friction.smooth_velocity_rad_s for j in cfg.joints])

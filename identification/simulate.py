@@ -10,20 +10,18 @@ a line through those points per joint gives Coulomb and viscous friction.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Sequence
 
 import numpy as np
 from numpy.typing import NDArray
 
-from gateway.config import Config
-from gateway.config import _set_dotted as set_dotted
-from gateway.config import parse_config, to_plain
-from identification.data import JointData
-from identification.excitation import FourierTrajectory, Limits
-from simulator.arm import SimulatedArm
-from simulator.offline import record
+from proprio.core.config import Config, parse_config, set_dotted, to_plain
+from proprio.identification.data import JointData
+from proprio.identification.excitation import FourierTrajectory, Limits
+from proprio.simulator.offline import record
+from proprio.simulator.plants import make_arm
 
 
 def without_wall(cfg: Config, seed: int | None = None) -> Config:
@@ -36,7 +34,7 @@ def without_wall(cfg: Config, seed: int | None = None) -> Config:
 
 
 def play(cfg: Config, reference: object, duration_s: float, q0: NDArray[np.float64], dq0: NDArray[np.float64], label: str) -> JointData:
-    arm = SimulatedArm(cfg)
+    arm = make_arm(cfg)
     arm.set_state(q0, dq0)
     arm.joint_reference = reference  # type: ignore[assignment]
     rec = record(cfg, duration_s, arm)
@@ -101,7 +99,15 @@ class SweepReference:
         return q, dq, ddq
 
 
-def sweep_runs(cfg: Config, lim: Limits, speeds: Sequence[float] = (0.05, 0.1, 0.2, 0.4), accel_rad_s2: float = 1.0, range_fraction: float = 0.5, seed: int = 0, joints: Sequence[int] | None = None) -> list[tuple[JointData, list[SweepSegment]]]:
+def sweep_runs(
+    cfg: Config,
+    lim: Limits,
+    speeds: Sequence[float] = (0.05, 0.1, 0.2, 0.4),
+    accel_rad_s2: float = 1.0,
+    range_fraction: float = 0.5,
+    seed: int = 0,
+    joints: Sequence[int] | None = None,
+) -> list[tuple[JointData, list[SweepSegment]]]:
     """One sweep run per joint (all, or ``joints``), the others held mid-range."""
     c = without_wall(cfg, seed)
     n = len(cfg.joints)
@@ -117,7 +123,9 @@ def sweep_runs(cfg: Config, lim: Limits, speeds: Sequence[float] = (0.05, 0.1, 0
     return out
 
 
-def fit_sweeps(runs: list[tuple[JointData, list[SweepSegment]]], smooth_velocity_rad_s: Sequence[float], bins: int = 20) -> tuple[NDArray[np.float64], NDArray[np.float64], list[dict[str, object]]]:
+def fit_sweeps(
+    runs: list[tuple[JointData, list[SweepSegment]]], smooth_velocity_rad_s: Sequence[float], bins: int = 20
+) -> tuple[NDArray[np.float64], NDArray[np.float64], list[dict[str, object]]]:
     """(Coulomb Fc, viscous Fv, per-joint points) from sweep runs: at each speed, the mean
     over position bins of (τ(+v) − τ(−v))/2, then a least-squares line Fc·tanh(v/vs) + Fv·v."""
     n = len(runs)
@@ -164,29 +172,19 @@ def fit_sweeps(runs: list[tuple[JointData, list[SweepSegment]]], smooth_velocity
     return fc, fv, points
 
 
-def excite(arm: SimulatedArm, tr: FourierTrajectory) -> None:
-    """Make a (live or offline) simulated arm play ``tr`` from its start, wall removed
-    (``proprio sim --excite``, ``proprio run --excite``)."""
-    arm.plant.wall = None
-    q0, dq0, _ = tr.sample(0.0)
-    arm.set_state(q0, dq0)
-    arm.t_s = 0.0
-    arm.joint_reference = tr.sample
-
-
 def excitation_for(cfg: Config, path: Path | None, seed: int = 0) -> FourierTrajectory:
     """The identification trajectory of an ``excitation.json`` (from ``proprio identify``), or a new design."""
     import json
 
-    from identification.base import base_parameters
-    from identification.excitation import design
-    from identification.run import model_for
+    from proprio.identification.base import base_parameters
+    from proprio.identification.excitation import design
+    from proprio.identification.model import model_for
 
     if path is not None:
         try:
             return FourierTrajectory.from_dict(json.loads(path.read_text())["identification"])
         except (OSError, ValueError, KeyError, TypeError) as e:
-            from gateway.errors import ConfigError
+            from proprio.core.errors import ConfigError
 
             raise ConfigError("--excite", f"{path}: not an excitation file from `proprio identify`: {e}") from None
     idm = model_for(cfg)
@@ -194,11 +192,13 @@ def excitation_for(cfg: Config, path: Path | None, seed: int = 0) -> FourierTraj
     return design(idm, base, Limits.of(idm), seed=seed)[0]
 
 
-def detect_sweeps(data: JointData, min_speed_rad_s: float = 0.02, rest_rad_s: float = 0.01, min_duration_s: float = 0.5, tolerance: float = 0.1) -> list[tuple[JointData, list[SweepSegment]]]:
+def detect_sweeps(
+    data: JointData, min_speed_rad_s: float = 0.02, rest_rad_s: float = 0.01, min_duration_s: float = 0.5, tolerance: float = 0.1
+) -> list[tuple[JointData, list[SweepSegment]]]:
     """Constant-velocity sweeps found in recorded data: stretches where one joint moves at a
     steady speed (within ``tolerance`` of its median) above ``min_speed_rad_s`` for at least
     ``min_duration_s`` while the others rest; grouped per joint for :func:`fit_sweeps`."""
-    from identification.data import prepare_segments
+    from proprio.identification.data import prepare_segments
 
     p = prepare_segments(data, min_segment_s=1.0, decimate_to_hz=200.0, trim_s=0.2)
     n = p.q.shape[1]

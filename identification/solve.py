@@ -5,10 +5,14 @@ weighted by 1/σ_j of its residual, so a joint with large torques does not drown
 the others.  The standard deviation of each base parameter comes from the
 weighted residual and (WᵀW)⁻¹.
 
-The full θ written to the parameter file is physically consistent and reproduces
-β as well as a real rigid body can (:mod:`identification.consistent`, log-Cholesky
-parameters); the unconstrained θ with T·θ = β exactly, nearest to the prior (the
-URDF's values) in relative terms (:func:`nearest_full`), is its comparison.
+The full θ written to the parameter file is physically consistent: the maximum a
+posteriori θ of β and the prior (the URDF's values, a 10 % relative standard
+deviation) among real rigid bodies, a convex problem (:mod:`identification.consistent`).
+The data decide what they determine well, the prior what they cannot see (the
+grips6 turret's mass: its axis is vertical, gravity never acts on it) or see only
+weakly; :meth:`BaseParameters.seen` says which parameters are which (``seen``,
+reported as ``prior_decided``).  The unconstrained θ with T·θ = β exactly, nearest
+to the prior in relative terms (:func:`nearest_full`), is its comparison.
 Physical plausibility is checked per body (mass > 0, pseudo-inertia positive
 definite, i.e. the inertia is that of a real mass distribution) and per joint
 (armature, friction ≥ 0) and reported for both.
@@ -32,10 +36,10 @@ import numpy as np
 import pinocchio as pin
 from numpy.typing import NDArray
 
-from identification.base import BaseParameters
-from identification.consistent import consistent_full, prior_scale
-from identification.data import Prepared
-from identification.model import IdentificationModel
+from proprio.identification.base import BaseParameters
+from proprio.identification.consistent import DEFAULT_PRIOR_REL_STD, consistent_full, prior_scale
+from proprio.identification.data import Prepared
+from proprio.identification.model import IdentificationModel
 
 
 @dataclass
@@ -52,6 +56,7 @@ class Identified:
     plausibility: list[dict[str, Any]] = field(default_factory=list)  # of theta
     plausibility_nearest: list[dict[str, Any]] = field(default_factory=list)
     consistency: dict[str, Any] = field(default_factory=dict)  # how well theta reproduces beta (in σ)
+    seen: list[str] = field(default_factory=list)  # per full parameter: identified | in_combinations | unobserved (BaseParameters.seen)
 
     @property
     def plausible(self) -> bool:
@@ -101,9 +106,17 @@ def solve(idm: IdentificationModel, base: BaseParameters, d: Prepared, theta_pri
     residual = y - W @ beta
     rms = np.sqrt(np.array([np.mean(residual[joint_of_row == j] ** 2) for j in range(n)]))
     out = Identified(beta, beta_std, fit.theta, nearest, w, rms, cond, len(d.q), keep.mean(axis=0))
-    out.plausibility = plausibility(idm, fit.theta)
-    out.plausibility_nearest = plausibility(idm, nearest)
-    out.consistency = {"beta_error_sigma_max": fit.beta_error_sigma_max, "beta_error_sigma_rms": fit.beta_error_sigma_rms, "converged": fit.success, "message": fit.message}
+    out.plausibility = plausibility(idm, fit.theta, theta_prior)
+    out.plausibility_nearest = plausibility(idm, nearest, theta_prior)
+    out.consistency = {
+        "beta_error_sigma_max": fit.beta_error_sigma_max,
+        "beta_error_sigma_rms": fit.beta_error_sigma_rms,
+        "converged": fit.success,
+        "message": fit.message,
+        "prior_rel_std": DEFAULT_PRIOR_REL_STD,
+        "prior_divergence": fit.prior_divergence,
+    }
+    out.seen = base.seen(idm.p).tolist()
     return out
 
 
@@ -118,7 +131,9 @@ def nearest_full(idm: IdentificationModel, base: BaseParameters, beta: NDArray[n
     return theta_prior + S2 * (T.T @ np.linalg.solve(A, beta - T @ theta_prior))
 
 
-def plausibility(idm: IdentificationModel, theta: NDArray[np.float64]) -> list[dict[str, Any]]:
+def plausibility(idm: IdentificationModel, theta: NDArray[np.float64], theta_prior: NDArray[np.float64] | None = None) -> list[dict[str, Any]]:
+    """Per tree body: mass (kg) > 0, pseudo-inertia positive semidefinite, armature (kg·m²) and
+    friction (N·m, N·m·s/rad) ≥ 0; with ``theta_prior`` also the prior's mass (kg), for comparison."""
     out: list[dict[str, Any]] = []
     act = {name: k for k, name in enumerate(idm.robot.joint_names)}
     arms, fcs, fvs = idm.armature(theta), idm.coulomb(theta), idm.viscous(theta)
@@ -137,8 +152,28 @@ def plausibility(idm: IdentificationModel, theta: NDArray[np.float64]) -> list[d
             problems.append(f"armature {arm:.3g} < 0")
         if fc < 0.0 or fv < 0.0:
             problems.append(f"friction Fc {fc:.3g}, Fv {fv:.3g} not ≥ 0")
-        out.append({"joint": name, "mass_kg": mass, "min_pseudo_inertia_eig": float(eig.min()), "armature_kgm2": arm, "coulomb_nm": fc, "viscous_nm_s_per_rad": fv, "ok": not problems, "problems": problems})
+        out.append(
+            {
+                "joint": name,
+                "mass_kg": mass,
+                "min_pseudo_inertia_eig": float(eig.min()),
+                "armature_kgm2": arm,
+                "coulomb_nm": fc,
+                "viscous_nm_s_per_rad": fv,
+                "ok": not problems,
+                "problems": problems,
+            }
+        )
+        if theta_prior is not None:
+            out[-1]["prior_mass_kg"] = float(theta_prior[10 * i])
     return out
+
+
+def prior_decided(idm: IdentificationModel, seen: list[str]) -> dict[str, list[str]]:
+    """The full parameters whose value the prior decides: ``unobserved`` (in no base parameter:
+    the prior's value, up to what physical consistency with the rest asks) and
+    ``in_combinations`` (the data fix their sums with others, the prior the split)."""
+    return {k: [n for n, s in zip(idm.names, seen) if s == k] for k in ("unobserved", "in_combinations")}
 
 
 def validation(idm: IdentificationModel, base: BaseParameters, beta: NDArray[np.float64], d: Prepared, min_speed_rad_s: float = 0.0) -> dict[str, Any]:

@@ -1,12 +1,12 @@
 """The daemon's recorder: a writer *process* fed through a pipe.
 
-Measured on this 2-core VM (tools/recording_overhead.py): a writer *thread* in the
+Measured on a 2-core VM (python -m proprio.bench.recording_overhead): a writer *thread* in the
 daemon, even one that only works between cycles, took the cycle from 0.1 % to
 10-17 % overruns, because JSON encoding and mcap's pure-Python chunking hold the
 GIL.  So the daemon only packs compact binary records into a preallocated buffer
 (a few µs per cycle) and hands them to a child process with one non-blocking
-``os.write`` per cycle; the child (``python -m recording.pipe``) decodes them and
-writes the MCAP with :class:`recording.writer.Recorder`.
+``os.write`` per cycle; the child (``python -m proprio.recording.pipe``) decodes them and
+writes the MCAP with :class:`proprio.recording.writer.Recorder`.
 
 Bounded and never blocking: records wait in a buffer of ``buffer_bytes`` when the
 pipe is full; beyond that they are dropped and counted.  If the child dies the
@@ -34,15 +34,16 @@ import subprocess
 import sys
 import threading
 import time
+from collections.abc import Sequence
 from pathlib import Path
-from typing import IO, Any, Sequence
+from typing import IO, Any
 
 import can
 
-from drivers.framelog import FRAME_RECORD, FrameLog
-from recording.session import SessionInfo
-from recording.schemas import CAN_FRAMES, frame_fields_json
-from recording.writer import K_CYCLE, K_JOINT, K_SETPOINT, K_STATUS, K_TAU, K_TRUTH, K_WRENCH, Recorder
+from proprio.drivers.framelog import FRAME_RECORD, FrameLog
+from proprio.recording.schemas import CAN_FRAMES, frame_fields_json
+from proprio.recording.session import SessionInfo
+from proprio.recording.writer import K_CYCLE, K_JOINT, K_SETPOINT, K_STATUS, K_TAU, K_TRUTH, K_WRENCH, Recorder
 
 REC = struct.Struct("<BI")
 CYCLE = struct.Struct("<qddBBBqiq")  # cycle, now_s, dt_s, late, bus_fault, tare, publish_ns, frames (-1: not recorded), dropped
@@ -54,13 +55,15 @@ WRITER_NICE = 10  # the writer yields the CPU to the cycle: a niced process does
 
 
 class PipeRecorder:
-    """Daemon side.  Same producer methods as :class:`recording.writer.Recorder`.
+    """Daemon side.  Same producer methods as :class:`proprio.recording.writer.Recorder`.
 
     :param settings: the ``recording`` config section (queue bound → ``buffer_bytes``).
     :param buffer_bytes: records waiting for room in the pipe, at most (bytes).
     :param hand_over_s: how often buffered records are written to the pipe (s)."""
 
-    def __init__(self, directory: str | Path, session: SessionInfo, joint_names: Sequence[str], settings: Any, buffer_bytes: int = 8 << 20, hand_over_s: float = 0.02) -> None:
+    def __init__(
+        self, directory: str | Path, session: SessionInfo, joint_names: Sequence[str], settings: Any, buffer_bytes: int = 8 << 20, hand_over_s: float = 0.02
+    ) -> None:
         self.directory = Path(directory)
         self.session = session
         self.names = list(joint_names)
@@ -92,11 +95,16 @@ class PipeRecorder:
             "directory": str(self.directory),
             "joint_names": self.names,
             "settings": {k: getattr(self.settings, k) for k in ("queue_items", "flush_s", "chunk_kb", "compression", "rotate_mb", "rotate_s")},
-            "session": {"config_plain": self.session.config_plain, "recorder": self.session.recorder, "start_time_ns": self.session.start_time_ns, "digests": self.session.digests},
+            "session": {
+                "config_plain": self.session.config_plain,
+                "recorder": self.session.recorder,
+                "start_time_ns": self.session.start_time_ns,
+                "digests": self.session.digests,
+            },
             "attachments": {k: base64.b64encode(v).decode() for k, v in self.session.attachments.items()},
         }
         env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(Path(__file__).resolve().parents[1]), os.environ.get("PYTHONPATH", "")])}
-        self._proc = subprocess.Popen([sys.executable, "-m", "recording.pipe"], stdin=r, stdout=subprocess.PIPE, text=True, env=env)
+        self._proc = subprocess.Popen([sys.executable, "-m", "proprio.recording.pipe"], stdin=r, stdout=subprocess.PIPE, text=True, env=env)
         os.close(r)
         self._fd = w
         blob = json.dumps(header).encode()
@@ -129,7 +137,7 @@ class PipeRecorder:
         if not box or not box[0]:
             return None
         try:
-            return json.loads(box[0])  # type: ignore[no-any-return]
+            return json.loads(box[0])
         except ValueError:
             return None
 
@@ -259,7 +267,9 @@ class PipeRecorder:
     def status(self, status_json: str, time_ns: int) -> None:
         self._emit(K_STATUS, STATUS_T.pack(time_ns), status_json.encode())
 
-    def cycle(self, cycle: int, now_s: float, dt_s: float, late: bool, bus_fault: bool, tare: int, publish_ns: int, frames: list[can.Message] | FrameLog | None) -> None:
+    def cycle(
+        self, cycle: int, now_s: float, dt_s: float, late: bool, bus_fault: bool, tare: int, publish_ns: int, frames: list[can.Message] | FrameLog | None
+    ) -> None:
         """One cycle's inputs; ``frames``: the frames it drained (None: not recorded), as messages
         or as the ingest's :class:`~drivers.framelog.FrameLog` (already packed: copied as they are)."""
         buf = self._pack
@@ -279,7 +289,15 @@ class PipeRecorder:
             dl = len(data)
             if k + FRAME.size + dl > len(buf):
                 buf.extend(bytes(len(buf)))  # a burst after a stall: grow once, keep it
-            FRAME.pack_into(buf, k, m.timestamp, m.arbitration_id, (1 if m.is_extended_id else 0) | (2 if m.is_error_frame else 0) | (4 if m.is_remote_frame else 0), m.dlc, dl)
+            FRAME.pack_into(
+                buf,
+                k,
+                m.timestamp,
+                m.arbitration_id,
+                (1 if m.is_extended_id else 0) | (2 if m.is_error_frame else 0) | (4 if m.is_remote_frame else 0),
+                m.dlc,
+                dl,
+            )
             k += FRAME.size
             buf[k : k + dl] = data
             k += dl
@@ -321,16 +339,32 @@ def writer_main() -> int:
     hdr = json.loads(_read_exact(inp, n) or b"{}")
     s = hdr["settings"]
     sess = hdr["session"]
-    info = SessionInfo(sess["config_plain"], sess["recorder"], sess["start_time_ns"], {k: base64.b64decode(v) for k, v in hdr["attachments"].items()}, sess["digests"])
+    info = SessionInfo(
+        sess["config_plain"], sess["recorder"], sess["start_time_ns"], {k: base64.b64decode(v) for k, v in hdr["attachments"].items()}, sess["digests"]
+    )
     rec = Recorder(
-        hdr["directory"], info, hdr["joint_names"], queue_items=s["queue_items"], flush_s=s["flush_s"], chunk_bytes=s["chunk_kb"] * 1024,
-        compression=s["compression"], rotate_bytes=int(s["rotate_mb"] * 1024 * 1024), rotate_s=s["rotate_s"],
+        hdr["directory"],
+        info,
+        hdr["joint_names"],
+        queue_items=s["queue_items"],
+        flush_s=s["flush_s"],
+        chunk_bytes=s["chunk_kb"] * 1024,
+        compression=s["compression"],
+        rotate_bytes=int(s["rotate_mb"] * 1024 * 1024),
+        rotate_s=s["rotate_s"],
     )
 
     def report(final: bool = False) -> None:
+        if sys.stdout is None:  # the daemon is gone (below): the file is still written to its end
+            return
         st = rec.stats()
         st["final"] = final
-        print(json.dumps(st), flush=True)
+        try:
+            print(json.dumps(st), flush=True)
+        except OSError:  # BrokenPipeError: the daemon was killed; nobody reads the stats any more
+            devnull = open(os.devnull, "w")  # noqa: SIM115 - replaces stdout for the rest of the process (its exit flush too)
+            os.dup2(devnull.fileno(), sys.stdout.fileno())
+            sys.stdout = None
 
     try:
         rec.open()

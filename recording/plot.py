@@ -7,7 +7,12 @@ last complete chunk) and writes:
 ``wrench.png``
     Two stacked panels against time: force x/y/z and |F| (N), torque x/y/z (N·m).
     The estimate (``/wrench``) is solid; the simulator's true wrench
-    (``/truth/wrench``, simulated runs only) is dashed in the same colour.  Stretches
+    (``/truth/wrench``, simulated runs only) is dashed in the same colour.  In
+    force-only mode (the recording's config has ``estimator.wrench.mode: force``, the
+    default: a point contact, torque not estimated and published as 0) the estimate's
+    torque is not drawn: with a true wrench the torque panel shows the true torque
+    only and its title says the estimate has none; without one the panel is left out
+    and the force panel's title says why.  Stretches
     where the estimate has ``valid = false`` are shaded grey and the estimate is not
     drawn there ("do not use the value": the gateway publishes zeros, and a stale
     joint freezes the stamps, which would draw a false ramp across the gap).
@@ -33,16 +38,18 @@ state), so this works headless and from threads.
 
 from __future__ import annotations
 
+import json
 import math
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Iterable, Sequence
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
-from recording import schemas
-from recording.reader import RecordingFile, recording_files
+from proprio.recording import schemas
+from proprio.recording.reader import RecordingFile, recording_files
 
 MAX_POINTS = 20_000
 """Most samples drawn per curve; longer curves are decimated (every k-th sample)."""
@@ -240,10 +247,43 @@ def _drawn(n: int) -> str:
     return f"{n} samples" + (f", every {k}th drawn" if k > 1 else "")
 
 
-def _plot_wrench(rec: _Recording, base: str, t0: int, out: Path, title: str) -> Path:
+FORCE_ONLY_NOTE = "torque not estimated (force-only mode: estimator.wrench.mode is force; published as 0)"
+"""What the wrench figure says about the torque of a force-only recording."""
+
+
+def wrench_mode(rec: _Recording) -> str | None:
+    """``estimator.wrench.mode`` of the recording's config (``wrench`` or ``force``), or None
+    when the session record does not say (no config stored, or an older layout)."""
+    try:
+        cfg = json.loads(rec.session.get("config_json", "{}"))
+        mode = cfg["estimator"]["wrench"]["mode"]
+    except (ValueError, KeyError, TypeError):
+        return None
+    return mode if isinstance(mode, str) else None
+
+
+def torque_estimated(rec: _Recording) -> bool:
+    """False for a force-only recording: the config says ``estimator.wrench.mode: force`` and
+    every estimated torque is 0 (had the estimate any torque, it is drawn whatever the config)."""
+    est = rec.series[schemas.WRENCH]
+    if wrench_mode(rec) != "force" or not len(est):
+        return True
+    return bool(np.any(np.asarray(est.values, dtype=np.float64)[:, 3:]))
+
+
+def _wrench_figure(rec: _Recording, base: str, t0: int, title: str) -> Any:
+    """The ``wrench.png`` figure (:class:`matplotlib.figure.Figure`): force (N), and torque (N·m)
+    unless the recording is force-only and has no true torque to show."""
     est, truth = rec.series[schemas.WRENCH], rec.series[schemas.TRUTH]
-    fig = _new_figure(13.0, 7.5)
-    ax_f, ax_t = fig.subplots(2, 1, sharex=True)
+    torque_est = torque_estimated(rec)
+    torque_panel = torque_est or len(truth) > 0
+    fig = _new_figure(13.0, 7.5 if torque_panel else 4.5)
+    if torque_panel:
+        ax_f, ax_t = fig.subplots(2, 1, sharex=True)
+        panels = [(ax_f, "force (N)"), (ax_t, "torque (N·m)")]
+    else:
+        ax_f, ax_t = fig.subplots(1, 1), None
+        panels = [(ax_f, "force (N)")]
     t_end = 0.0
     for s, style, label, is_estimate in ((est, "-", "estimate", True), (truth, "--", "true", False)):
         if not len(s):
@@ -255,28 +295,39 @@ def _plot_wrench(rec: _Recording, base: str, t0: int, out: Path, title: str) -> 
         lw = 0.8 if is_estimate else 1.2
         for i, c in enumerate(_AXIS_COLOURS):
             ax_f.plot(td, wd[:, i], style, color=c, lw=lw, label=f"F{'xyz'[i]} {label}")
-            ax_t.plot(td, wd[:, 3 + i], style, color=c, lw=lw, label=f"τ{'xyz'[i]} {label}")
+            if ax_t is not None and (torque_est or not is_estimate):
+                ax_t.plot(td, wd[:, 3 + i], style, color=c, lw=lw, label=f"τ{'xyz'[i]} {label}")
         ax_f.plot(td, np.linalg.norm(wd[:, :3], axis=1), style, color=_NORM_COLOUR, lw=lw, label=f"|F| {label}")
         t_end = max(t_end, float(t[-1]))
     extra = []
     if len(est):
         spans = invalid_spans(_times_s(est, base, t0), np.asarray(est.valid))
-        for ax in (ax_f, ax_t):
+        for ax, _ in panels:
             _shade(ax, spans, max(t_end, 1e-9))
         if spans:
             extra.append(_invalid_patch(est))
-    for ax, unit in ((ax_f, "force (N)"), (ax_t, "torque (N·m)")):
+    for ax, unit in panels:
         handles = ax.get_legend_handles_labels()[0] + extra
         ax.legend(handles=handles, fontsize=8, loc="upper left", bbox_to_anchor=(1.005, 1.0), borderaxespad=0.0)
         ax.set_ylabel(unit)
         ax.grid(alpha=0.3)
         ax.margins(x=0)
-    ax_t.set_xlabel(_xlabel(base))
+    panels[-1][0].set_xlabel(_xlabel(base))
     what = "estimate (solid) vs true (dashed)" if len(est) and len(truth) else ("estimate" if len(est) else "true wrench only")
-    ax_f.set_title(f"tip wrench: {what}, {_drawn(len(est) or len(truth))}", fontsize=10)
+    heading = f"tip wrench: {what}, {_drawn(len(est) or len(truth))}"
+    if not torque_est:
+        if ax_t is not None:
+            ax_t.set_title(f"{FORCE_ONLY_NOTE}: true torque only", fontsize=10)
+        else:
+            heading += f"; {FORCE_ONLY_NOTE}"
+    ax_f.set_title(heading, fontsize=10)
     fig.suptitle(title, fontsize=10)
+    return fig
+
+
+def _plot_wrench(rec: _Recording, base: str, t0: int, out: Path, title: str) -> Path:
     path = out / WRENCH_PNG
-    fig.savefig(path)
+    _wrench_figure(rec, base, t0, title).savefig(path)
     return path
 
 

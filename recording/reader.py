@@ -10,15 +10,16 @@ from __future__ import annotations
 
 import json
 import struct
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Iterable, Iterator
+from typing import Any
 
 from mcap.exceptions import McapError
 from mcap.records import Attachment, Channel, Footer, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
 
-from recording.session import METADATA_NAME
+from proprio.recording.session import METADATA_NAME
 
 try:  # the compressors mcap uses; their errors mean a damaged chunk
     from zstandard import ZstdError
@@ -84,7 +85,7 @@ class RecordingFile:
                 elif isinstance(rec, Footer):
                     self.complete = True
 
-    def scan(self) -> "RecordingFile":
+    def scan(self) -> RecordingFile:
         """Read the whole file once (fills metadata, channels, truncated) and return self."""
         for _ in self.messages(topics=()):
             pass

@@ -12,20 +12,21 @@ from __future__ import annotations
 import json
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
-from gateway.config.schema import RecordingConfig
-from gateway.zenoh_io import Keys, NotReachable, open_leaf_session
-from recording.session import SessionInfo
-from recording.writer import Recorder, recorder_from_config
+from proprio.core.config.schema import RecordingConfig
+from proprio.core.zenoh_io import Keys, NotReachable, open_leaf_session
+from proprio.recording.session import SessionInfo
+from proprio.recording.writer import Recorder, recorder_from_config
 
 
 def _gateway_config(session: Any, key: str, timeout_s: float) -> dict[str, Any] | None:
     for reply in session.get(key, timeout=timeout_s):
         if reply.ok is not None:
             try:
-                return json.loads(reply.ok.payload.to_string())  # type: ignore[no-any-return]
+                return json.loads(reply.ok.payload.to_string())
             except ValueError:
                 return None
     return None
@@ -84,5 +85,7 @@ def record_command(
             rec.close()
         session.close()
     st = rec.stats()
-    say(f"recorded {st['written']} messages in {st['files']} file(s), {st['dropped']} dropped, {st['encode_errors']} malformed{', error: ' + st['error'] if st['error'] else ''}: {rec.current_file}")
+    say(
+        f"recorded {st['written']} messages in {st['files']} file(s), {st['dropped']} dropped, {st['encode_errors']} malformed{', error: ' + st['error'] if st['error'] else ''}: {rec.current_file}"
+    )
     return 0 if st["error"] is None else 1

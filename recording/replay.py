@@ -27,22 +27,21 @@ import hashlib
 import json
 import tempfile
 import time
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Iterable, Iterator, Sequence
+from typing import Any
 
 import can
 
-from gateway import build
-from gateway.config import parse_config, to_plain
-from gateway.config import _set_dotted as set_dotted
-from gateway.config.schema import Config
-from gateway.errors import ConfigError
-from gateway.pipeline import Pipeline
-from gateway.tare import TareControl
-from recording import schemas
-from recording.reader import RecordingFile, recording_files
-from recording.session import DBC_ATTACHMENT, URDF_ATTACHMENT, SessionInfo
+from proprio.core import build
+from proprio.core.config import parse_config, set_dotted, to_plain
+from proprio.core.config.schema import Config
+from proprio.core.errors import ConfigError, DataError
+from proprio.core.tare import TareControl
+from proprio.recording import schemas
+from proprio.recording.reader import RecordingFile, recording_files
+from proprio.recording.session import DBC_ATTACHMENT, URDF_ATTACHMENT, SessionInfo
 
 CAN_LOG_SUFFIXES = (".log", ".blf", ".asc", ".csv", ".trc", ".mf4")
 
@@ -75,12 +74,33 @@ def is_can_log(path: Path) -> bool:
     return path.suffix.lower() in CAN_LOG_SUFFIXES
 
 
+MCAP_MAGIC = b"\x89MCAP0\r\n"  # the first 8 bytes of every MCAP file (its specification)
+
+
+def check_sources(files: Sequence[Path]) -> None:
+    """:class:`DataError` for a file that cannot be replayed at all: unreadable, empty, or (not
+    a python-can log by its suffix) not an MCAP file."""
+    for path in files:
+        try:
+            with open(path, "rb") as f:
+                head = f.read(len(MCAP_MAGIC))
+        except OSError as e:
+            raise DataError(f"{path}: cannot read it ({e.strerror or e})") from None
+        if not head:
+            raise DataError(f"{path}: empty file, nothing to replay")
+        if not is_can_log(path) and head != MCAP_MAGIC:
+            raise DataError(
+                f"{path}: not an MCAP recording (it does not begin with MCAP's magic bytes) nor a python-can log ({', '.join(CAN_LOG_SUFFIXES)}): nothing to replay"
+            )
+
+
 # ----------------------------------------------------------------- config of a replay
 def recorded_config(files: Sequence[Path], overrides: dict[str, Any] | None = None, workdir: Path | None = None) -> Config:
     """The config a recording was made with, rebuilt and validated like a config file.
 
     The URDF and DBC named in it are used when they exist with the recorded digest;
     otherwise the copies attached to the recording are written to ``workdir`` and used."""
+    check_sources(files[:1])
     head = RecordingFile(files[0])
     for _ in head.messages(topics=()):  # metadata and attachments come first in the file
         if head.session:
@@ -161,10 +181,24 @@ def grid_cycles(frames: Iterable[can.Message], rate_hz: float) -> Iterator[Cycle
         yield CycleInput(k, batch, t, period_s, False, False, 0, round(t * 1e9))
 
 
-def canlog_cycles(path: Path, rate_hz: float) -> Iterator[CycleInput]:
+def log_frames(path: Path, warnings: list[str]) -> Iterator[can.Message]:
+    """The frames of a python-can log.  A log its reader cannot parse from the start is a
+    :class:`DataError`; one damaged later is replayed up to there, with a warning."""
+    n = 0
+    try:
+        with can.LogReader(str(path)) as reader:
+            for msg in reader:
+                n += 1
+                yield msg
+    except Exception as e:  # python-can's readers raise ValueError, struct.error, BLFParseError, ... on a damaged file
+        if n == 0:
+            raise DataError(f"{path}: not a readable python-can log ({type(e).__name__}: {e})") from None
+        warnings.append(f"{path.name}: unreadable after frame {n} ({type(e).__name__}: {e}); replayed up to there")
+
+
+def canlog_cycles(path: Path, rate_hz: float, warnings: list[str] | None = None) -> Iterator[CycleInput]:
     """The frames of a python-can log (.log, .asc, .blf, ...) on a grid at ``rate_hz`` (see :func:`grid_cycles`)."""
-    with can.LogReader(str(path)) as reader:
-        yield from grid_cycles(reader, rate_hz)
+    yield from grid_cycles(log_frames(path, [] if warnings is None else warnings), rate_hz)
 
 
 # ----------------------------------------------------------------- the engine
@@ -181,7 +215,7 @@ class ReplayEngine:
         self.robot = build.build_robot(cfg)
         self.stage = build.build_stage(cfg, self.robot)
         self.tare = TareControl(self.stage, int(round(cfg.estimator.tare_ms * 1e-3 * cfg.gateway.rate_hz)))
-        self.pipeline = Pipeline(self.ingest, self.builder, self.stage, self.tare, cfg.can.stale_after_ms * 1e-3, cfg.can.error_hold_ms * 1e-3)
+        self.pipeline = build.build_pipeline(cfg, self.ingest, self.builder, self.stage, self.tare)
 
     def step(self, c: CycleInput) -> tuple[bytes | None, bytes | None, bytes | None]:
         handle = self.ingest.handle
@@ -194,7 +228,9 @@ class ReplayEngine:
         p.step(c.now_s, c.dt_s, c.late, c.bus_fault)
         return p.pack(c.publish_ns)
 
-    def run(self, cycles: Iterator[CycleInput], sink: Sink | None = None, speed: float = 0.0, stop: Callable[[], bool] | None = None, keep_wrenches: bool = True) -> ReplayResult:
+    def run(
+        self, cycles: Iterator[CycleInput], sink: Sink | None = None, speed: float = 0.0, stop: Callable[[], bool] | None = None, keep_wrenches: bool = True
+    ) -> ReplayResult:
         """Replay every cycle; ``speed`` 1.0 = the recorded pace, 0 = as fast as possible."""
         res = ReplayResult()
         t_wall0 = time.monotonic()
@@ -270,24 +306,31 @@ def compare(replayed: Sequence[bytes], recorded: Sequence[dict[str, Any]]) -> tu
 
 def replay_command(files: Sequence[Path], cfg: Config, opts: ReplayOptions, same_config: bool, stop: Callable[[], bool], say: Callable[[str], None]) -> int:
     """Run one replay; returns the exit code (1: --verify found a difference)."""
-    from gateway.status import to_json
-    from gateway.zenoh_io import Keys, open_session, realtime_publisher
-    from recording.writer import Recorder
+    from proprio.core.status import to_json
+    from proprio.core.zenoh_io import Keys, open_session, realtime_publisher
+    from proprio.recording.writer import Recorder
 
     engine = ReplayEngine(cfg)
     warnings: list[str] = []
-    source = canlog_cycles(files[0], cfg.gateway.rate_hz) if is_can_log(files[0]) else mcap_cycles(files, warnings)
+    check_sources(files)
+    source = canlog_cycles(files[0], cfg.gateway.rate_hz, warnings) if is_can_log(files[0]) else mcap_cycles(files, warnings)
     session = pubs = token = None
     rec: Recorder | None = None
     keys = Keys(cfg.gateway.zenoh.key_prefix)
     try:
         if opts.publish:
             session = open_session(cfg.gateway.zenoh.mode, opts.listen, opts.connect, opts.zenoh_config)
-            pubs = (realtime_publisher(session, keys.joint_state, express=False), realtime_publisher(session, keys.wrench), realtime_publisher(session, keys.tau_ext, express=False))
+            pubs = (
+                realtime_publisher(session, keys.joint_state, express=False),
+                realtime_publisher(session, keys.wrench),
+                realtime_publisher(session, keys.tau_ext, express=False),
+            )
             pub_status = session.declare_publisher(keys.status)
             token = session.liveliness().declare_token(keys.alive)
         if opts.out is not None:
-            rec = Recorder(opts.out.parent, session_for(cfg, files), cfg.joint_names, file_path=opts.out, block_when_full=True, rotate_bytes=1 << 62, rotate_s=float("inf"))
+            rec = Recorder(
+                opts.out.parent, session_for(cfg, files), cfg.joint_names, file_path=opts.out, block_when_full=True, rotate_bytes=1 << 62, rotate_s=float("inf")
+            )
             rec.start()
         last_status = [time.monotonic()]
         counts = [0]
@@ -303,7 +346,16 @@ def replay_command(files: Sequence[Path], cfg: Config, opts: ReplayOptions, same
                 now = time.monotonic()
                 if now - last_status[0] >= cfg.gateway.status_period_s:
                     last_status[0] = now
-                    pub_status.put(to_json({"version": 1, "robot": cfg.robot.name, "replay": {"source": [str(f) for f in files], "cycle": c.cycle, "published": counts[0]}, "estimator": {"kind": cfg.estimator.kind}}))
+                    pub_status.put(
+                        to_json(
+                            {
+                                "version": 1,
+                                "robot": cfg.robot.name,
+                                "replay": {"source": [str(f) for f in files], "cycle": c.cycle, "published": counts[0]},
+                                "estimator": {"kind": cfg.estimator.kind},
+                            }
+                        )
+                    )
             if rec is not None:
                 rec.cycle(c.cycle, c.now_s, c.dt_s, c.late, c.bus_fault, c.tare, c.publish_ns, c.frames)
                 if joint is not None:
@@ -322,9 +374,16 @@ def replay_command(files: Sequence[Path], cfg: Config, opts: ReplayOptions, same
             session.close()
     for w in warnings:
         say(f"warning: {w}")
+    if res.cycles == 0:
+        if opts.out is not None and opts.out.exists() and rec is not None:
+            opts.out.unlink()  # nothing was replayed into it
+        why = next((w for w in warnings if "no /cycle channel" in w or "cut short" in w), "no frames")
+        raise DataError(f"{', '.join(str(f) for f in files)}: nothing to replay ({why})")
     valid_pct = 100.0 * res.valid / max(1, len(res.wrenches))
     rate = res.cycles / res.wall_s if res.wall_s > 0 else float("inf")
-    say(f"replayed {res.cycles} cycles, {res.frames} frames → {len(res.wrenches)} wrenches ({valid_pct:.1f} % valid), estimator {cfg.estimator.kind}, in {res.wall_s:.2f} s ({rate:.0f} cycles/s)")
+    say(
+        f"replayed {res.cycles} cycles, {res.frames} frames → {len(res.wrenches)} wrenches ({valid_pct:.1f} % valid), estimator {cfg.estimator.kind}, in {res.wall_s:.2f} s ({rate:.0f} cycles/s)"
+    )
     if rec is not None:
         st = rec.stats()
         say(f"wrote {opts.out} ({st['written']} messages{', error: ' + st['error'] if st['error'] else ''})")
@@ -341,5 +400,6 @@ def replay_command(files: Sequence[Path], cfg: Config, opts: ReplayOptions, same
             say(f"differs from the recording: first {same} of {len(recorded)} recorded wrenches identical, first difference at #{first_diff}")
             code = 1 if opts.verify else 0
     elif opts.verify:
-        say("--verify: nothing to compare against (another config or estimator, or a python-can log)")
+        say("--verify: nothing to compare against (another config or estimator, or a python-can log): not verified")
+        code = 1
     return code

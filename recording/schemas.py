@@ -25,12 +25,13 @@ from __future__ import annotations
 import json
 import math
 import struct
-from typing import Any, Sequence
+from collections.abc import Sequence
+from typing import Any
 
 import can
 
-from estimator.quality import describe
-from gateway.wire import FRAME_NAMES, decode_joint, decode_wrench
+from proprio.core.wire import FRAME_NAMES, decode_joint, decode_wrench
+from proprio.estimator.quality import describe
 
 WRENCH = "/wrench"
 TRUTH = "/truth/wrench"
@@ -106,7 +107,13 @@ SCHEMAS: dict[str, tuple[str, dict[str, Any]]] = {
             "type": "object",
             "title": "proprio.JointTorques",
             "description": "estimated external joint torques τ̂ext (N·m), joint order of `name`",
-            "properties": {"header": _HEADER, "name": {"type": "array", "items": {"type": "string"}}, "effort": _NUMBERS, "dt_s": {"type": "number"}, **_QUALITY},
+            "properties": {
+                "header": _HEADER,
+                "name": {"type": "array", "items": {"type": "string"}},
+                "effort": _NUMBERS,
+                "dt_s": {"type": "number"},
+                **_QUALITY,
+            },
             "required": ["header", "name", "effort"],
         },
     ),
@@ -116,7 +123,13 @@ SCHEMAS: dict[str, tuple[str, dict[str, Any]]] = {
             "type": "object",
             "title": "proprio.JointSetpoint",
             "description": "the command path's joint set point (rad) sent on CAN this cycle (joint order of `name`); valid: tracking a fresh command, false: holding the last safe position",
-            "properties": {"header": _HEADER, "name": {"type": "array", "items": {"type": "string"}}, "position": _NUMBERS, "dt_s": {"type": "number"}, **_QUALITY},
+            "properties": {
+                "header": _HEADER,
+                "name": {"type": "array", "items": {"type": "string"}},
+                "position": _NUMBERS,
+                "dt_s": {"type": "number"},
+                **_QUALITY,
+            },
             "required": ["header", "name", "position"],
         },
     ),
@@ -169,7 +182,10 @@ SCHEMAS: dict[str, tuple[str, dict[str, Any]]] = {
             "required": ["cycle", "now_s", "dt_s", "late", "bus_fault", "tare", "publish_ns", "frames"],
         },
     ),
-    STATUS: ("proprio.Status", {"type": "object", "title": "proprio.Status", "description": "the daemon's status (see README, P/status)", "additionalProperties": True}),
+    STATUS: (
+        "proprio.Status",
+        {"type": "object", "title": "proprio.Status", "description": "the daemon's status (see docs/wire-format.md, P/status)", "additionalProperties": True},
+    ),
 }
 SCHEMAS[TRUTH] = SCHEMAS[WRENCH]
 
@@ -266,7 +282,7 @@ def frame_from_json(m: dict[str, Any]) -> can.Message:
 # thousands of times a second.  Floats use repr, the shortest round-trip form that
 # json uses too; a non-finite value raises ValueError (the gateway never publishes one).
 _WIRE_WRENCH = struct.Struct("<BBHIQqq6dff")
-_HEADER = struct.Struct("<BBHIQqq")
+_WIRE_HEADER = struct.Struct("<BBHIQqq")
 _DT = struct.Struct("<d")
 
 
@@ -322,16 +338,16 @@ def joint_json(payload: bytes, names_json: str, n_arrays: int, field: str = "eff
     """``encode(joint_state_message(...))`` (3 arrays) or ``encode(tau_message(...))`` (1 array,
     named ``field``: "position" for a set point), formatted directly.  ``names_json``: from
     :func:`names_json`."""
-    version, n, flags, mask, seq, sample_ns, pub_ns = _HEADER.unpack_from(payload, 0)
-    if version != 1 or len(payload) != _HEADER.size + _DT.size + 8 * n * n_arrays:
+    version, n, flags, mask, seq, sample_ns, pub_ns = _WIRE_HEADER.unpack_from(payload, 0)
+    if version != 1 or len(payload) != _WIRE_HEADER.size + _DT.size + 8 * n * n_arrays:
         raise ValueError("malformed joint payload")
-    vals = struct.unpack_from(f"<{1 + n * n_arrays}d", payload, _HEADER.size)
+    vals = struct.unpack_from(f"<{1 + n * n_arrays}d", payload, _WIRE_HEADER.size)
     _check_finite(vals)
     r = list(map(repr, vals))
     ss, sn = divmod(sample_ns, 1_000_000_000)
     head = f'{{"header":{{"stamp":{{"sec":{ss},"nsec":{sn}}},"frame_id":""}},"name":{names_json},'
     if n_arrays == 3:
-        body = f'"position":[{",".join(r[1:n + 1])}],"velocity":[{",".join(r[n + 1:2 * n + 1])}],"effort":[{",".join(r[2 * n + 1:])}],'
+        body = f'"position":[{",".join(r[1 : n + 1])}],"velocity":[{",".join(r[n + 1 : 2 * n + 1])}],"effort":[{",".join(r[2 * n + 1 :])}],'
     else:
         body = f'"{field}":[{",".join(r[1:])}],'
     return (head + body + f'"dt_s":{r[0]},' + _quality_json(seq, flags, mask, pub_ns) + "}").encode()

@@ -13,7 +13,6 @@ import json
 import socket
 import time
 from dataclasses import dataclass, field
-from importlib import metadata
 from pathlib import Path
 from typing import Any
 
@@ -23,18 +22,10 @@ DBC_ATTACHMENT = "signals.dbc"
 
 
 def project_version() -> str:
-    try:
-        return metadata.version("proprio")
-    except metadata.PackageNotFoundError:
-        return "unknown"
+    """The version of the package that made the recording (``proprio.__version__``)."""
+    from proprio import __version__
 
-
-def sha256_file(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 16), b""):
-            h.update(block)
-    return h.hexdigest()
+    return __version__
 
 
 @dataclass
@@ -49,10 +40,13 @@ class SessionInfo:
     digests: dict[str, str] = field(default_factory=dict)
 
     @classmethod
-    def from_config(cls, config_plain: dict[str, Any], recorder: str) -> "SessionInfo":
+    def from_config(cls, config_plain: dict[str, Any], recorder: str) -> SessionInfo:
         """Digest and attach the URDF and DBC the config names, where they are readable here."""
         info = cls(config_plain, recorder)
-        for key, name, path in (("urdf", URDF_ATTACHMENT, config_plain.get("robot", {}).get("urdf")), ("dbc", DBC_ATTACHMENT, config_plain.get("can", {}).get("dbc"))):
+        for key, name, path in (
+            ("urdf", URDF_ATTACHMENT, config_plain.get("robot", {}).get("urdf")),
+            ("dbc", DBC_ATTACHMENT, config_plain.get("can", {}).get("dbc")),
+        ):
             if not path:
                 continue
             p = Path(path)

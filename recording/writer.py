@@ -21,19 +21,29 @@ import logging
 import struct
 import threading
 import time
+from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any, BinaryIO, Callable, Sequence
+from typing import Any, BinaryIO
 
 import can
 from mcap.writer import CompressionType, Writer
 
-from recording import schemas
-from recording.session import DBC_ATTACHMENT, METADATA_NAME, URDF_ATTACHMENT, SessionInfo
+from proprio.recording import schemas
+from proprio.recording.session import DBC_ATTACHMENT, METADATA_NAME, URDF_ATTACHMENT, SessionInfo
 
 log = logging.getLogger(__name__)
 
 K_FRAME, K_WRENCH, K_TRUTH, K_JOINT, K_TAU, K_CYCLE, K_STATUS, K_SETPOINT = range(8)
-_KIND_TOPIC = {K_FRAME: schemas.CAN_FRAMES, K_WRENCH: schemas.WRENCH, K_TRUTH: schemas.TRUTH, K_JOINT: schemas.JOINT_STATE, K_TAU: schemas.TAU_EXT, K_CYCLE: schemas.CYCLE, K_STATUS: schemas.STATUS, K_SETPOINT: schemas.SETPOINT}
+_KIND_TOPIC = {
+    K_FRAME: schemas.CAN_FRAMES,
+    K_WRENCH: schemas.WRENCH,
+    K_TRUTH: schemas.TRUTH,
+    K_JOINT: schemas.JOINT_STATE,
+    K_TAU: schemas.TAU_EXT,
+    K_CYCLE: schemas.CYCLE,
+    K_STATUS: schemas.STATUS,
+    K_SETPOINT: schemas.SETPOINT,
+}
 _HEAD = struct.Struct("<8xQqq")  # seq, sample ns, publish ns of a wire-format header
 _COMPRESSION = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}
 WAIT_FOR_WINDOW_S = 100e-6
@@ -157,7 +167,7 @@ class Recorder:
             self._thread.join(timeout_s + 5.0)
             self._thread = None
 
-    def __enter__(self) -> "Recorder":
+    def __enter__(self) -> Recorder:
         self.start()
         return self
 
@@ -240,7 +250,17 @@ class Recorder:
             return schemas.CAN_FRAMES, schemas.frames_json(item[1], msgs), t, t, item[1] & 0xFFFFFFFF
         if kind == K_CYCLE:
             _, cyc, now_s, dt_s, late, bus_fault, tare, pub_ns, frames, dropped = item
-            m = {"cycle": cyc, "now_s": now_s, "dt_s": dt_s, "late": late, "bus_fault": bus_fault, "tare": tare, "publish_ns": pub_ns, "frames": frames, "recorder_dropped": dropped}
+            m = {
+                "cycle": cyc,
+                "now_s": now_s,
+                "dt_s": dt_s,
+                "late": late,
+                "bus_fault": bus_fault,
+                "tare": tare,
+                "publish_ns": pub_ns,
+                "frames": frames,
+                "recorder_dropped": dropped,
+            }
             return schemas.CYCLE, schemas.encode(m), pub_ns, pub_ns, cyc & 0xFFFFFFFF
         if kind == K_STATUS:
             return schemas.STATUS, item[1].encode(), item[2], item[2], 0
@@ -350,4 +370,3 @@ def recorder_from_config(rec_cfg: Any, directory: str | Path, session: SessionIn
         rotate_s=rec_cfg.rotate_s,
         prefix=prefix,
     )
-

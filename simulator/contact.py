@@ -15,7 +15,15 @@ from numpy.typing import NDArray
 
 
 class FlatWall:
-    def __init__(self, point_m: NDArray[np.float64], normal: NDArray[np.float64], stiffness_n_per_m: float, damping_n_s_per_m: float, friction_coefficient: float, slip_velocity_m_s: float) -> None:
+    def __init__(
+        self,
+        point_m: NDArray[np.float64],
+        normal: NDArray[np.float64],
+        stiffness_n_per_m: float,
+        damping_n_s_per_m: float,
+        friction_coefficient: float,
+        slip_velocity_m_s: float,
+    ) -> None:
         n = np.asarray(normal, dtype=float)
         self.normal = n / np.linalg.norm(n)
         self.point = np.asarray(point_m, dtype=float)

@@ -11,11 +11,20 @@ import numpy as np
 import pinocchio as pin
 from numpy.typing import NDArray
 
-from estimator.model import RobotModel
+from proprio.estimator.model import RobotModel
 
 
 class ImpedanceController:
-    def __init__(self, robot: RobotModel, kp_n_per_m: float, kd_n_s_per_m: float, kr_nm_per_rad: float, dr_nm_s_per_rad: float, joint_damping: NDArray[np.float64], rotation_target: NDArray[np.float64]) -> None:
+    def __init__(
+        self,
+        robot: RobotModel,
+        kp_n_per_m: float,
+        kd_n_s_per_m: float,
+        kr_nm_per_rad: float,
+        dr_nm_s_per_rad: float,
+        joint_damping: NDArray[np.float64],
+        rotation_target: NDArray[np.float64],
+    ) -> None:
         self.robot = robot
         self.data = robot.new_data()
         self.tip = robot.tip_frame_id
@@ -59,6 +68,8 @@ class JointTrackingController:
         self.kp = bandwidth_rad_s**2
         self.kd = 2.0 * damping_ratio * bandwidth_rad_s
 
-    def torque(self, q: NDArray[np.float64], v: NDArray[np.float64], q_d: NDArray[np.float64], dq_d: NDArray[np.float64], ddq_d: NDArray[np.float64]) -> NDArray[np.float64]:
+    def torque(
+        self, q: NDArray[np.float64], v: NDArray[np.float64], q_d: NDArray[np.float64], dq_d: NDArray[np.float64], ddq_d: NDArray[np.float64]
+    ) -> NDArray[np.float64]:
         a = ddq_d + self.kp * (q_d - q) + self.kd * (dq_d - v)
         return self.robot.rnea(self.data, q, v, a).copy()

@@ -9,8 +9,8 @@ level: real stiction, unobservable from joint signals.  z is advanced with the
 implicit update z⁺ = (z + v·dt) / (1 + dt·σ0·|v|/g(v)), stable for any step.
 
 The models step on Python floats, joint by joint: for the few joints of an arm this is
-~4× cheaper than numpy's fixed cost per call (26 → 6 µs a LuGre step on the
-2026-12-17 host), and the simulator shares the daemon's process when embedded.
+~4× cheaper than numpy's fixed cost per call (26 → 6 µs a LuGre step on a 2-core
+VM).
 ``z`` and ``torque`` read out as arrays.
 """
 

@@ -11,18 +11,20 @@ one recording serves every estimator and model condition of a benchmark.
 from __future__ import annotations
 
 import time
+from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Callable
 
 import can
 import numpy as np
 from numpy.typing import NDArray
 
-from estimator.quality import Flags, finalize
-from estimator.stage import EstimationStage
-from gateway import build
-from gateway.config.schema import Config
-from simulator.arm import SimulatedArm
+from proprio.core import build
+from proprio.core.config.schema import Config
+from proprio.estimator.quality import Flags, finalize
+from proprio.estimator.stage import EstimationStage
+from proprio.simulator.field import bus_active, stream
+from proprio.simulator.plants import Arm, make_arm
 
 
 @dataclass
@@ -40,6 +42,9 @@ class Recording:
     q_true: NDArray[np.float64]
     dq_true: NDArray[np.float64]
     in_contact: NDArray[np.bool_]
+    saturated: NDArray[np.bool_] | None = None  # the plant clipped a joint's torque at its effort limit
+    frames_dropped: NDArray[np.int64] | None = None  # per joint: frames the bus lost (field errors' frame_loss)
+    ingest_counters: dict[str, int] | None = None  # the decoder's counters at the end (frames_lost, counter_jumps, ...)
 
 
 @dataclass
@@ -61,7 +66,7 @@ class ClosedRun:
         return (self.flags & int(Flags.VALID)) != 0
 
 
-Hook = Callable[[int, float, SimulatedArm], None]
+Hook = Callable[[int, float, Arm], None]
 
 
 class SensorPath:
@@ -69,7 +74,7 @@ class SensorPath:
     simulated time: what an estimator sees of the arm (``builder.q_rad``, ``dq_rad_s``,
     ``tau_m_nm``), one ``feed`` per control cycle."""
 
-    def __init__(self, cfg: Config, arm: SimulatedArm) -> None:
+    def __init__(self, cfg: Config, arm: Arm) -> None:
         self.ingest = build.build_ingest(cfg)
         self.builder = build.build_joint_state_builder(cfg)
         self._msgs = [can.Message(arbitration_id=c.frame_id, is_extended_id=c.is_extended, data=bytes(c.length)) for c in arm.codecs]
@@ -85,12 +90,77 @@ class SensorPath:
         st = ingest.store
         self.builder.update(st.position_history, st.p_a_pa, st.p_b_pa, st.current_a)
 
+    def feed_arrived(self, arrived: list[tuple[int, bytes, float]]) -> None:
+        """Decode the frames that reached the decoder this cycle, (joint index, data, receive time)
+        each, in arrival order (any number per joint: none when late or lost, two after a late
+        one), and update the joint state, as the daemon's drain does."""
+        ingest = self.ingest
+        for i, data, t_rx in arrived:
+            msg = self._msgs[i]
+            msg.data = bytearray(data)
+            msg.dlc = len(data)
+            msg.timestamp = t_rx
+            ingest.handle(msg)
+        st = ingest.store
+        self.builder.update(st.position_history, st.p_a_pa, st.p_b_pa, st.current_a)
 
-def record(cfg: Config, duration_s: float, arm: SimulatedArm | None = None, before_tick: Hook | None = None) -> Recording:
+
+def _arrival(e: tuple[float, int, bytes]) -> float:
+    return e[0]
+
+
+class SimulatedBus:
+    """The bus between the arm's sensors and the decoder (``simulator.field_errors``): a frame
+    sampled at t reaches the decoder at t + latency + U(0, jitter), a joint's frames in order
+    (one node's frames queue: a late frame delays the next), and a share ``frame_loss`` is lost.
+    ``arrived(t)`` gives what has arrived by the cycle at t."""
+
+    def __init__(self, cfg: Config, n_frames: int) -> None:
+        fe = cfg.simulator.field_errors
+        self.latency_s = fe.can_latency_ms * 1e-3
+        self.jitter_s = fe.can_jitter_ms * 1e-3
+        self.loss = float(fe.frame_loss)
+        self.rng = stream(cfg, "bus")
+        self.dropped = np.zeros(n_frames, dtype=np.int64)
+        self._last = [-np.inf] * n_frames
+        self._queue: deque[tuple[float, int, bytes]] = deque()  # (arrival, joint, data), arrival order
+        self._u = np.zeros(2 * n_frames)
+        self.n = n_frames
+
+    def send(self, frames: list[tuple[int, bytes]], t_s: float) -> None:
+        self.rng.random(out=self._u)
+        u = self._u.tolist()
+        n = self.n
+        pending = []
+        for i, (_fid, data) in enumerate(frames):
+            if u[i] < self.loss:
+                self.dropped[i] += 1
+                continue
+            t = max(t_s + self.latency_s + self.jitter_s * u[n + i], self._last[i])
+            self._last[i] = t
+            pending.append((t, i, data))
+        if pending:
+            pending.sort(key=_arrival)
+            q = self._queue
+            in_order = not q or min(p[0] for p in pending) >= q[-1][0]
+            q.extend(pending)
+            if not in_order:  # keep the queue in arrival order (a few frames in flight; a stable sort keeps each joint's order)
+                self._queue = deque(sorted(q, key=_arrival))
+
+    def arrived(self, t_s: float) -> list[tuple[int, bytes, float]]:
+        q = self._queue
+        out = []
+        while q and q[0][0] <= t_s:
+            t, i, data = q.popleft()
+            out.append((i, data, t))
+        return out
+
+
+def record(cfg: Config, duration_s: float, arm: Arm | None = None, before_tick: Hook | None = None) -> Recording:
     """Play the arm for ``duration_s`` at the gateway rate (needs frame rate == gateway rate).
 
     ``before_tick(k, t_s, arm)`` may change the plant (e.g. attach a payload)."""
-    arm = arm or SimulatedArm(cfg)
+    arm = arm or make_arm(cfg)
     sensors = SensorPath(cfg, arm)
     builder = sensors.builder
     dt = 1.0 / cfg.gateway.rate_hz
@@ -103,11 +173,17 @@ def record(cfg: Config, duration_s: float, arm: SimulatedArm | None = None, befo
         return np.zeros((steps, *shape))
 
     rec = Recording(dt, np.zeros(steps), z(n), z(n), z(n), z(6), z(n), z(n), z(n), z(n), np.zeros(steps, dtype=bool))
+    rec.saturated = saturated = np.zeros(steps, dtype=bool)
+    bus = SimulatedBus(cfg, len(arm.codecs)) if bus_active(cfg.simulator.field_errors) else None
     for k in range(steps):
         if before_tick is not None:
             before_tick(k, arm.t_s, arm)
         frames, truth = arm.tick()
-        sensors.feed(frames, truth.t_s)
+        if bus is None:
+            sensors.feed(frames, truth.t_s)
+        else:  # the cycle at the tick instant decodes what the bus has delivered by then
+            bus.send(frames, truth.t_s)
+            sensors.feed_arrived(bus.arrived(truth.t_s))
         rec.t_s[k] = truth.t_s
         rec.q_rad[k] = builder.q_rad
         rec.dq_rad_s[k] = builder.dq_rad_s
@@ -118,13 +194,18 @@ def record(cfg: Config, duration_s: float, arm: SimulatedArm | None = None, befo
         rec.q_true[k] = truth.q_rad
         rec.dq_true[k] = truth.dq_rad_s
         rec.in_contact[k] = truth.in_contact
+        saturated[k] = truth.saturated
+    rec.frames_dropped = bus.dropped.copy() if bus is not None else np.zeros(len(arm.codecs), dtype=np.int64)
+    rec.ingest_counters = sensors.ingest.counters.as_dict()
     return rec
 
 
 def replay(stage: EstimationStage, rec: Recording, on_step: Callable[[int, EstimationStage], None] | None = None) -> ClosedRun:
     """Run ``stage`` over a recording; ``on_step(k, stage)`` runs before step k (e.g. to tare)."""
     steps, n = rec.q_rad.shape
-    out = ClosedRun(rec.t_s, rec.wrench_true, np.zeros((steps, 6)), rec.tau_ext_true, np.zeros((steps, n)), np.zeros(steps, dtype=np.int64), rec.in_contact, rec.dq_rad_s)
+    out = ClosedRun(
+        rec.t_s, rec.wrench_true, np.zeros((steps, 6)), rec.tau_ext_true, np.zeros((steps, n)), np.zeros(steps, dtype=np.int64), rec.in_contact, rec.dq_rad_s
+    )
     stage.reset(rec.q_rad[0], rec.dq_rad_s[0])
     dt = rec.dt_s
     cpu_ns = 0
@@ -141,6 +222,6 @@ def replay(stage: EstimationStage, rec: Recording, on_step: Callable[[int, Estim
     return out
 
 
-def run_closed(cfg: Config, duration_s: float, stage: EstimationStage | None = None, arm: SimulatedArm | None = None) -> ClosedRun:
+def run_closed(cfg: Config, duration_s: float, stage: EstimationStage | None = None, arm: Arm | None = None) -> ClosedRun:
     """Simulate and estimate together (the estimator does not act on the arm)."""
     return replay(stage or build.build_stage(cfg), record(cfg, duration_s, arm))

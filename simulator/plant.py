@@ -1,6 +1,6 @@
 """Rigid-body forward dynamics of the arm (Pinocchio ABA), semi-implicit Euler at a fixed step.
 
-    H(q)q̈ + C q̇ + g = τ_act − τf + Jᵀ F_env
+H(q)q̈ + C q̇ + g = τ_act − τf + Jᵀ F_env
 """
 
 from __future__ import annotations
@@ -10,8 +10,8 @@ from typing import Protocol
 import numpy as np
 from numpy.typing import NDArray
 
-from estimator.model import RobotModel
-from simulator.contact import FlatWall
+from proprio.estimator.model import RobotModel
+from proprio.simulator.contact import FlatWall
 
 
 class PlantFriction(Protocol):
@@ -40,13 +40,43 @@ class Plant:
         # grasped payload the estimator does not model; part of the true wrench
         self.extra_force_n = np.zeros(3)
         self.wall_force_n = np.zeros(3)
+        # a world-frame force (N) on a point of another link (``body_force_at``), e.g. a contact on
+        # the forearm: in the true joint torques, not in the tool's wrench
+        self.body_force_n = np.zeros(3)
+        self._body_frame: int | None = None
+        self._body_offset_m = np.zeros(3)
         self.tip_vel_m_s = np.zeros(3)
         self._tau = np.zeros(robot.nv)  # the substep's joint torque (N·m)
         self._dx = np.zeros(robot.nv)  # the substep's increment of v, then of q
         self._tau_ext_list = [0.0] * robot.nv
-        self._update_contact()
+        self.update_contact()
 
-    def _update_contact(self) -> None:
+    def body_force_at(self, frame: str, offset_m: NDArray[np.float64]) -> None:
+        """Where ``body_force_n`` acts: the point ``offset_m`` (m) in the frame ``frame`` (a link or
+        joint frame of the model); a ValueError naming it if the model has no such frame."""
+        m = self.robot.model
+        if not m.existFrame(frame):
+            raise ValueError(f"the plant's model has no frame {frame!r} for a body force")
+        self._body_frame = int(m.getFrameId(frame))
+        self._body_offset_m = np.asarray(offset_m, dtype=float).copy()
+
+    def body_point(self) -> NDArray[np.float64]:
+        """The body force's point (m, world) at the last kinematics (``update_contact``)."""
+        if self._body_frame is None:
+            raise ValueError("body_force_at was not called")
+        return np.asarray(self.data.oMf[self._body_frame].act(self._body_offset_m), dtype=float)
+
+    def _body_tau(self) -> NDArray[np.float64]:
+        """Jᵀ of the body force at its point: the frame's Jacobian (world-aligned, at its origin)
+        applied to the wrench (f, r × f) that the force makes about the frame's origin."""
+        if self._body_frame is None:
+            raise ValueError("body_force_n is set but body_force_at was not called: no point to apply it at")
+        fid = self._body_frame
+        r = self.body_point() - self.data.oMf[fid].translation
+        w = np.concatenate([self.body_force_n, np.cross(r, self.body_force_n)])
+        return np.asarray(self.robot.frame_jacobian(self.data, self.q, fid).T @ w, dtype=float)
+
+    def update_contact(self) -> None:
         robot, data = self.robot, self.data
         robot.forward_kinematics(data, self.q, self.v)
         self.tip_pos_m[:] = data.oMf[self.tip].translation
@@ -58,8 +88,14 @@ class Plant:
             self.wall_force_n[:] = self.wall.force(self.tip_pos_m, self.tip_vel_m_s)
         np.add(self.wall_force_n, self.extra_force_n, out=self.wrench_env[:3])
         self.wrench_env[3:] = 0.0
+        body = self.body_force_n.any()
         if self.wrench_env.any():
             np.dot(jac.T, self.wrench_env, out=self.tau_ext_nm)
+            if body:
+                self.tau_ext_nm += self._body_tau()
+            self._tau_ext_list = self.tau_ext_nm.tolist()
+        elif body:
+            self.tau_ext_nm[:] = self._body_tau()
             self._tau_ext_list = self.tau_ext_nm.tolist()
         elif any(self._tau_ext_list):
             self.tau_ext_nm[:] = 0.0  # free space: Jᵀ·0
@@ -78,5 +114,5 @@ class Plant:
             self.v += dx
             np.multiply(self.v, dt, out=dx)
             self.q += dx
-            self._update_contact()
+            self.update_contact()
         self.tau_friction_nm[:] = self.friction.torque

@@ -2,7 +2,7 @@
 
 In one process the daemon's cycle, the simulator's physics thread and Zenoh's threads
 handed one GIL back and forth, and on a shared 2-vCPU host every hand-over waited for a
-thread to wake: 25-32 % of the cycles at 1 kHz overran (2026-12-17).  A real arm's CAN
+thread to wake: a quarter to a third of the cycles at 1 kHz overran.  A real arm's CAN
 nodes never share the daemon's interpreter, so the plant runs here, in its own process:
 
 * **frames** cross the kernel on a ``socketpair(AF_UNIX, SOCK_DGRAM)``, one datagram per
@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import json
 import logging
-import os
 import pickle
 import signal
 import socket
@@ -31,15 +30,14 @@ import subprocess
 import sys
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
-from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
-from drivers.dgram_bus import DatagramBus, frame_socket_pair
+from proprio.drivers.dgram_bus import DatagramBus, frame_socket_pair
 
 log = logging.getLogger(__name__)
 
-REPO = Path(__file__).resolve().parents[1]
 # link message kinds: the first byte of each datagram from the child
 TRUTH = b"T"  # the true tip wrench of one tick (wrench wire format)
 TRUTH_JOINT = b"J"  # the true joint state of one tick (joint-state wire format)
@@ -72,7 +70,15 @@ class SimProcess:
     The attributes read by the daemon's status (``frames_sent``, ``send_errors``, ``t_s``,
     ``following_setpoints``, ``setpoint_frames``, ``error``) are the child's last report."""
 
-    def __init__(self, cfg: Any, truth_publisher: Any | None = None, truth_joint_publisher: Any | None = None, follow_setpoints: bool = True, excite: Any = None, status_period_s: float = 0.1) -> None:
+    def __init__(
+        self,
+        cfg: Any,
+        truth_publisher: Any | None = None,
+        truth_joint_publisher: Any | None = None,
+        follow_setpoints: bool = True,
+        excite: Any = None,
+        status_period_s: float = 0.1,
+    ) -> None:
         self.spec = SimSpec(cfg, follow_setpoints, truth_joint_publisher is not None, excite, status_period_s)
         self.truth_pub = truth_publisher
         self.truth_joint_pub = truth_joint_publisher
@@ -96,12 +102,11 @@ class SimProcess:
         for s in (link_mine, link_child):
             s.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
             s.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, 1 << 20)
-        env = dict(os.environ)
-        env["PYTHONPATH"] = os.pathsep.join([str(REPO)] + ([env["PYTHONPATH"]] if env.get("PYTHONPATH") else []))
         try:
             self.proc = subprocess.Popen(
-                [sys.executable, "-m", "simulator.process", str(can_child.fileno()), str(link_child.fileno())],
-                stdin=subprocess.PIPE, pass_fds=(can_child.fileno(), link_child.fileno()), env=env,
+                [sys.executable, "-m", "proprio.simulator.process", str(can_child.fileno()), str(link_child.fileno())],
+                stdin=subprocess.PIPE,
+                pass_fds=(can_child.fileno(), link_child.fileno()),
                 start_new_session=True,  # a Ctrl-C at the terminal stops the daemon, which then stops the child
             )
             assert self.proc.stdin is not None
@@ -142,7 +147,7 @@ class SimProcess:
         while True:
             try:
                 msg = link.recv(LINK_MAX_BYTES)
-            except socket.timeout:
+            except TimeoutError:
                 if self.proc.poll() is not None:
                     break
                 continue
@@ -253,13 +258,24 @@ class _LinkPublisher:
 
 def _report(runner: Any, truth: list[_LinkPublisher]) -> bytes:
     st = runner.stats
-    return STATUS + json.dumps({
-        "frames_sent": runner.frames_sent, "send_errors": runner.send_errors, "t_s": runner.arm.t_s,
-        "following_setpoints": runner.arm.following, "setpoint_frames": runner.setpoint_frames,
-        "setpoint_errors": runner.setpoint_errors, "cycles": st.cycles, "overruns": st.overruns,
-        "missed_cycles": st.missed_cycles, "truth_dropped": sum(p.dropped for p in truth),
-        "realtime": runner.realtime,
-    }).encode()
+    return (
+        STATUS
+        + json.dumps(
+            {
+                "frames_sent": runner.frames_sent,
+                "send_errors": runner.send_errors,
+                "t_s": runner.arm.t_s,
+                "following_setpoints": runner.arm.following,
+                "setpoint_frames": runner.setpoint_frames,
+                "setpoint_errors": runner.setpoint_errors,
+                "cycles": st.cycles,
+                "overruns": st.overruns,
+                "missed_cycles": st.missed_cycles,
+                "truth_dropped": sum(p.dropped for p in truth),
+                "realtime": runner.realtime,
+            }
+        ).encode()
+    )
 
 
 def child_main(can_fd: int, link_fd: int, spec_source: Callable[[], SimSpec]) -> int:
@@ -267,7 +283,7 @@ def child_main(can_fd: int, link_fd: int, spec_source: Callable[[], SimSpec]) ->
     link = socket.socket(fileno=link_fd)
     link.setblocking(False)
     try:
-        from simulator.runner import SimRunner
+        from proprio.simulator.runner import SimRunner
 
         spec = spec_source()
         bus = DatagramBus("proprio-sim", sock=socket.socket(fileno=can_fd))
@@ -276,16 +292,14 @@ def child_main(can_fd: int, link_fd: int, spec_source: Callable[[], SimSpec]) ->
             truth.append(_LinkPublisher(link, TRUTH_JOINT))
         runner = SimRunner(spec.cfg, bus, truth[0], truth_joint_publisher=truth[1] if spec.truth_joint else None, follow_setpoints=spec.follow_setpoints)
         if spec.excite is not None:
-            from identification.simulate import excite
-
-            excite(runner.arm, spec.excite)
+            runner.arm.excite(spec.excite)
     except Exception as e:
         _send_error(link, f"the simulator could not start: {type(e).__name__}: {e}")
         return 1
     signal.signal(signal.SIGTERM, lambda *_: runner.loop.stop())
     signal.signal(signal.SIGINT, lambda *_: runner.loop.stop())
     every = max(1, int(round(spec.status_period_s * spec.cfg.simulator.frame_rate_hz)))
-    step = runner._step
+    step = runner.step
     ticks = 0
 
     def tick(t_ns: int, dt_s: float, late: bool) -> None:

@@ -1,7 +1,7 @@
 """Plays the simulated arm on a CAN bus in real time (the HIL plant).
 
 Each sensor period it reads the set point frames waiting on its bus (gateway.command;
-the arm's controller then follows them, see SimulatedArm.apply_setpoints), sends one
+the arm's controller then follows them, see SimulatedArm.apply_setpoints; the plant is ``simulator.plant``'s, see simulator.plants), sends one
 frame per joint on the bus and publishes the true tip wrench on Zenoh
 (``P/truth/wrench``, the wrench wire format, sample time = the frames' send time) so
 accuracy can be checked against ground truth, and optionally the true joint state
@@ -18,11 +18,11 @@ from typing import Any
 
 import can
 
-from gateway.config.schema import Config
-from gateway.loop import CycleStats, FixedRateLoop, WallClock
-from drivers.dbc import MessageCodec, load_dbc
-from gateway.wire import JointEncoder, WrenchEncoder
-from simulator.arm import SimulatedArm
+from proprio.core.config.schema import Config
+from proprio.core.loop import CycleStats, FixedRateLoop, WallClock
+from proprio.core.wire import JointEncoder, WrenchEncoder
+from proprio.drivers.dbc import MessageCodec, load_dbc
+from proprio.simulator.plants import make_arm
 
 log = logging.getLogger(__name__)
 
@@ -30,7 +30,7 @@ log = logging.getLogger(__name__)
 class SentFrame(can.Message):
     """A frame the simulator sends.  python-can's ``virtual`` bus hands every receiver a
     ``copy.deepcopy`` of the sent message, and ``Message.__deepcopy__`` deep-copies each
-    field: 14 µs a frame on the 2026-12-17 host, 84 µs of every 1 ms tick for grips6's
+    field: ~14 µs a frame on a 2-core VM, 84 µs of every 1 ms tick for grips6's
     six frames, in the daemon's process when the simulator is embedded.  This copy makes
     the same independent frame (its own data buffer; the other fields are immutable) for
     ~3 µs.  The receivers get plain ``can.Message`` objects."""
@@ -65,9 +65,17 @@ class SimRunner:
         joint has set point signals); off, the bus is never read (the embedded simulator of a
         daemon without the command path: nothing to read, no cost)."""
 
-    def __init__(self, cfg: Config, bus: can.BusABC, truth_publisher: Any | None = None, spin_us: float = 0.0, truth_joint_publisher: Any | None = None, follow_setpoints: bool = True) -> None:
+    def __init__(
+        self,
+        cfg: Config,
+        bus: can.BusABC,
+        truth_publisher: Any | None = None,
+        spin_us: float = 0.0,
+        truth_joint_publisher: Any | None = None,
+        follow_setpoints: bool = True,
+    ) -> None:
         self.cfg = cfg
-        self.arm = SimulatedArm(cfg)
+        self.arm = make_arm(cfg)
         self.bus = bus
         self.truth_pub = truth_publisher
         self.encoder = WrenchEncoder()
@@ -76,7 +84,7 @@ class SimRunner:
         self.send_errors = 0
         self.paused_joints: set[int] = set()  # fault injection: joints whose frames are not sent
         period_ns = int(round(1e9 / cfg.simulator.frame_rate_hz))
-        self.loop = FixedRateLoop(period_ns, WallClock(int(spin_us * 1000)), self._step, self.stats)
+        self.loop = FixedRateLoop(period_ns, WallClock(int(spin_us * 1000)), self.step, self.stats)
         self._msgs = [SentFrame(arbitration_id=c.frame_id, is_extended_id=c.is_extended, data=bytes(c.length)) for c in self.arm.codecs]
         self.truth_joint_pub = truth_joint_publisher
         self.joint_encoder = JointEncoder(len(cfg.joints), 3)
@@ -115,7 +123,8 @@ class SimRunner:
         if got:
             arm.apply_setpoints()
 
-    def _step(self, t_ns: int, dt_s: float, late: bool) -> None:
+    def step(self, t_ns: int, dt_s: float, late: bool) -> None:
+        """One frame period: set points in, the plant advanced, its frames and truth out (the loop's step)."""
         if self._setpoint_codecs:
             self._receive_setpoints()
         frames, truth = self.arm.tick()
@@ -134,7 +143,9 @@ class SimRunner:
             payload = self.encoder.pack(1, 0, send_ns, time.time_ns(), truth.wrench_env, 0.0, 0.0)
             self.truth_pub.put(bytes(payload))
         if self.truth_joint_pub is not None:
-            self.truth_joint_pub.put(bytes(self.joint_encoder.pack(1, 0, send_ns, time.time_ns(), self.arm.frame_period_s, truth.q_rad, truth.dq_rad_s, truth.tau_act_nm)))
+            self.truth_joint_pub.put(
+                bytes(self.joint_encoder.pack(1, 0, send_ns, time.time_ns(), self.arm.frame_period_s, truth.q_rad, truth.dq_rad_s, truth.tau_act_nm))
+            )
 
     def apply_realtime(self) -> None:
         """For the calling thread (the one that runs the loop): ``simulator.realtime_priority``

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import bisect
-from typing import Sequence
+from collections.abc import Sequence
 
 import numpy as np
 from numpy.typing import NDArray
@@ -12,7 +12,9 @@ from numpy.typing import NDArray
 class WaypointTrajectory:
     """:param start_position_m: tip position at t = 0 (the first segment starts there)."""
 
-    def __init__(self, start_position_m: NDArray[np.float64], times_s: Sequence[float], positions_m: Sequence[Sequence[float]], loop: bool, loop_from_index: int) -> None:
+    def __init__(
+        self, start_position_m: NDArray[np.float64], times_s: Sequence[float], positions_m: Sequence[Sequence[float]], loop: bool, loop_from_index: int
+    ) -> None:
         self.times = np.concatenate([[0.0], np.asarray(times_s, dtype=float)])
         self.points = np.vstack([np.asarray(start_position_m, dtype=float)[None, :], np.asarray(positions_m, dtype=float)])
         self.loop = loop

@@ -2,7 +2,7 @@
 
 One control period dt (the gateway's rate, 1 ms by default), at t_k:
 
-1. the simulated slave's sensors are sampled and encoded (``SimulatedArm.sense``);
+1. the simulated slave's sensors are sampled and encoded (``SimulatedArm.sense``, or the MuJoCo plant's: ``simulator.plant``);
    the frames go through the daemon's decoder and joint-state builder and the
    configured estimation stage, exactly as in ``simulator.offline.record`` +
    ``replay``, giving the estimated tip wrench F̂ (what the gateway would publish);
@@ -29,18 +29,18 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from bench.accuracy import EstimatorModel, condition_models, make_stage
-from bench.scenarios import anchor_points
-from estimator.quality import finalize
-from gateway import build
-from gateway.config import load_config
-from gateway.config.schema import Config
-from simulator.arm import SimulatedArm
-from simulator.offline import SensorPath
-from teleop.mapping import DampedLeastSquaresIK, WorkspaceMapping
-from teleop.master import CartesianMaster, MasterParams
-from teleop.operator import HandParams, Operator, Phases, scripted_operator
-from teleop.schemes import ForcePosition, PositionPosition, PPGains
+from proprio.core import build
+from proprio.core.config import load_config
+from proprio.core.config.schema import Config
+from proprio.core.mapping import DampedLeastSquaresIK, WorkspaceMapping
+from proprio.estimator.quality import finalize
+from proprio.simulator.conditions import EstimatorModel, condition_models, make_stage
+from proprio.simulator.offline import SensorPath
+from proprio.simulator.plants import make_arm
+from proprio.simulator.scenarios import anchor_points
+from proprio.teleop.master import CartesianMaster, MasterParams
+from proprio.teleop.operator import HandParams, Operator, Phases, scripted_operator
+from proprio.teleop.schemes import ForcePosition, PositionPosition, PPGains
 
 MODELS = ("config", "exact", "perturbed")
 
@@ -136,7 +136,9 @@ class TeleopSim:
         self.wall_normal = np.array(w.normal, dtype=float) / np.linalg.norm(w.normal)
         kp = cfg.simulator.controller.stiffness_n_per_m
         o = self.opts
-        self.mapping = WorkspaceMapping(scale=o.scale, offset_m=self.hover_m, rotation=MASTER_TO_WORLD, force_scale=o.rendered_stiffness_n_per_m / (o.scale * kp))
+        self.mapping = WorkspaceMapping(
+            scale=o.scale, offset_m=self.hover_m, rotation=MASTER_TO_WORLD, force_scale=o.rendered_stiffness_n_per_m / (o.scale * kp)
+        )
         self.pp_gains = PPGains(o.rendered_stiffness_n_per_m, o.pp_damping_n_s_per_m)
         self.phases = Phases().scaled(o.time_scale)
 
@@ -147,7 +149,9 @@ class TeleopSim:
 
     def operator(self) -> Operator:
         o = self.opts
-        depth_m = o.press_force_n / (o.scale * self.cfg.simulator.controller.stiffness_n_per_m) * (1.0 + o.rendered_stiffness_n_per_m / o.hand.stiffness_n_per_m)
+        depth_m = (
+            o.press_force_n / (o.scale * self.cfg.simulator.controller.stiffness_n_per_m) * (1.0 + o.rendered_stiffness_n_per_m / o.hand.stiffness_n_per_m)
+        )
         return scripted_operator(self.mapping, self.hover_m, self.wall_point_m, self.wall_normal, self.opts.hand, depth_m, self.phases)
 
     def run(self, scheme: str, duration_s: float) -> TeleopRun:
@@ -159,7 +163,7 @@ class TeleopSim:
             law = ForcePosition(mapping)
         else:
             raise ValueError(f"unknown scheme {scheme!r} (pp or fp)")
-        arm = SimulatedArm(cfg)
+        arm = make_arm(cfg)
         robot = arm.robot
         n = robot.nv
         model = self.estimator_model(robot)
@@ -186,7 +190,33 @@ class TeleopSim:
         def z(*shape: int) -> NDArray[np.float64]:
             return np.zeros((steps, *shape))
 
-        out = TeleopRun(scheme, dt, mapping.force_scale, self.phases, z(), z(3), z(3), z(3), z(3), z(3), z(3), z(3), z(3), np.zeros(steps, dtype=np.int64), z(3), z(3), z(), z(n), z(n), z(), np.zeros(steps, dtype=bool), z(n), z(n), z(n), k_tare)
+        out = TeleopRun(
+            scheme,
+            dt,
+            mapping.force_scale,
+            self.phases,
+            z(),
+            z(3),
+            z(3),
+            z(3),
+            z(3),
+            z(3),
+            z(3),
+            z(3),
+            z(3),
+            np.zeros(steps, dtype=np.int64),
+            z(3),
+            z(3),
+            z(),
+            z(n),
+            z(n),
+            z(),
+            np.zeros(steps, dtype=bool),
+            z(n),
+            z(n),
+            z(n),
+            k_tare,
+        )
         data = robot.new_data()
         tip = robot.tip_frame_id
         rt_fs = mapping.force_scale * mapping.rotation.T

@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from teleop.loop import TeleopRun
+from proprio.teleop.loop import TeleopRun
 
 SETTLE_BAND = 0.10  # ± of the hold's mean felt force
 PASSIVITY_TOLERANCE_J = 0.01  # energy the teleoperator may give back before it counts as active

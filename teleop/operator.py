@@ -21,8 +21,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from simulator.trajectory import WaypointTrajectory
-from teleop.mapping import WorkspaceMapping
+from proprio.core.mapping import WorkspaceMapping
+from proprio.simulator.trajectory import WaypointTrajectory
 
 
 @dataclass(frozen=True)
@@ -49,7 +49,7 @@ class Phases:
     hold_s: float = 7.0  # hold the push
     retract_s: float = 8.0  # back up to the start pose
 
-    def scaled(self, k: float) -> "Phases":
+    def scaled(self, k: float) -> Phases:
         """Every time multiplied by ``k`` (a faster or slower operator)."""
         return Phases(*(k * v for v in (self.rest_s, self.out_s, self.back_s, self.approach_s, self.press_s, self.hold_s, self.retract_s)))
 
@@ -74,7 +74,16 @@ class Operator:
         return self.f_hand_n
 
 
-def scripted_operator(mapping: WorkspaceMapping, hover_m: NDArray[np.float64], wall_point_m: NDArray[np.float64], wall_normal: NDArray[np.float64], hand: HandParams, intended_press_m: float, phases: Phases, free_move_m: NDArray[np.float64] | None = None) -> Operator:
+def scripted_operator(
+    mapping: WorkspaceMapping,
+    hover_m: NDArray[np.float64],
+    wall_point_m: NDArray[np.float64],
+    wall_normal: NDArray[np.float64],
+    hand: HandParams,
+    intended_press_m: float,
+    phases: Phases,
+    free_move_m: NDArray[np.float64] | None = None,
+) -> Operator:
     """The default script, from slave-workspace points (m, world).
 
     :param hover_m: slave tip position at rest (the master's origin maps here).

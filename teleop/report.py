@@ -6,23 +6,24 @@ from __future__ import annotations
 import json
 import platform
 import time
+from collections.abc import Callable
 from dataclasses import asdict
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 
-from bench.accuracy import floor_wrench
-from gateway import build
-from teleop.loop import TeleopOptions, TeleopRun, TeleopSim
-from teleop.metrics import run_metrics
-from teleop.schemes import SCHEMES
+from proprio.core import build
+from proprio.simulator.conditions import floor_wrench
+from proprio.teleop.loop import TeleopOptions, TeleopRun, TeleopSim
+from proprio.teleop.metrics import run_metrics
+from proprio.teleop.schemes import SCHEMES
 
 DEFAULT_DURATION_S = 10.0  # the operator's script ends at 8 s (retract), then rests
 
 
 def hold_floor_pct(sim: TeleopSim, run: TeleopRun) -> float | None:
-    """The model-error floor (``bench.accuracy.floor_wrench``: what the estimator's model
+    """The model-error floor (``proprio.simulator.conditions.floor_wrench``: what the estimator's model
     difference from the plant alone implies at the tip) over the hold, in % of the true
     hold force; minus its value over the tare window when the estimate was tared."""
     ph = run.phases
@@ -42,7 +43,14 @@ def _plant(sim: TeleopSim) -> Any:
     return build.build_plant_robot(sim.cfg)
 
 
-def run_teleop(config: Path, duration_s: float = DEFAULT_DURATION_S, seed: int = 0, opts: TeleopOptions | None = None, overrides: dict[str, Any] | None = None, log: Callable[[str], None] = print) -> tuple[dict[str, Any], dict[str, TeleopRun]]:
+def run_teleop(
+    config: Path,
+    duration_s: float = DEFAULT_DURATION_S,
+    seed: int = 0,
+    opts: TeleopOptions | None = None,
+    overrides: dict[str, Any] | None = None,
+    log: Callable[[str], None] = print,
+) -> tuple[dict[str, Any], dict[str, TeleopRun]]:
     """Both schemes on the same script, config and seed; (result, runs)."""
     t0 = time.monotonic()
     sim = TeleopSim(config, opts, seed, overrides)
@@ -50,6 +58,7 @@ def run_teleop(config: Path, duration_s: float = DEFAULT_DURATION_S, seed: int =
     runs: dict[str, TeleopRun] = {}
     result: dict[str, Any] = {
         "robot": sim.cfg.robot.name,
+        "plant": sim.cfg.simulator.plant,
         "config": Path(config).name,
         "seed": seed,
         "duration_s": duration_s,
@@ -57,7 +66,12 @@ def run_teleop(config: Path, duration_s: float = DEFAULT_DURATION_S, seed: int =
         "model": o.model,
         "tare": o.tare,
         "machine": {"platform": platform.platform(), "python": platform.python_version(), "processor": platform.processor() or platform.machine()},
-        "mapping": {"scale": sim.mapping.scale, "force_scale": sim.mapping.force_scale, "rotation": sim.mapping.rotation.tolist(), "offset_m": sim.mapping.offset_m.tolist()},
+        "mapping": {
+            "scale": sim.mapping.scale,
+            "force_scale": sim.mapping.force_scale,
+            "rotation": sim.mapping.rotation.tolist(),
+            "offset_m": sim.mapping.offset_m.tolist(),
+        },
         "master": asdict(o.master),
         "hand": asdict(o.hand),
         "gains": {
@@ -141,7 +155,14 @@ def write_plot(runs: dict[str, TeleopRun], path: Path, joint: int = 1) -> Path:
     for scheme, run in runs.items():
         a0.plot(run.t_s, run.tau_react_nm[:, joint], color=colors.get(scheme), lw=1.3, label=f"reaction torque in {scheme.upper()}")
     for scheme, run in runs.items():
-        a0.plot(run.t_s, run.tau_env_true_nm[:, joint], color="black", lw=1.0, ls="-" if scheme == "fp" else ":", label=f"environmental torque ({scheme.upper()} run, truth)")
+        a0.plot(
+            run.t_s,
+            run.tau_env_true_nm[:, joint],
+            color="black",
+            lw=1.0,
+            ls="-" if scheme == "fp" else ":",
+            label=f"environmental torque ({scheme.upper()} run, truth)",
+        )
         n_m = np.linalg.norm(run.f_true_m_n, axis=1)
         a1.plot(run.t_s, np.linalg.norm(run.f_felt_n, axis=1), color=colors.get(scheme), lw=1.3, label=f"felt |f| in {scheme.upper()}")
         a1.plot(run.t_s, n_m, color="black", lw=1.0, ls="-" if scheme == "fp" else ":", label=f"force_scale·|F_env| ({scheme.upper()} run)")
@@ -159,8 +180,11 @@ def write_plot(runs: dict[str, TeleopRun], path: Path, joint: int = 1) -> Path:
     return path
 
 
-def main(config: Path, duration_s: float, seed: int, opts: TeleopOptions, json_path: Path | None, plot_path: Path | None, overrides: dict[str, Any] | None = None) -> int:
-    print(f"proprio teleop: {config.name}, {duration_s:g} s, seed {seed}", flush=True)
+def main(
+    config: Path, duration_s: float, seed: int, opts: TeleopOptions, json_path: Path | None, plot_path: Path | None, overrides: dict[str, Any] | None = None
+) -> int:
+    plant = (overrides or {}).get("simulator.plant")
+    print(f"proprio teleop: {config.name}, {duration_s:g} s, seed {seed}{f', plant {plant}' if plant else ''}", flush=True)
     result, runs = run_teleop(config, duration_s, seed, opts, overrides, log=lambda s: print(s, flush=True))
     print(markdown(result))
     if json_path is not None:

@@ -24,8 +24,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from estimator.quality import INVALIDATING
-from teleop.mapping import WorkspaceMapping
+from proprio.core.mapping import WorkspaceMapping
+from proprio.estimator.quality import INVALIDATING
 
 SCHEMES = ("pp", "fp")
 
@@ -46,7 +46,15 @@ class PositionPosition:
         self.f_cmd_n = np.zeros(3)
         self._rt = mapping.rotation.T / mapping.scale
 
-    def command(self, x_m: NDArray[np.float64], v_m: NDArray[np.float64], x_s_m: NDArray[np.float64], v_s_m_s: NDArray[np.float64], wrench_est: NDArray[np.float64], est_flags: int) -> NDArray[np.float64]:
+    def command(
+        self,
+        x_m: NDArray[np.float64],
+        v_m: NDArray[np.float64],
+        x_s_m: NDArray[np.float64],
+        v_s_m_s: NDArray[np.float64],
+        wrench_est: NDArray[np.float64],
+        est_flags: int,
+    ) -> NDArray[np.float64]:
         """Master force command (N, master axes) from the master state and the slave's measured tip (m, m/s, world)."""
         m = self.mapping
         e = x_m - self._rt @ (x_s_m - m.offset_m)
@@ -62,7 +70,15 @@ class ForcePosition:
         self.f_cmd_n = np.zeros(3)
         self._rt = mapping.force_scale * mapping.rotation.T
 
-    def command(self, x_m: NDArray[np.float64], v_m: NDArray[np.float64], x_s_m: NDArray[np.float64], v_s_m_s: NDArray[np.float64], wrench_est: NDArray[np.float64], est_flags: int) -> NDArray[np.float64]:
+    def command(
+        self,
+        x_m: NDArray[np.float64],
+        v_m: NDArray[np.float64],
+        x_s_m: NDArray[np.float64],
+        v_s_m_s: NDArray[np.float64],
+        wrench_est: NDArray[np.float64],
+        est_flags: int,
+    ) -> NDArray[np.float64]:
         """Master force command (N, master axes): the scaled estimated tip force."""
         if est_flags & int(INVALIDATING):
             self.f_cmd_n[:] = 0.0

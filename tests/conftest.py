@@ -7,14 +7,29 @@ import socket
 import subprocess
 import sys
 import time
+from collections.abc import Callable, Iterator
 from pathlib import Path
-from typing import Any, Callable, Iterator
+from typing import Any
 
 import pytest
 import yaml
 
 REPO = Path(__file__).resolve().parents[1]
 DEFAULT_YAML = REPO / "configs" / "grips6.yaml"
+
+
+def example_robot_urdf(relative: str) -> Path:
+    """A URDF of the ``example-robot-data`` package (the test extra), e.g.
+    ``ur_description/urdf/ur5_robot.urdf``: real arms' models nobody here wrote."""
+    from importlib.metadata import PackageNotFoundError, distribution
+
+    try:
+        dist = distribution("example-robot-data")
+    except PackageNotFoundError:
+        raise AssertionError("example-robot-data is not installed: pip install -e '.[test]'") from None
+    path = Path(str(dist.locate_file(f"cmeel.prefix/share/example-robot-data/robots/{relative}")))
+    assert path.is_file(), path
+    return path
 
 
 def free_port() -> int:
@@ -45,17 +60,22 @@ DELETE = object()
 
 def smooth_plant_overrides() -> dict[str, Any]:
     """Plant friction equal to the estimator's model, for model-exact closed tests."""
-    from gateway.config import load_config
+    from proprio.core.config import load_config
 
     cfg = load_config(DEFAULT_YAML)
     return {
-        f"simulator.friction.{j.name}": {"kind": "smooth", "coulomb_nm": j.friction.coulomb_nm, "viscous_nm_s_per_rad": j.friction.viscous_nm_s_per_rad, "smooth_velocity_rad_s": j.friction.smooth_velocity_rad_s}
+        f"simulator.friction.{j.name}": {
+            "kind": "smooth",
+            "coulomb_nm": j.friction.coulomb_nm,
+            "viscous_nm_s_per_rad": j.friction.viscous_nm_s_per_rad,
+            "smooth_velocity_rad_s": j.friction.smooth_velocity_rad_s,
+        }
         for j in cfg.joints
     }
 
 
-# the embedded simulator's tests at half rate: on 2026-12-17's slower host a 1 kHz daemon sharing
-# its process with the simulator skipped most of its periods (README, Limits)
+# the embedded simulator's tests at half rate: on a slower host a 1 kHz daemon sharing its
+# process with the simulator skipped most of its periods (docs/limits.md)
 HALF_RATE: dict[str, Any] = {"gateway.rate_hz": 500.0, "simulator.frame_rate_hz": 500.0, "can.sensor_period_ms": 2.0, "can.stale_after_ms": 10.0}
 
 
@@ -64,7 +84,7 @@ def write_config(tmp_path: Path) -> Callable[..., Path]:
     """Write a variant of the default config: ``write_config({"gateway.rate_hz": 500})``."""
 
     def _write(changes: dict[str, Any] | None = None, name: str = "cfg.yaml", raw: dict[str, Any] | None = None) -> Path:
-        from gateway.config import read_yaml
+        from proprio.core.config import read_yaml
 
         data = raw if raw is not None else read_yaml(DEFAULT_YAML)
         for sec, key in (("robot", "urdf"), ("can", "dbc")):
@@ -85,7 +105,14 @@ class Proc:
 
     def __init__(self, args: list[str], env: dict[str, str] | None = None) -> None:
         self.args = args
-        self.p = subprocess.Popen([sys.executable, "-m", "gateway.cli", *args], cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env={**os.environ, **(env or {})})
+        self.p = subprocess.Popen(
+            [sys.executable, "-m", "proprio.cli", *args],
+            cwd=REPO,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
+            env={**os.environ, **(env or {})},
+        )
 
     def stop(self, sig: int, timeout_s: float) -> tuple[int | None, float, str]:
         t0 = time.monotonic()
@@ -129,7 +156,7 @@ def assert_invalid_only_after_stalls(samples: list[Any], warmup_cycles: float) -
     flagged stale or warming up, and each warm-up after the data came back lasts at most
     ``warmup_cycles`` + 10 cycles (seq counts every publish, also ones a subscriber lost).
     How often this shared VM stalls is the host's, not the daemon's; returns the invalid ones."""
-    from estimator.quality import Flags, describe
+    from proprio.estimator.quality import Flags, describe
 
     invalid = [s for s in samples if not s.valid]
     assert all(s.flags & (Flags.STALE_JOINT | Flags.WARMING_UP) for s in invalid), [describe(s.flags) for s in invalid[:5]]
@@ -143,7 +170,9 @@ def assert_invalid_only_after_stalls(samples: list[Any], warmup_cycles: float) -
             tail = run[stale[-1] + 1 :] if stale else run  # the warm-up after the data came back
             if tail:
                 span = tail[-1].seq - tail[0].seq + 1
-                assert span <= warmup_cycles + 10, f"warm-up of {span} cycles after a stall (warmup_ms {warmup_cycles:g}): {[describe(x.flags) for x in run[:3]]}"
+                assert span <= warmup_cycles + 10, (
+                    f"warm-up of {span} cycles after a stall (warmup_ms {warmup_cycles:g}): {[describe(x.flags) for x in run[:3]]}"
+                )
             run = []
     return invalid
 
@@ -194,11 +223,19 @@ def vcan_overrides(rate_hz: float = 50.0) -> dict[str, Any]:
     """The reference arm on vcan0 at a rate an emulated guest sustains (Python there is
     ~25x slower): 50 Hz frames, physics at 250 Hz, no wall, and a soft smooth plant
     friction that this coarse step integrates stably."""
-    from gateway.config import load_config
+    from proprio.core.config import load_config
 
     cfg = load_config(DEFAULT_YAML)
     return {
-        "simulator.friction": {j.name: {"kind": "smooth", "coulomb_nm": j.friction.coulomb_nm, "viscous_nm_s_per_rad": j.friction.viscous_nm_s_per_rad, "smooth_velocity_rad_s": 0.5} for j in cfg.joints},
+        "simulator.friction": {
+            j.name: {
+                "kind": "smooth",
+                "coulomb_nm": j.friction.coulomb_nm,
+                "viscous_nm_s_per_rad": j.friction.viscous_nm_s_per_rad,
+                "smooth_velocity_rad_s": 0.5,
+            }
+            for j in cfg.joints
+        },
         "can.interface": "socketcan",
         "can.channel": VCAN,
         "gateway.rate_hz": 100.0,  # the lowest the daemon allows; frames come at rate_hz
@@ -208,7 +245,13 @@ def vcan_overrides(rate_hz: float = 50.0) -> dict[str, Any]:
         "simulator.physics_rate_hz": 5 * rate_hz,
         "simulator.wall.enabled": False,
         # the controller updates once per frame: at 50 Hz the default gains are unstable (measured), 0.3x are not
-        "simulator.controller": {"stiffness_n_per_m": 3600.0, "damping_n_s_per_m": 150.0, "rot_stiffness_nm_per_rad": 90.0, "rot_damping_nm_s_per_rad": 4.5, "joint_damping_nm_s_per_rad": [6.0, 9.0, 6.0, 0.6, 0.3, 0.09]},
+        "simulator.controller": {
+            "stiffness_n_per_m": 3600.0,
+            "damping_n_s_per_m": 150.0,
+            "rot_stiffness_nm_per_rad": 90.0,
+            "rot_damping_nm_s_per_rad": 4.5,
+            "joint_damping_nm_s_per_rad": [6.0, 9.0, 6.0, 0.6, 0.3, 0.09],
+        },
         "gateway.status_period_s": 0.5,
     }
 

@@ -6,7 +6,7 @@ import math
 
 import pytest
 
-from estimator.actuators import Electric, LinearCylinder, RotaryVane, make_actuator
+from proprio.estimator.actuators import Electric, LinearCylinder, RotaryVane, make_actuator
 
 
 def test_rotary_vane_hand_case() -> None:

@@ -10,9 +10,12 @@ from typing import Any
 
 import pytest
 
-from bench.accuracy import CONDITIONS, ESTIMATORS, run_benchmark
 from conftest import DEFAULT_YAML, REPO
-from gateway.config import load_config
+from proprio.bench.accuracy import DEFAULT_CONDITIONS as CONDITIONS
+from proprio.bench.accuracy import ESTIMATORS, run_benchmark
+from proprio.core.config import load_config
+
+pytestmark = pytest.mark.slow  # every test here runs the daemon, a benchmark or a simulation: seconds to minutes each
 
 METRICS = ("rms_error_pct_of_peak", "steady_state_error_pct", "floor_pct", "free_space_bias_n", "delay_ms", "cpu_us_per_step")
 SCENARIOS = ("free_space", "contact_step", "sustained_push", "sliding", "payload")
@@ -95,7 +98,8 @@ def test_floor_is_zero_without_model_error() -> None:
         ov[f"joints.{i}.friction"] = {"coulomb_nm": 0.0, "viscous_nm_s_per_rad": 0.0}
         ov[f"simulator.friction.{j.name}"] = {"kind": "smooth", "coulomb_nm": 0.0, "viscous_nm_s_per_rad": 0.0}
     ov["simulator.friction"] = {j.name: {"kind": "smooth", "coulomb_nm": 0.0, "viscous_nm_s_per_rad": 0.0} for j in cfg.joints}
-    res = run_benchmark(DEFAULT_YAML, quick=True, estimators=("momentum",), log=lambda s: None, overrides=ov)
+    res = run_benchmark(DEFAULT_YAML, quick=True, estimators=("momentum",), log=lambda s: None, overrides=ov, conditions=("exact",))
+    assert set(res["conditions"]) == {"exact"} and "identification" not in res  # only what was asked: no identification run
     e = res["conditions"]["exact"]["estimators"]["momentum"]
     assert e["floor_pct"] < 0.1
     assert e["steady_state_error_pct"] < 1.5  # pressure noise and quantization only
@@ -104,25 +108,24 @@ def test_floor_is_zero_without_model_error() -> None:
             assert s["floor_pct"] < 0.1
 
 
-def test_cli_writes_json(tmp_path: Path) -> None:
+def test_cli_writes_json_for_the_palletizer(tmp_path: Path) -> None:
+    """`proprio bench accuracy --robot pallet4`: the CLI writes the JSON, and the
+    closed-chain electric arm goes through the same benchmark and JSON shape (one run for both)."""
     out = tmp_path / "acc.json"
-    r = subprocess.run([sys.executable, "-m", "gateway.cli", "bench", "accuracy", "--quick", "--estimators", "momentum", "--json", str(out)], cwd=REPO, capture_output=True, text=True, timeout=300)
+    cmd = [sys.executable, "-m", "proprio.cli", "bench", "accuracy", "--robot", "pallet4", "--quick"]
+    r = subprocess.run([*cmd, "--estimators", "momentum", "--json", str(out)], cwd=REPO, capture_output=True, text=True, timeout=600)
     assert r.returncode == 0, r.stdout + r.stderr
     assert "| momentum |" in r.stdout and "steady-state error %" in r.stdout
-    data = json.loads(out.read_text())
-    assert set(data["conditions"]) == set(CONDITIONS)
-    r = subprocess.run([sys.executable, "-m", "gateway.cli", "bench", "accuracy", "--estimators", "kalman"], cwd=REPO, capture_output=True, text=True, timeout=60)
-    assert r.returncode == 2 and "--estimators" in r.stderr
-
-
-def test_the_palletizer_in_the_same_json_shape() -> None:
-    """`--robot pallet4`: the closed-chain electric arm through the same benchmark and JSON shape."""
-    res = run_benchmark(REPO / "configs" / "pallet4.yaml", seed=0, quick=True, estimators=("momentum",), log=lambda s: None)
+    res = json.loads(out.read_text())
     assert res["robot"] == "pallet4" and set(res["conditions"]) == set(CONDITIONS)
     for cond in CONDITIONS:
+        assert set(res["conditions"][cond]["estimators"]) == {"momentum"}
         e = res["conditions"][cond]["estimators"]["momentum"]
         assert set(e["scenarios"]) == set(SCENARIOS)
         for m in METRICS:
             assert isinstance(e[m], float), (cond, m)
         # the gearboxes' stiction dominates this arm, and the estimator still sits on the floor
         assert abs(e["steady_state_error_pct"] - e["floor_pct"]) < 3.0, (cond, e["steady_state_error_pct"], e["floor_pct"])
+    for bad, option in ((["--estimators", "kalman"], "--estimators"), (["--conditions", "exact,psychic"], "--conditions")):
+        r = subprocess.run([sys.executable, "-m", "proprio.cli", "bench", "accuracy", *bad], cwd=REPO, capture_output=True, text=True, timeout=60)
+        assert r.returncode == 2 and option in r.stderr and "Traceback" not in r.stderr, r.stderr

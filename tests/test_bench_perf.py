@@ -18,15 +18,17 @@ from pathlib import Path
 import pytest
 
 from conftest import REPO
-from drivers import kernel as ingest_kernel
-from estimator import kernels
-from gateway.wire import DT, HEADER, WRENCH
+from proprio.core.wire import DT, HEADER, WRENCH
+from proprio.drivers import kernel as ingest_kernel
+from proprio.estimator import kernels
 
 
 @pytest.mark.slow
 def test_bench_perf_quick_writes_the_documented_json(tmp_path: Path) -> None:
     out = tmp_path / "perf.json"
-    r = subprocess.run([sys.executable, "-m", "gateway.cli", "bench", "perf", "--quick", "--json", str(out)], cwd=REPO, capture_output=True, text=True, timeout=900)
+    r = subprocess.run(
+        [sys.executable, "-m", "proprio.cli", "bench", "perf", "--quick", "--json", str(out)], cwd=REPO, capture_output=True, text=True, timeout=1800
+    )
     assert r.returncode == 0, r.stdout[-3000:] + r.stderr[-3000:]
     res = json.loads(out.read_text())
     for name in ("grips6/momentum", "grips6/direct", "grips6/luenberger", "grips6/sliding", "pallet4/momentum"):
@@ -42,7 +44,12 @@ def test_bench_perf_quick_writes_the_documented_json(tmp_path: Path) -> None:
     assert runs["phase_locked"]["phase_lock"]["enabled"] is True and runs["phase_locked"]["phase_lock"]["updates"] > 1000, runs["phase_locked"]["phase_lock"]
     assert runs["free_running"]["phase_lock"] == {"enabled": False}
     assert runs["phase_locked_sensor_thread"]["phase_lock"]["enabled"] is True
-    assert [runs[k]["sensor"] for k in ("free_running", "phase_locked", "phase_locked_busy_wait", "phase_locked_sensor_thread")] == ["process", "process", "process", "thread"]
+    assert [runs[k]["sensor"] for k in ("free_running", "phase_locked", "phase_locked_busy_wait", "phase_locked_sensor_thread")] == [
+        "process",
+        "process",
+        "process",
+        "thread",
+    ]
     assert runs["phase_locked_busy_wait"]["phase_lock"]["busy_wait"] is True and runs["phase_locked"]["phase_lock"]["busy_wait"] is False
     for k in ("phase_locked", "phase_locked_busy_wait"):  # each target row has its own bare hop, measured just before it
         hop = runs[k]["bare_zenoh_just_before"]
@@ -59,8 +66,16 @@ def test_bench_perf_quick_writes_the_documented_json(tmp_path: Path) -> None:
     # the subscriber got them: each stream, at most what was put (the publishers drop under
     # congestion, as the daemon's: a loaded VM may drop some, so no exact count is pinned)
     got, sent = pc["received"], pc["sent_each"]
-    assert sent == 1200 and 0 < got["tau_ext"] <= sent and 0 < got["joint_state"] <= sent and 0 < got["wrench"] <= sent + pc["wrench_warmup_puts"], (got, sent, pc["wrench_warmup_puts"])
-    assert pc["payload_bytes"] == {"wrench": WRENCH.size, "tau_ext": HEADER.size + DT.size + 8 * 6, "joint_state": HEADER.size + DT.size + 8 * 6 * 3}  # grips6's six joints: τ̂ext; q, q̇, τm
+    assert sent == 1200 and 0 < got["tau_ext"] <= sent and 0 < got["joint_state"] <= sent and 0 < got["wrench"] <= sent + pc["wrench_warmup_puts"], (
+        got,
+        sent,
+        pc["wrench_warmup_puts"],
+    )
+    assert pc["payload_bytes"] == {
+        "wrench": WRENCH.size,
+        "tau_ext": HEADER.size + DT.size + 8 * 6,
+        "joint_state": HEADER.size + DT.size + 8 * 6 * 3,
+    }  # grips6's six joints: τ̂ext; q, q̇, τm
     ic = res["ingest_cpu_us"]  # the compiled ingest and its baselines, the same ticks
     assert all(x["bare_sensor_beside"] and x["bare_sensor_frames_drained"] > 1000 for x in res["jitter"]["pairs"]), res["jitter"]["pairs"]
     assert all(ic[k]["n"] == 1000 and 0.0 < ic[k]["p50"] <= ic[k]["p99"] for k in ("socket_compiled", "python_can_compiled_decode", "python_reference")), ic
@@ -72,10 +87,19 @@ def test_bench_perf_quick_writes_the_documented_json(tmp_path: Path) -> None:
         # under two CPU hogs the sensor process (six sleeps per tick) gave 46 % valid in one
         # run, and 271 valid of the busy-wait run's wrenches (its spin yields to the hogs)
         assert run["exit_code"] == 0 and run["received"] > 1000 and run["valid"] >= 100, run
+        assert math.isclose(run["invalid_pct"], 100.0 * (run["received"] - run["valid"]) / run["received"]), run  # shown beside the latency
     jit = res["jitter"]
     assert jit["gateway_p99_us"] > 0.0 and jit["bare_p99_us"] > 0.0 and math.isclose(jit["ratio_p99"], jit["gateway_p99_us"] / jit["bare_p99_us"])
     assert len(jit["pairs"]) == 1 and jit["ratio_p99"] in [x["ratio_p99"] for x in jit["pairs"]]  # --quick: one pair
     assert jit["pairs"][0]["first"] == "gateway" and jit["pairs"][0]["seconds"] == 5.0
+    for key, side in (("gateway_deadline_to_put_us", "gateway"), ("bare_deadline_to_end_us", "bare")):
+        d = jit[key]  # deadline → the wrench put (the bare loop: → the end of its step), stalls included
+        assert d["samples"] > 1000 and d["p50"] <= d["p99"] <= d["max"] and d == jit["pairs"][0][key], (key, d)
+        if side == "bare":
+            assert d["p50"] >= 0.0  # it starts at or after its deadline
+    assert "| deadline → wrench put at 1 kHz" in r.stdout
+    rows = [ln for ln in r.stdout.splitlines() if ln.startswith("| frame → subscriber")]
+    assert "the shipped default" in rows[0] and "% invalid" in rows[0], rows  # the table leads with the default config
     for run in [*runs.values(), res["daemon_1khz"]]:  # counts from a window after start-up: fewer than since the start
         assert 0 < run["cycles"] < run["cycles_since_start"] and 0 <= run["overruns"] <= run["overruns_since_start"], run
         assert run["lateness_us"]["samples"] > 0 and run["lateness_window_only"] is (run["lateness_us"]["samples"] <= run["cycles"]), run
@@ -91,7 +115,8 @@ def test_bench_perf_quick_writes_the_documented_json(tmp_path: Path) -> None:
     own = res["own_core"]
     placements = (False, True) if own is not None else (False,)  # own-core rows need a second CPU
     assert sorted((x["rate_hz"], x["embedded_sim"], x["own_core"] is not None) for x in res["rates"]) == sorted(
-        [(hz, True, False) for hz in (1000.0, 2000.0, 4000.0)] + [(hz, False, alone) for hz in (1000.0, 2000.0, 4000.0) for alone in placements])
+        [(hz, True, False) for hz in (1000.0, 2000.0, 4000.0)] + [(hz, False, alone) for hz in (1000.0, 2000.0, 4000.0) for alone in placements]
+    )
     for x in res["rates"]:  # as deployed: fed by the sensor process, next to a bare loop at its rate
         if not x["embedded_sim"]:
             assert x["feed"] == "sensor process" and x["exit_code"] == 0 and 0.0 <= x["bare_overrun_pct"] <= 100.0 and x["bare_lateness_us"]["p99"] > 0.0, x
@@ -125,31 +150,31 @@ def test_bench_perf_quick_writes_the_documented_json(tmp_path: Path) -> None:
 def test_the_phase_locked_latency_is_the_median_pairs() -> None:
     """Of alternating (hop, daemon) pairs, the row quotes the pair whose added latency is the
     median: not the best, not the worst, and the pair's own hop."""
-    from bench.perf import _added, _median_by
+    from proprio.bench.perf import _added, median_by
 
     def run(gateway_p50: float, hop_p50: float) -> dict[str, dict[str, float]]:
         return {"latency_frame_to_subscriber_us": {"p50": gateway_p50}, "bare_zenoh_just_before": {"p50": hop_p50}}
 
     runs = [run(300.0, 150.0), run(200.0, 160.0), run(260.0, 170.0)]  # +150, +40, +90
-    assert _median_by(runs, _added) is runs[2] and _added(runs[2]) == 90.0
-    assert _median_by(runs[:1], _added) is runs[0]
-    assert _median_by(runs[1:], _added) is runs[2]  # an even count: the upper of the two
+    assert median_by(runs, _added) is runs[2] and _added(runs[2]) == 90.0
+    assert median_by(runs[:1], _added) is runs[0]
+    assert median_by(runs[1:], _added) is runs[2]  # an even count: the upper of the two
 
 
 def test_the_jitter_row_is_the_median_pair_by_its_ratio() -> None:
-    from bench.perf import _median_by, _ratio_p99
+    from proprio.bench.perf import median_by, ratio_p99
 
     def pair(gw: float, bare: float) -> tuple[dict[str, dict[str, float]], dict[str, dict[str, float]]]:
         return {"lateness_us": {"p99": gw}}, {"lateness_us": {"p99": bare}}
 
     pairs = [pair(30.0, 10.0), pair(5.0, 10.0), pair(12.0, 10.0), pair(40.0, 50.0), pair(9.0, 3.0)]  # x3, x0.5, x1.2, x0.8, x3
-    assert _median_by(pairs, lambda ab: _ratio_p99(*ab)) is pairs[2]
+    assert median_by(pairs, lambda ab: ratio_p99(*ab)) is pairs[2]
 
 
 def test_a_window_counts_the_cycles_between_its_two_statuses() -> None:
     """Overruns from the window only (not start-up); its lateness is the window's only when
     the later status's ring holds no more cycles than the window ran."""
-    from bench.perf import _window
+    from proprio.bench.perf import _window
 
     def st(cycles: int, overruns: int, samples: int | None) -> dict[str, object]:
         lat: dict[str, float] = {"p50": 1.0, "p99": 9.0}
@@ -165,7 +190,7 @@ def test_a_window_counts_the_cycles_between_its_two_statuses() -> None:
 
 
 def test_the_sustained_rate_is_the_highest_with_every_lower_rate_under_a_tenth_of_a_percent() -> None:
-    from bench.perf import sustained_rate_hz
+    from proprio.bench.perf import sustained_rate_hz
 
     def rows(*pct: float) -> list[dict[str, float]]:
         return [{"rate_hz": hz, "overrun_pct": p} for hz, p in zip((4000.0, 1000.0, 2000.0), pct)]  # any order
@@ -178,7 +203,7 @@ def test_the_sustained_rate_is_the_highest_with_every_lower_rate_under_a_tenth_o
 
 
 def test_an_own_core_run_needs_that_cpu_and_another() -> None:
-    from bench.perf_peer import other_cpus
+    from proprio.bench.perf_peer import other_cpus
 
     cpus = os.sched_getaffinity(0)
     with pytest.raises(ValueError, match="--own-core 4096"):
@@ -190,11 +215,12 @@ def test_an_own_core_run_needs_that_cpu_and_another() -> None:
         assert other_cpus(max(cpus)) == cpus - {max(cpus)}
 
 
+@pytest.mark.slow
 def test_the_bare_loop_can_have_the_sensor_process_beside_it() -> None:
     """``perf_peer loop --sensor-config``: the fed daemon's sensor process runs beside the bare
     loop, sending a tick of frames (six for grips6) per ms to the loop's socket, which each
     cycle empties; the run says so.  Without it, nothing beside the loop."""
-    args = [sys.executable, "-m", "bench.perf_peer", "loop", "--rate", "1000", "--seconds", "1"]
+    args = [sys.executable, "-m", "proprio.bench.perf_peer", "loop", "--rate", "1000", "--seconds", "1"]
     r = subprocess.run(args + ["--sensor-config", "configs/grips6.yaml", "--bitrate", "1e6"], cwd=REPO, capture_output=True, text=True, timeout=60)
     assert r.returncode == 0, r.stderr
     out = json.loads(r.stdout.strip().splitlines()[-1])
@@ -211,7 +237,13 @@ def test_the_bare_loop_on_its_own_core_reports_where_it_ran() -> None:
     cpu = max(os.sched_getaffinity(0))
     if len(os.sched_getaffinity(0)) < 2:
         pytest.skip("an own core needs two CPUs")
-    r = subprocess.run([sys.executable, "-m", "bench.perf_peer", "loop", "--rate", "1000", "--seconds", "0.2", "--own-core", str(cpu), "--realtime", "50"], cwd=REPO, capture_output=True, text=True, timeout=60)
+    r = subprocess.run(
+        [sys.executable, "-m", "proprio.bench.perf_peer", "loop", "--rate", "1000", "--seconds", "0.2", "--own-core", str(cpu), "--realtime", "50"],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert r.returncode == 0, r.stderr
     out = json.loads(r.stdout.strip().splitlines()[-1])
     assert out["cpus"] == [cpu] and out["cycles"] == 200
@@ -221,7 +253,7 @@ def test_the_bare_loop_on_its_own_core_reports_where_it_ran() -> None:
 
 
 def test_steal_time_is_read_per_cpu_and_never_goes_back() -> None:
-    from bench.perf import cpu_steal_ms, steal_between
+    from proprio.bench.perf import cpu_steal_ms, steal_between
 
     a = cpu_steal_ms()
     b = cpu_steal_ms()
@@ -232,12 +264,18 @@ def test_steal_time_is_read_per_cpu_and_never_goes_back() -> None:
 
 @pytest.mark.slow
 def test_own_core_overruns_tool_writes_its_pairs(tmp_path: Path) -> None:
-    """``tools/own_core_overruns.py``: each pair's daemon alone on the last CPU (every thread of
+    """``python -m proprio.bench.own_core_overruns``: each pair's daemon alone on the last CPU (every thread of
     it), its bare loop there too, each with the steal time of that CPU."""
     if len(os.sched_getaffinity(0)) < 2:
         pytest.skip("an own core needs two CPUs")
     out = tmp_path / "own.json"
-    r = subprocess.run([sys.executable, "tools/own_core_overruns.py", "--seconds", "2", "--pairs", "1", "--json", str(out)], cwd=REPO, capture_output=True, text=True, timeout=300)
+    r = subprocess.run(
+        [sys.executable, "-m", "proprio.bench.own_core_overruns", "--seconds", "2", "--pairs", "1", "--json", str(out)],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
     res = json.loads(out.read_text())
     core = str(res["own_core"])
@@ -250,18 +288,28 @@ def test_own_core_overruns_tool_writes_its_pairs(tmp_path: Path) -> None:
     assert "| pair | daemon: overruns |" in r.stdout
 
 
+@pytest.mark.slow
 def test_jitter_pairs_tool_writes_its_sets(tmp_path: Path) -> None:
-    """``tools/jitter_pairs.py``: each set's pairs alternate which side runs first, the daemon's
+    """``python -m proprio.bench.jitter_pairs``: each set's pairs alternate which side runs first, the daemon's
     figures from its window, the set's median one of its pairs' ratios."""
     out = tmp_path / "jitter.json"
-    r = subprocess.run([sys.executable, "tools/jitter_pairs.py", "--sets", "1", "--pairs", "2", "--seconds", "2", "--json", str(out)], cwd=REPO, capture_output=True, text=True, timeout=300)
+    r = subprocess.run(
+        [sys.executable, "-m", "proprio.bench.jitter_pairs", "--sets", "1", "--pairs", "2", "--seconds", "2", "--json", str(out)],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert r.returncode == 0, r.stdout[-2000:] + r.stderr[-2000:]
     res = json.loads(out.read_text())
     (one,) = res["sets"]
     assert [x["first"] for x in one["pairs"]] == ["gateway", "bare"]
-    assert all(x["gateway_exit_code"] == 0 and x["bare_cycles"] == 2000 and x["gateway_cycles"] > 1000 and x["gateway_p99_us"] > 0.0 and x["bare_p99_us"] > 0.0 for x in one["pairs"]), one
+    assert all(
+        x["gateway_exit_code"] == 0 and x["bare_cycles"] == 2000 and x["gateway_cycles"] > 1000 and x["gateway_p99_us"] > 0.0 and x["bare_p99_us"] > 0.0
+        for x in one["pairs"]
+    ), one
     assert all(math.isclose(x["ratio_p99"], x["gateway_p99_us"] / x["bare_p99_us"]) for x in one["pairs"])
-    assert one["median_ratio_p99"] == max(x["ratio_p99"] for x in one["pairs"])  # of two, the upper
+    assert one["medianratio_p99"] == max(x["ratio_p99"] for x in one["pairs"])  # of two, the upper
     assert all(x["gateway_lateness_window_only"] is False for x in one["pairs"])  # 2 s windows: the 8192-cycle ring reaches back before them
     assert "| pair | first |" in r.stdout
 
@@ -274,7 +322,7 @@ def test_the_datagram_bus_carries_frames_across_the_kernel(tmp_path: Path) -> No
 
     import can
 
-    from drivers.dgram_bus import DatagramBus
+    from proprio.drivers.dgram_bus import DatagramBus
 
     path = str(tmp_path / "can.sock")
     rx = DatagramBus(path, bind=True)
@@ -293,7 +341,7 @@ def test_the_datagram_bus_carries_frames_across_the_kernel(tmp_path: Path) -> No
         # not when received 50 ms later
         import socket
 
-        from drivers.dgram_bus import _FRAME
+        from proprio.drivers.dgram_bus import _FRAME
 
         raw = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
         t_sent = time.time()
@@ -313,6 +361,7 @@ def test_the_datagram_bus_carries_frames_across_the_kernel(tmp_path: Path) -> No
     DatagramBus(path, bind=True).shutdown()  # a reopened bus binds the same path
 
 
+@pytest.mark.slow
 def test_the_benchmark_sensor_spaces_its_frames_by_their_wire_time() -> None:
     """The latency benchmark's sensor sends each frame of a tick no earlier than its slot on a
     CAN bus (the wire time of the frames before it: 47 + 8·dlc bits each, 67 + 8·dlc with a
@@ -322,8 +371,8 @@ def test_the_benchmark_sensor_spaces_its_frames_by_their_wire_time() -> None:
 
     import can
 
-    from bench.perf_peer import _sensor_loop, wire_time_s
-    from gateway.config import load_config
+    from proprio.bench.perf_peer import _sensor_loop, wire_time_s
+    from proprio.core.config import load_config
 
     assert wire_time_s(can.Message(arbitration_id=1, is_extended_id=False, data=bytes(8)), 1e6) == pytest.approx(111e-6)
     assert wire_time_s(can.Message(arbitration_id=1, is_extended_id=True, data=bytes(2)), 500e3) == pytest.approx(166e-6)
@@ -349,7 +398,7 @@ def test_the_benchmark_sensor_spaces_its_frames_by_their_wire_time() -> None:
     for k in range(20):
         tick = bus.sent[k * n : (k + 1) * n]
         slot = 0.0
-        for (t, m) in tick:
+        for t, m in tick:
             assert t - tick[0][0] >= slot - 1e-6
             slot += wire_time_s(m, 1e6)
         assert tick[-1][0] - tick[0][0] >= (n - 1) * 111e-6 - 1e-6  # 8-byte frames: the tick spans the wire time

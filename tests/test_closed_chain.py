@@ -11,11 +11,11 @@ import pytest
 import scipy.optimize
 
 from conftest import REPO
-from gateway.build import build_plant_robot, build_stage
-from gateway.config import load_config
-from gateway.errors import ConfigError
-from simulator.arm import SimulatedArm
-from simulator.offline import record, replay
+from proprio.core.build import build_plant_robot, build_stage
+from proprio.core.config import load_config
+from proprio.core.errors import ConfigError
+from proprio.simulator.arm import SimulatedArm
+from proprio.simulator.offline import record, replay
 
 PALLET = REPO / "configs" / "pallet4.yaml"
 PASSIVE = ("j3_elbow", "j_wrist", "j_coupler")
@@ -32,7 +32,7 @@ def closure_residual(robot: Any, data: Any, q_tree: np.ndarray) -> np.ndarray:
     import pinocchio as pin
 
     pin.framesForwardKinematics(robot.model, data, q_tree)
-    (a, b), = robot.loops
+    ((a, b),) = robot.loops
     tool = data.oMf[robot.tip_frame_id].rotation
     return np.concatenate([data.oMf[a].translation - data.oMf[b].translation, tool[:2, 2]])
 
@@ -103,6 +103,7 @@ def test_reduced_dynamics_are_consistent(robot: Any) -> None:
     assert abs(pin.computeTotalMass(robot.model) - 291.0) < 1e-9  # every body of the tree, bars included
 
 
+@pytest.mark.slow
 def test_the_simulation_keeps_the_loop_and_the_estimate_follows_the_truth() -> None:
     """Frictionless plant and model (so the only error is noise and quantization): the loop
     constraint holds over the run, and the push against the pallet is estimated."""

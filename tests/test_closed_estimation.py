@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 from conftest import DEFAULT_YAML, smooth_plant_overrides
-from gateway.config import load_config
-from simulator.offline import ClosedRun, run_closed
+from proprio.core.config import load_config
+from proprio.simulator.offline import ClosedRun, run_closed
 
 
 @pytest.fixture(scope="module")
@@ -24,6 +24,7 @@ def _window(r: ClosedRun, a: float, b: float) -> np.ndarray:
     return (r.t_s >= a) & (r.t_s < b)
 
 
+@pytest.mark.slow
 def test_static_push_force_within_10_percent(run: ClosedRun) -> None:
     m = _window(run, 4.0, 5.0)  # the sustained push, settled
     assert run.in_contact[m].all()

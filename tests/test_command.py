@@ -13,19 +13,20 @@ import struct
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import can
 import numpy as np
 import pytest
 
 from conftest import HALF_RATE, REPO, Proc, free_port, smooth_plant_overrides, wait_for, write_client_auth, write_usrpwd
-from gateway.build import build_plant_robot
-from gateway.command import HOLDING, IDLE, REASONS, TRACKING, CommandPath, build_setpoint_frames, mapping_from_config
-from gateway.config import load_config
-from gateway.errors import ConfigError, WireFormatError
-from gateway.wire import CMD_JOINT, CMD_POSE, CommandEncoder, decode_command
+from proprio.core.build import build_plant_robot
+from proprio.core.config import load_config
+from proprio.core.errors import ConfigError, WireFormatError
+from proprio.core.wire import CMD_JOINT, CMD_POSE, CommandEncoder, decode_command
+from proprio.gateway.command import HOLDING, IDLE, REASONS, TRACKING, CommandPath, build_setpoint_frames, mapping_from_config
 
 CONFIGS = REPO / "configs"
 PERIOD_NS = 1_000_000
@@ -116,7 +117,9 @@ def test_each_rejection_reason_is_counted(grips6: Any, robot: Any) -> None:
         assert cp.rejected[reason] == before[reason] + 1
         assert sum(cp.rejected.values()) == sum(before.values()) + 1, reason
     # unreachable: a wide box and step so that only the IK can refuse it
-    wide = _with_command(grips6, limits=dataclasses.replace(grips6.gateway.command.limits, workspace_min_m=(-9.0, -9.0, -9.0), workspace_max_m=(9.0, 9.0, 9.0), max_step_m=20.0))
+    wide = _with_command(
+        grips6, limits=dataclasses.replace(grips6.gateway.command.limits, workspace_min_m=(-9.0, -9.0, -9.0), workspace_max_m=(9.0, 9.0, 9.0), max_step_m=20.0)
+    )
     w = Rig(wide, robot)
     w.cycle()
     assert w.pose(np.array([3.0, 0.0, 0.0])) == "unreachable" and w.cp.rejected["unreachable"] == 1
@@ -206,8 +209,8 @@ def test_commands_that_overtake_the_engaging_one_still_start_from_the_measured_q
 def test_setpoint_frames_round_trip_through_the_dbc(grips6: Any) -> None:
     """The gateway's packed set point frames decode (cantools, and the simulator's decoder) to
     the set point within one quantum; the counter counts."""
-    from drivers.dbc import load_dbc
-    from simulator.runner import _setpoint_decoders
+    from proprio.drivers.dbc import load_dbc
+    from proprio.simulator.runner import _setpoint_decoders
 
     for cfg in (grips6, load_config(CONFIGS / "pallet4.yaml")):
         frames = build_setpoint_frames(cfg)
@@ -234,10 +237,11 @@ def test_setpoint_frames_round_trip_through_the_dbc(grips6: Any) -> None:
             assert np.abs(got - q).max() <= 0.5 * quantum + 1e-12
 
 
+@pytest.mark.slow
 def test_the_simulator_follows_setpoint_frames_and_holds(grips6: Any, robot: Any) -> None:
     """Over a virtual bus: without set points the arm plays its script; with them it follows
     FK(set point) (a set point 2 cm under the table gives ≈ Kp·depth); when they stop it holds."""
-    from simulator.runner import SimRunner
+    from proprio.simulator.runner import SimRunner
 
     cfg = load_config(CONFIGS / "grips6.yaml", smooth_plant_overrides())
     chan = f"cmd-test-{free_port()}"
@@ -246,7 +250,7 @@ def test_the_simulator_follows_setpoint_frames_and_holds(grips6: Any, robot: Any
         sim = SimRunner(cfg, sim_bus)
         arm = sim.arm
         for _ in range(200):
-            sim._step(0, 1e-3, False)
+            sim.step(0, 1e-3, False)
         assert not arm.following and arm.setpoint_updates == 0
         frames = build_setpoint_frames(cfg)
         cp = CommandPath(cfg, robot, 1e-3)
@@ -264,7 +268,7 @@ def test_the_simulator_follows_setpoint_frames_and_holds(grips6: Any, robot: Any
                 for f in frames:
                     f.pack(q_set)
                     gw_bus.send(f.msg)
-                sim._step(0, 1e-3, False)
+                sim.step(0, 1e-3, False)
             assert arm.following
             if target is waypoints[0]:
                 _, truth = arm.sense()
@@ -276,7 +280,7 @@ def test_the_simulator_follows_setpoint_frames_and_holds(grips6: Any, robot: Any
         # the set points stop: the arm holds the last one
         x_hold = ik.tip_pose(truth.q_rad).translation.copy()
         for _ in range(500):
-            sim._step(0, 1e-3, False)
+            sim.step(0, 1e-3, False)
         _, truth = arm.sense()
         assert np.linalg.norm(ik.tip_pose(truth.q_rad).translation - x_hold) < 0.002
         assert sim.setpoint_frames == 3 * 3000 and sim.setpoint_errors == 0
@@ -308,6 +312,7 @@ def test_command_config_errors_name_the_key(write_config: Callable[..., Path], n
     assert ei.value.key == key and text in ei.value.message, str(ei.value)
 
 
+@pytest.mark.slow
 def test_enabling_needs_setpoint_signals_and_authentication(write_config: Callable[..., Path], tmp_path: Path) -> None:
     auth = write_usrpwd(tmp_path, {"haptic": "pw"})
     cfg = load_config(write_config({"gateway.command.enabled": True, "gateway.zenoh.config_file": str(auth)}))
@@ -316,9 +321,130 @@ def test_enabling_needs_setpoint_signals_and_authentication(write_config: Callab
         load_config(write_config({"gateway.command.enabled": True, "gateway.zenoh.config_file": str(auth), "joints.3.setpoint": None}))
     assert ei.value.key == "joints[3].setpoint" and "gateway.command.enabled" in ei.value.message
     # the CLI: exit 2, one line naming the key, nothing started (and --listen cannot sneak past it)
-    r = subprocess.run([sys.executable, "-m", "gateway.cli", "run", "--config", str(write_config()), "--listen", f"tcp/127.0.0.1:{free_port()}", "--set", "gateway.command.enabled=true"], cwd=REPO, capture_output=True, text=True, timeout=60)
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "proprio.cli",
+            "run",
+            "--config",
+            str(write_config()),
+            "--listen",
+            f"tcp/127.0.0.1:{free_port()}",
+            "--set",
+            "gateway.command.enabled=true",
+        ],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
     assert r.returncode == 2 and len(lines) == 1 and "'gateway.command.enabled'" in lines[0] and "needs authentication" in lines[0], r.stdout + r.stderr
+
+
+# --------------------------------------------------------------------- set point layouts (the one DBC plan)
+GRIPS6_DBC = (REPO / "configs" / "grips6.dbc").read_text()
+# J12_Setpoint with Motorola (big-endian) position signals and counter, as some drives want them
+BIG_ENDIAN_SETPOINT = (
+    GRIPS6_DBC.replace(" SG_ J1_SetPosition : 0|24@1- ", " SG_ J1_SetPosition : 7|24@0- ")
+    .replace(" SG_ J2_SetPosition : 24|24@1- ", " SG_ J2_SetPosition : 31|24@0- ")
+    .replace(" SG_ J12_SetCounter : 56|4@1+ ", " SG_ J12_SetCounter : 63|4@0+ ")
+)
+# a float counter (a 16-byte frame to hold it), a multiplexed set point frame, a zero DBC scale
+FLOAT_COUNTER = (
+    GRIPS6_DBC.replace("BO_ 305 J12_Setpoint: 8 GATEWAY", "BO_ 305 J12_Setpoint: 16 GATEWAY").replace(
+        " SG_ J12_SetCounter : 56|4@1+ ", " SG_ J12_SetCounter : 64|32@1+ "
+    )
+    + "SIG_VALTYPE_ 305 J12_SetCounter : 1;\n"
+)
+MUX_SETPOINT = GRIPS6_DBC.replace(" SG_ J12_SetCounter : 56|4@1+ ", " SG_ J12_SetCounter M : 56|4@1+ ").replace(
+    " SG_ J2_SetPosition : 24|24@1- ", " SG_ J2_SetPosition m1 : 24|24@1- "
+)
+ZERO_SCALE_SETPOINT = GRIPS6_DBC.replace(" SG_ J2_SetPosition : 24|24@1- (5.992112452678286e-06,0) ", " SG_ J2_SetPosition : 24|24@1- (0,0) ")
+# a sensor status signal of 64 bits (a CAN FD frame of 16 bytes): values past what the store holds exactly
+WIDE_STATUS = GRIPS6_DBC.replace("BO_ 275 J3_State: 8 ARM", "BO_ 275 J3_State: 16 ARM").replace(" SG_ J3_Status : 60|4@1+ ", " SG_ J3_Status : 64|64@1+ ")
+
+
+def _dbc_variant(tmp_path: Path, text: str, name: str) -> Path:
+    assert text != GRIPS6_DBC, "the variant changed nothing"
+    p = tmp_path / name
+    p.write_text(text)
+    return p
+
+
+def _check_config(path: Path) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([sys.executable, "-m", "proprio.cli", "check-config", str(path)], cwd=REPO, capture_output=True, text=True, timeout=120)
+
+
+@pytest.mark.slow
+def test_a_big_endian_setpoint_passes_check_config_and_runs(write_config: Callable[..., Path], tmp_path: Path) -> None:
+    """Motorola set point signals (refused with a traceback at start-up before the one codec):
+    check-config says ok, the daemon with the command path enabled builds and runs, and its
+    frames decode (cantools, and the simulator's reader) to the set point within a quantum,
+    the counter counting."""
+    from conftest import run_cycles
+    from proprio.drivers.dbc import load_dbc
+    from proprio.gateway.daemon import Gateway
+    from proprio.simulator.runner import _setpoint_decoders
+
+    dbc = _dbc_variant(tmp_path, BIG_ENDIAN_SETPOINT, "be.dbc")
+    auth = write_usrpwd(tmp_path, {"haptic": "pw"})
+    path = write_config({"can.dbc": str(dbc), "gateway.command.enabled": True, "gateway.zenoh.config_file": str(auth), **HALF_RATE})
+    r = _check_config(path)
+    assert r.returncode == 0 and r.stdout.startswith("ok:"), r.stdout + r.stderr
+    cfg = load_config(path)
+    db = load_dbc(dbc)
+    assert db.get_message_by_name("J12_Setpoint").get_signal_by_name("J1_SetPosition").byte_order == "big_endian"
+    gw = Gateway(cfg, listen=[f"tcp/127.0.0.1:{free_port()}"], status_sink=lambda line: None)
+    assert gw.command is not None
+    frames, sim = gw.command.frames, _setpoint_decoders(cfg)
+    rng = np.random.default_rng(3)
+    quantum = db.get_message_by_name("J12_Setpoint").get_signal_by_name("J1_SetPosition").scale
+    for k in range(20):
+        q = rng.uniform(-3.0, 3.0, len(cfg.joints))
+        for f in frames:
+            f.pack(q)
+            msg = db.get_message_by_frame_id(f.msg.arbitration_id)
+            ref = msg.decode(bytes(f.msg.data), decode_choices=False)
+            codec, joints = sim[f.msg.arbitration_id]
+            for (i, off, sc), v in zip(joints, codec.decode(f.msg.data)):
+                assert float(ref[cfg.joints[i].setpoint.position]) == v  # the plan's decode is cantools'
+                assert abs(v * sc + off - q[i]) <= 0.5 * quantum + 1e-12
+            counter = next(s.name for s in msg.signals if s.name.endswith("SetCounter"))
+            assert ref[counter] == k % 16
+    st = run_cycles(gw, 100)
+    assert st["command"]["enabled"] and st["command"]["state"] == "idle" and st["command"]["send_errors"] == 0
+
+
+SETPOINT_LAYOUT_CASES: list[tuple[str, str, dict[str, Any], str, str]] = [
+    ("a float counter", FLOAT_COUNTER, {}, "joints[0].setpoint.counter", "integer signal"),
+    ("a multiplexed set point frame", MUX_SETPOINT, {}, "joints[0].setpoint.frame", "multiplexed"),
+    ("a zero DBC scale", ZERO_SCALE_SETPOINT, {}, "joints[1].setpoint.position", "scale 0"),
+    ("a zero position scale", GRIPS6_DBC + " ", {"joints.2.position_scale": 0.0}, "joints[2].position_scale", "non-zero"),
+]
+
+
+@pytest.mark.parametrize("name,text,changes,key,words", SETPOINT_LAYOUT_CASES, ids=[c[0] for c in SETPOINT_LAYOUT_CASES])
+def test_a_setpoint_layout_no_path_can_encode_is_a_config_error(
+    write_config: Callable[..., Path], tmp_path: Path, name: str, text: str, changes: dict[str, Any], key: str, words: str
+) -> None:
+    """load_config (check-config's first step) names the key, whether or not the command path is on."""
+    path = write_config({"can.dbc": str(_dbc_variant(tmp_path, text, "x.dbc")), **changes})
+    with pytest.raises(ConfigError) as ei:
+        load_config(path)
+    assert ei.value.key == key and words in ei.value.message, str(ei.value)
+
+
+@pytest.mark.slow
+def test_impossible_layouts_exit_2_at_check_config_naming_the_key(write_config: Callable[..., Path], tmp_path: Path) -> None:
+    """The CLI: one line naming the key, exit 2 (the systemd unit's no-restart status), no
+    traceback — for a set point frame (load_config) and for a sensor status signal the store
+    cannot hold exactly (64 bits: build_ingest)."""
+    for text, key in ((MUX_SETPOINT, "joints[0].setpoint.frame"), (WIDE_STATUS, "joints[2].signals.status")):
+        r = _check_config(write_config({"can.dbc": str(_dbc_variant(tmp_path, text, "bad.dbc"))}))
+        lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
+        assert r.returncode == 2 and len(lines) == 1 and f"'{key}'" in lines[0] and "Traceback" not in r.stderr, r.stdout + r.stderr
 
 
 # --------------------------------------------------------------------- end to end
@@ -337,6 +463,7 @@ def _tips(robot: Any, samples: list[tuple[int, Any]], t0_ns: int, t1_ns: int) ->
     return np.array(out)
 
 
+@pytest.mark.slow
 def test_end_to_end_the_master_drives_the_slave_into_the_table(spawn: Callable[..., Proc], write_config: Callable[..., Path], tmp_path: Path) -> None:
     """A daemon with the embedded simulator and the command path on (usrpwd); the example client
     tools/haptic_master.py drives it down onto the table, pushes and lifts.  The simulator's truth
@@ -345,14 +472,14 @@ def test_end_to_end_the_master_drives_the_slave_into_the_table(spawn: Callable[.
     stale command is held, and invalid commands are rejected (counted) while the slave holds."""
     import collections
 
-    from gateway.client import GatewayClient
-    from gateway.wire import decode_joint
+    from proprio.core.client import GatewayClient
+    from proprio.core.wire import decode_joint
 
     daemon_file = write_usrpwd(tmp_path, {"haptic": "haptic-secret", "tester": "tester-secret"})
     haptic = write_client_auth(tmp_path, "haptic", "haptic-secret")
     tester = write_client_auth(tmp_path, "tester", "tester-secret")
     # at half the default rates: with the command path's IK (Zenoh's thread), the simulator (its own
-    # thread) and the cycle sharing one GIL, a daemon at 1 kHz on 2026-12-17's slower host ran
+    # thread) and the cycle sharing one GIL, a daemon at 1 kHz on a slower host ran
     # ~300 cycles a second in the push, most of them warming up after a stall: what this test checks
     # (tracking, the rendered force, the hold, the rejections) does not depend on the rate
     cfg_path = write_config({**smooth_plant_overrides(), **HALF_RATE, "gateway.command.enabled": True, "gateway.zenoh.config_file": str(daemon_file)})
@@ -363,7 +490,9 @@ def test_end_to_end_the_master_drives_the_slave_into_the_table(spawn: Callable[.
     gw = spawn("run", "--config", str(cfg_path), "--listen", endpoint, "--record", str(rec_dir))
     client = GatewayClient([endpoint], KEY_PREFIX, truth=True, connect_timeout_s=START_TIMEOUT_S, zenoh_config=tester)
     truth_q: collections.deque[tuple[int, Any]] = collections.deque(maxlen=60000)
-    sub = client.session.declare_subscriber(f"{KEY_PREFIX}/truth/joint_state", lambda s: truth_q.append((time.time_ns(), decode_joint(s.payload.to_bytes(), 3))))
+    sub = client.session.declare_subscriber(
+        f"{KEY_PREFIX}/truth/joint_state", lambda s: truth_q.append((time.time_ns(), decode_joint(s.payload.to_bytes(), 3)))
+    )
     master: subprocess.Popen[str] | None = None
     try:
         wait_for(lambda: (w := client.latest()) is not None and w.valid, START_TIMEOUT_S, "a valid wrench", gw)
@@ -371,7 +500,27 @@ def test_end_to_end_the_master_drives_the_slave_into_the_table(spawn: Callable[.
         assert st["command"]["enabled"] and st["command"]["state"] == "idle" and not st["simulator"]["following_setpoints"]
         client.clear()
         t_run = time.monotonic()
-        master = subprocess.Popen([sys.executable, str(REPO / "tools" / "haptic_master.py"), "--config", str(cfg_path), "--connect", endpoint, "--zenoh-config", str(haptic), "--duration", "8", "--rate-hz", "250", "--json"], cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        master = subprocess.Popen(
+            [
+                sys.executable,
+                str(REPO / "examples" / "haptic_master.py"),
+                "--config",
+                str(cfg_path),
+                "--connect",
+                endpoint,
+                "--zenoh-config",
+                str(haptic),
+                "--duration",
+                "8",
+                "--rate-hz",
+                "250",
+                "--json",
+            ],
+            cwd=REPO,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
+        )
         out, _ = master.communicate(timeout=90)
         run_s = time.monotonic() - t_run
         assert master.returncode == 0, out
@@ -380,7 +529,12 @@ def test_end_to_end_the_master_drives_the_slave_into_the_table(spawn: Callable[.
         phases = {p["phase"]: p for p in report["phases"]}
         assert {"approach", "hover", "press", "push", "lift", "hover_end"} <= set(phases), out
         # every command arrived (status is the monitor's, up to a status period old: wait for it)
-        st = wait_for(lambda: (x := client.status()) is not None and x["command"]["accepted"] + x["command"]["rejected_total"] >= 0.98 * report["sent"] and x, 5.0, "the commands counted", gw)
+        st = wait_for(
+            lambda: (x := client.status()) is not None and x["command"]["accepted"] + x["command"]["rejected_total"] >= 0.98 * report["sent"] and x,
+            5.0,
+            "the commands counted",
+            gw,
+        )
         cs = st["command"]
         assert cs["rejected_total"] <= 0.01 * report["sent"], cs  # none expected
         # (1) the slave tracked: hovering above the table, then on the table under the push
@@ -429,7 +583,9 @@ def test_end_to_end_the_master_drives_the_slave_into_the_table(spawn: Callable[.
         tips_before = _tips(robot, list(truth_q), now - 300_000_000, now)
         for payload in bad.values():
             pub.put(payload)
-        st = wait_for(lambda: (x := client.status()) is not None and all(x["command"]["rejected"][r] > before[r] for r in bad) and x, 5.0, "every invalid command counted")
+        st = wait_for(
+            lambda: (x := client.status()) is not None and all(x["command"]["rejected"][r] > before[r] for r in bad) and x, 5.0, "every invalid command counted"
+        )
         assert all(st["command"]["rejected"][r] == before[r] + 1 for r in bad), (st["command"]["rejected"], before)
         assert st["command"]["state"] == "holding" and np.array_equal(np.array(st["command"]["q_set_rad"]), held_q)
         t_after = time.time_ns()
@@ -449,14 +605,14 @@ def test_end_to_end_the_master_drives_the_slave_into_the_table(spawn: Callable[.
     assert rc == 0, out
     # (5) the recording holds the set point sent each cycle once engaged: it starts where the
     # arm was (never at 0), tracks the push target, and is marked holding after the master left
-    from recording import schemas
-    from recording.reader import read_topic
-
     # the rendered force within the e2e accuracy tolerance: every valid wrench of the push
     # against the simulator's truth of its sample time (read from the recording, which holds
-    # every cycle: on 2026-12-17's slower host, loaded, the Zenoh subscriber above got 5-234 of
+    # every cycle: on a slower host, loaded, the Zenoh subscriber above got 5-234 of
     # the push window's ~1000 cycles at 1 kHz, 63-75 with a CPU hog beside it)
     from test_recording import match_truth
+
+    from proprio.recording import schemas
+    from proprio.recording.reader import read_topic
 
     def stamp_ns(m: Any) -> int:
         return int(m.data["header"]["stamp"]["sec"]) * 1_000_000_000 + int(m.data["header"]["stamp"]["nsec"])
@@ -464,11 +620,19 @@ def test_end_to_end_the_master_drives_the_slave_into_the_table(spawn: Callable[.
     rec_truth = read_topic(rec_dir, schemas.TRUTH)
     rec_push = [m for m in read_topic(rec_dir, schemas.WRENCH) if t_a <= stamp_ns(m) <= t_b]
     f_est, f_tr, valid = match_truth([m.data for m in rec_push], [m.data for m in rec_truth])
-    assert len(f_est) == len(rec_push) and valid.sum() > 100, (int(valid.sum()), len(f_est), len(rec_push), collections.Counter(tuple(m.data["flags_text"]) for m in rec_push), out[-1500:])
+    assert len(f_est) == len(rec_push) and valid.sum() > 100, (
+        int(valid.sum()),
+        len(f_est),
+        len(rec_push),
+        collections.Counter(tuple(m.data["flags_text"]) for m in rec_push),
+        out[-1500:],
+    )
     rel = np.linalg.norm(f_est[valid] - f_tr[valid], axis=1) / np.linalg.norm(f_tr[valid], axis=1)
     assert np.median(rel) < 0.10, np.median(rel)
     print(f"command path: push error median {np.median(rel):.3f} over {int(valid.sum())} valid of {len(rec_push)} recorded cycles")
-    f_push_true_n = float(np.median([m.data["wrench"]["force"]["z"] for m in rec_truth if t_a <= stamp_ns(m) <= t_b]))  # ≈ Kp·depth of the set point sent (below)
+    f_push_true_n = float(
+        np.median([m.data["wrench"]["force"]["z"] for m in rec_truth if t_a <= stamp_ns(m) <= t_b])
+    )  # ≈ Kp·depth of the set point sent (below)
     sp = read_topic(rec_dir, schemas.SETPOINT)
     js = read_topic(rec_dir, schemas.JOINT_STATE)
     assert len(sp) > 3000, len(sp)
@@ -495,7 +659,7 @@ def test_end_to_end_the_master_drives_the_slave_into_the_table(spawn: Callable[.
 
 
 def test_the_status_line_shows_the_command_path_only_when_enabled() -> None:
-    from gateway.status import status_line
+    from proprio.core.status import status_line
 
     base = {"cycle_rate_hz": 1000.0, "frames": {}, "wrench": {"force_n": [0.0, 0.0, 1.0], "flags_text": ["valid"]}}
     assert "command" not in status_line({**base, "command": {"enabled": False}})

@@ -5,14 +5,15 @@ from __future__ import annotations
 
 import subprocess
 import sys
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import pytest
 
 from conftest import DELETE, REPO
-from gateway.config import default_config_path, load_config
-from gateway.errors import ConfigError
+from proprio.core.config import default_config_path, load_config
+from proprio.core.errors import ConfigError
 
 
 def test_default_config_loads() -> None:
@@ -51,8 +52,18 @@ CASES: list[tuple[str, dict[str, Any], str, str]] = [
     ("tare without authentication", {"gateway.zenoh.allow_tare": True}, "gateway.zenoh.allow_tare", "needs authentication"),
     ("command without authentication", {"gateway.command.enabled": True}, "gateway.command.enabled", "needs authentication"),
     ("missing Zenoh config file", {"gateway.zenoh.config_file": "/nonexistent/zenoh.json5"}, "gateway.zenoh.config_file", "file not found"),
-    ("phase lock waits less than its margin", {"gateway.phase_lock.enabled": True, "gateway.phase_lock.margin_us": 300.0, "gateway.phase_lock.wait_us": 200.0}, "gateway.phase_lock.wait_us", "above margin_us"),
-    ("phase lock waits a whole period", {"gateway.phase_lock.enabled": True, "gateway.rate_hz": 4000.0, "gateway.phase_lock.wait_us": 400.0}, "gateway.phase_lock.wait_us", "below the period"),
+    (
+        "phase lock waits less than its margin",
+        {"gateway.phase_lock.enabled": True, "gateway.phase_lock.margin_us": 300.0, "gateway.phase_lock.wait_us": 200.0},
+        "gateway.phase_lock.wait_us",
+        "above margin_us",
+    ),
+    (
+        "phase lock waits a whole period",
+        {"gateway.phase_lock.enabled": True, "gateway.rate_hz": 4000.0, "gateway.phase_lock.wait_us": 400.0},
+        "gateway.phase_lock.wait_us",
+        "below the period",
+    ),
     ("plant above the cycle's priority", {"simulator.realtime_priority": 40}, "simulator.realtime_priority", "below gateway.realtime_priority"),
 ]
 
@@ -66,19 +77,21 @@ def test_bad_config_names_the_key(write_config: Callable[..., Path], name: str, 
     assert text in ei.value.message, str(ei.value)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name,changes,key,text", [CASES[0], CASES[2], CASES[4], CASES[10], CASES[11]], ids=["unknown", "type", "range", "urdf", "dbc"])
 def test_cli_exit_code_2_and_one_line(write_config: Callable[..., Path], name: str, changes: dict[str, Any], key: str, text: str) -> None:
     path = write_config(changes)
     for cmd in (["check-config", str(path)], ["run", "--config", str(path), "--listen", "tcp/127.0.0.1:1"]):
-        r = subprocess.run([sys.executable, "-m", "gateway.cli", *cmd], cwd=REPO, capture_output=True, text=True, timeout=60)
+        r = subprocess.run([sys.executable, "-m", "proprio.cli", *cmd], cwd=REPO, capture_output=True, text=True, timeout=60)
         assert r.returncode == 2, (cmd, r.stdout, r.stderr)
         lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
         assert len(lines) == 1 and f"'{key}'" in lines[0] and text in lines[0], r.stderr
         assert "proprio:" not in r.stdout  # nothing was started
 
 
+@pytest.mark.slow
 def test_check_config_ok() -> None:
-    r = subprocess.run([sys.executable, "-m", "gateway.cli", "check-config", str(default_config_path())], cwd=REPO, capture_output=True, text=True, timeout=60)
+    r = subprocess.run([sys.executable, "-m", "proprio.cli", "check-config", str(default_config_path())], cwd=REPO, capture_output=True, text=True, timeout=60)
     assert r.returncode == 0 and r.stdout.startswith("ok:"), r.stdout + r.stderr
 
 
@@ -89,6 +102,7 @@ def test_invalid_yaml_is_a_config_error(tmp_path: Path) -> None:
         load_config(p)
 
 
+@pytest.mark.slow
 def test_set_override_on_cli(write_config: Callable[..., Path]) -> None:
-    r = subprocess.run([sys.executable, "-m", "gateway.cli", "run", "--set", "gateway.rate_hz=99999"], cwd=REPO, capture_output=True, text=True, timeout=60)
+    r = subprocess.run([sys.executable, "-m", "proprio.cli", "run", "--set", "gateway.rate_hz=99999"], cwd=REPO, capture_output=True, text=True, timeout=60)
     assert r.returncode == 2 and "'gateway.rate_hz'" in r.stderr

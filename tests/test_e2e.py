@@ -5,17 +5,20 @@ from __future__ import annotations
 
 import signal
 import time
+from collections.abc import Callable, Iterator
 from pathlib import Path
-from typing import Any, Callable, Iterator
+from typing import Any
 
 import numpy as np
 import pytest
 
 from conftest import REPO, Proc, assert_invalid_only_after_stalls, free_port, smooth_plant_overrides, wait_for, write_client_auth, write_usrpwd
-from estimator import kernels
-from gateway.client import GatewayClient
-from gateway.config import load_config
-from gateway.zenoh_io import NotReachable
+from proprio.core.client import GatewayClient
+from proprio.core.config import load_config
+from proprio.core.zenoh_io import NotReachable
+from proprio.estimator import kernels
+
+pytestmark = pytest.mark.slow  # every test here runs the daemon, a benchmark or a simulation: seconds to minutes each
 
 KEY_PREFIX = "proprio/grips6"
 START_TIMEOUT_S = 30.0  # importing pinocchio and zenoh on a cold, shared 2-core machine
@@ -73,7 +76,9 @@ def match_truth(wrenches: list[tuple[int, Any]], truths: list[tuple[int, Any]]) 
     return f_est[ok], f_true[idx[ok]]
 
 
-def test_run_publishes_at_rate_tracks_truth_and_stops_on_sigterm(spawn: Callable[..., Proc], smooth_config: Path, endpoint: str, connect: Callable[..., GatewayClient]) -> None:
+def test_run_publishes_at_rate_tracks_truth_and_stops_on_sigterm(
+    spawn: Callable[..., Proc], smooth_config: Path, endpoint: str, connect: Callable[..., GatewayClient]
+) -> None:
     proc = spawn("run", "--config", str(smooth_config), "--listen", endpoint)
     client = connect()
     wait_for(lambda: (w := client.latest()) is not None and w.valid, START_TIMEOUT_S, "a valid wrench", proc)
@@ -88,7 +93,7 @@ def test_run_publishes_at_rate_tracks_truth_and_stops_on_sigterm(spawn: Callable
 
     # the rate: the daemon keeps its 1 kHz grid and accounts for every period, run or
     # skipped after an overrun (how many it skips is the host's: with the simulator embedded
-    # a 2026-12-17 host published at 545-636 Hz, its physics thread holding the GIL 311 µs
+    # a slower host published at 545-636 Hz, its physics thread holding the GIL 311 µs
     # per tick), and the subscriber receives every cycle's wrench but for rare drops (the two
     # rates cover windows up to a status period apart: 20 % slack)
     wall_s = (st1["time_ns"] - st0["time_ns"]) * 1e-9
@@ -102,7 +107,7 @@ def test_run_publishes_at_rate_tracks_truth_and_stops_on_sigterm(spawn: Callable
     # worse than none), so a subscriber that lags on this shared 2-core machine may
     # lose a sample; what must hold is order, no repeats, and losses that are rare,
     # short and visible in seq (a CI run saw 8 lost in 5010, in runs of 1-2: 0.16 %; the
-    # slower 2026-12-17 host, loaded, 38 in 5173, in runs of 1-4: 0.73 %).
+    # a slower host, loaded, 38 in 5173, in runs of 1-4: 0.73 %).
     gaps = np.diff(seqs)
     assert np.all(gaps >= 1), "seq must increase strictly"
     assert (gaps - 1).sum() <= 0.02 * len(seqs) and gaps.max() <= 10, f"seq gaps: {np.unique(gaps, return_counts=True)}"
@@ -110,11 +115,11 @@ def test_run_publishes_at_rate_tracks_truth_and_stops_on_sigterm(spawn: Callable
     # (this shared VM shows stalls of tens of ms) that a joint's data went stale: then the
     # sample must say so (stale, then the estimator's restart with warm-up), and the warm-up
     # after each stall must last no longer than estimator.warmup_ms.  How often the host
-    # stalls is the host's: a fixed share of invalid samples (5 % until 2026-12-17) failed on
+    # stalls is the host's: a fixed share of invalid samples (5 %) failed on
     # a host whose embedded simulator alone took 311 µs of the GIL per 1 ms tick (both this
     # commit and the previous one: 350-882 invalid of ~5100); a floor on the valid share
     # still catches an estimator that does not recover.
-    from estimator.quality import describe
+    from proprio.estimator.quality import describe
 
     invalid = assert_invalid_only_after_stalls([s for _, s in wrenches[100:]], load_config(smooth_config).estimator.warmup_ms)  # at 1 kHz, a cycle per ms
     assert len(invalid) <= 0.30 * len(wrenches), f"{len(invalid)} invalid samples: {[describe(s.flags) for s in invalid[:5]]}"

@@ -17,11 +17,11 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from estimator.direct import DirectEstimator
-from estimator.friction import CoulombViscous
-from estimator.luenberger import StateObserver
-from estimator.model import RobotModel
-from estimator.momentum import MomentumObserver
+from proprio.estimator.direct import DirectEstimator
+from proprio.estimator.friction import CoulombViscous
+from proprio.estimator.luenberger import StateObserver
+from proprio.estimator.model import RobotModel
+from proprio.estimator.momentum import MomentumObserver
 
 URDF = """<?xml version="1.0"?>
 <robot name="planar3">
@@ -113,7 +113,7 @@ def test_momentum_observer_is_a_first_order_lag(robot: RobotModel) -> None:
 
 
 def test_all_finite_is_exact_including_sums_that_overflow() -> None:
-    from estimator.numeric import all_finite
+    from proprio.estimator.numeric import all_finite
 
     assert all_finite(np.zeros(6)) and all_finite(np.arange(6.0))
     big = np.full(6, 1.7e308)  # finite, but its sum overflows: the exact test decides
@@ -126,3 +126,17 @@ def test_all_finite_is_exact_including_sums_that_overflow() -> None:
     x = big.copy()
     x[3] = -np.inf  # inf among huge finite values
     assert not all_finite(x)
+
+
+def test_one_list_of_estimator_names() -> None:
+    """The registry, the config's choices and the benchmarks name the same estimators."""
+    import typing
+
+    from proprio.bench import accuracy, perf
+    from proprio.core.config.schema import EstimatorConfig
+    from proprio.estimator.base import ESTIMATOR_NAMES, ESTIMATORS, estimator_class
+
+    assert tuple(ESTIMATORS) == ESTIMATOR_NAMES
+    assert typing.get_args(typing.get_type_hints(EstimatorConfig)["kind"]) == ESTIMATOR_NAMES
+    assert accuracy.ESTIMATORS == ESTIMATOR_NAMES and perf.ESTIMATORS == ESTIMATOR_NAMES
+    assert all(callable(estimator_class(n)) for n in ESTIMATOR_NAMES)

@@ -8,31 +8,63 @@ properties pinned here are the reliability contract of the README's fault table:
 a sample is published every cycle, it is never VALID while a fault stands, it never
 carries NaN, the reason is in its flags (and the joint in its mask), and the
 output recovers by itself.
+
+Every test runs twice: on the compiled kernels and ingest (as the daemon runs where they are
+built) and on the Python reference implementations, each engine checked to be the one asked.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
-from typing import Callable
 
 import can
 import numpy as np
 import pytest
 
 from conftest import DEFAULT_YAML as DEFAULT
-from drivers.ingest import CAN_ERR_BUSOFF, CAN_ERR_RESTARTED
-from estimator.quality import Flags
-from gateway.config import load_config
-from gateway.config.schema import Config
-from gateway.wire import WrenchSample, decode_wrench
-from recording.replay import ReplayEngine
-from simulator.arm import SimulatedArm
+from proprio.core.config import load_config
+from proprio.core.config.schema import Config
+from proprio.core.wire import WrenchSample, decode_wrench
+from proprio.drivers import kernel as ingest_kernel
+from proprio.drivers.ingest import CAN_ERR_BUSOFF, CAN_ERR_RESTARTED
+from proprio.estimator import kernels
+from proprio.estimator.quality import Flags
+from proprio.recording.replay import ReplayEngine
+from proprio.simulator.arm import SimulatedArm
 
 PERIOD_S = 1e-3
 T0_S = 1.8e9  # wall-clock epoch of the synthetic run
 CYCLES = 2200  # 2.2 s: the push onto the table starts at ~1.5 s
 J = 2  # the joint that fails (j3_elbow)
+
+
+# per part, whether the engines of the running test must be compiled (False: the Python reference)
+EXPECT_COMPILED: dict[str, bool] = {}
+PARTS = ("ingest", "joint_state", "observer", "wrench_map")
+
+
+@pytest.fixture(autouse=True, params=["compiled", "python"])
+def implementation(request: pytest.FixtureRequest) -> Iterator[str]:
+    """The compiled kernels (and the compiled ingest where it is usable), or, inside
+    kernels.reference() and kernel.reference(), the Python reference implementations of all."""
+    if request.param == "compiled":
+        if not kernels.enabled():
+            pytest.skip(f"the compiled kernels are not usable here: {kernels.REASON}")
+        EXPECT_COMPILED.update(dict.fromkeys(PARTS, True), ingest=ingest_kernel.kernel_module is not None and not ingest_kernel.kernels_disabled())
+        yield request.param
+    else:
+        EXPECT_COMPILED.update(dict.fromkeys(PARTS, False))
+        with kernels.reference(), ingest_kernel.reference():
+            yield request.param
+    EXPECT_COMPILED.clear()
+
+
+def assert_implementation(**compiled: bool) -> None:
+    """What the objects report about their kernels (``part=obj.compiled``) is what the test asked for."""
+    assert EXPECT_COMPILED, "the implementation fixture did not run"
+    assert compiled == {k: EXPECT_COMPILED[k] for k in compiled}, compiled
 
 
 @dataclass
@@ -66,6 +98,9 @@ def play(cfg: Config, frames: list[list[can.Message]], after_ingest: Hook | None
     then the pipeline); ``after_ingest`` may corrupt state in between.  Returns the published
     wrench of each cycle, decoded."""
     eng = ReplayEngine(cfg)
+    assert_implementation(
+        ingest=eng.ingest.compiled, joint_state=eng.builder.compiled, observer=eng.stage.estimator.compiled, wrench_map=eng.stage.wrench_map.compiled
+    )
     if engines is not None:
         engines.append(eng)
     out = []
@@ -106,10 +141,19 @@ def test_a_silent_joint_is_flagged_within_its_bound_named_and_recovers(cfg: Conf
 
     c = replace(cfg, can=replace(cfg.can, stale_after_ms=stale_after_ms))
     gap = range(1200, 1400)
-    frames = [[m for m in fr if not (k in gap and m.arbitration_id == cfg_frame_id(cfg, J))] for k, fr in enumerate(run.frames)]
+    fid = cfg_frame_id(cfg, J)
+    frames = [[m for m in fr if not (k in gap and m.arbitration_id == fid)] for k, fr in enumerate(run.frames)]
     ref = play(c, run.frames)
-    ws = play(c, frames)
+    engines: list[ReplayEngine] = []
+    ws = play(c, frames, engines=engines)
     assert len(ws) == CYCLES  # a sample every cycle, fault or not
+    # the status's accounting: every invalid sample counted, by reason; one stale episode, one restart
+    counts = engines[0].pipeline.counts.as_dict()
+    assert counts["samples"] == CYCLES and counts["invalid"] == sum(not w.valid for w in ws), counts
+    assert counts["invalid_by_reason"]["stale_joint"] == sum(bool(w.flags & int(Flags.STALE_JOINT)) for w in ws), counts
+    assert counts["invalid_by_reason"]["warming_up"] == sum(bool(w.flags & int(Flags.WARMING_UP)) for w in ws), counts
+    assert counts["stale_episodes"] == 1 and counts["estimator_restarts"] == 1, counts
+    assert counts["invalid_episodes"] == 2, counts  # the start's warm-up, then the gap and its warm-up
     assert ws[gap.start - 1].valid and ref[gap.start - 1].valid
     detected = first(lambda w: bool(w.flags & int(Flags.STALE_JOINT)), ws, gap.start)
     # the last frame of j3 arrived in cycle gap.start − 1
@@ -121,7 +165,8 @@ def test_a_silent_joint_is_flagged_within_its_bound_named_and_recovers(cfg: Conf
         assert w.joint_fault_mask == 0
     back = first(lambda w: w.valid, ws, gap.stop)
     warmup_cycles = cfg.estimator.warmup_ms * 1e-3 / PERIOD_S
-    assert back - gap.stop <= warmup_cycles + 5, back - gap.stop
+    # the counter jump when frames return is a gap: the velocity filter's window refills first
+    assert back - gap.stop <= cfg.estimator.velocity_filter.window + warmup_cycles + 5, back - gap.stop
     # after its settling time the restarted observer agrees with the run that never failed
     late = range(back + 150, CYCLES)
     err = max(float(np.linalg.norm(force(ws[k]) - force(ref[k]))) for k in late)
@@ -129,8 +174,58 @@ def test_a_silent_joint_is_flagged_within_its_bound_named_and_recovers(cfg: Conf
     assert_never_nan_nor_valid_under_fault(ws)
 
 
+@pytest.mark.parametrize("joint", [1, 2])
+def test_a_short_gap_while_moving_is_filled_and_never_a_valid_wrong_force(cfg: Config, run: Run, joint: int) -> None:
+    """Three or four frames of one joint lost while the arm moves, shorter than
+    can.stale_after_ms: when they resume, the velocity filter's history would hold a jump
+    that, differentiated, is a force of hundreds of newtons (334 N against a 170 N push,
+    measured before the gap check).  The rolling counter says how many were lost: their
+    positions are interpolated into the history, every sample stays valid and within a few
+    newtons of the unfaulted run, and nothing restarts."""
+    ref = play(cfg, run.frames)
+    fid = cfg_frame_id(cfg, joint)
+    worst = 0.0
+    for start in range(300, CYCLES - 300, 137):
+        for length in (3, 4):
+            gap = range(start, start + length)
+            frames = [[m for m in fr if not (k in gap and m.arbitration_id == fid)] for k, fr in enumerate(run.frames)]
+            engines: list[ReplayEngine] = []
+            ws = play(cfg, frames, engines=engines)
+            pipe = engines[0].pipeline
+            assert engines[0].ingest.counters.frames_lost == length and pipe.frames_filled == length, (start, length)
+            assert pipe.counts.estimator_restarts == 0 and all(w.valid for w in ws[gap.stop : gap.stop + 300]), (start, length)
+            for k in range(start, min(start + 300, CYCLES)):
+                worst = max(worst, float(np.linalg.norm(force(ws[k]) - force(ref[k]))))
+            assert_never_nan_nor_valid_under_fault(ws)
+    assert worst < 10.0, worst
+
+
+def test_a_gap_longer_than_the_filter_window_waits_for_it_to_refill(cfg: Config, run: Run) -> None:
+    """Ten frames lost (more than the velocity filter's window), inside a 20 ms staleness
+    bound: nothing to interpolate with confidence; the estimate is invalid (warming_up) until
+    the window has refilled, then the estimator restarts with warm-up, and no sample published
+    as valid is off."""
+    from dataclasses import replace
+
+    c = replace(cfg, can=replace(cfg.can, stale_after_ms=20.0))
+    ref = play(c, run.frames)
+    fid = cfg_frame_id(cfg, 1)
+    gap = range(1000, 1010)
+    frames = [[m for m in fr if not (k in gap and m.arbitration_id == fid)] for k, fr in enumerate(run.frames)]
+    engines: list[ReplayEngine] = []
+    ws = play(c, frames, engines=engines)
+    refill = cfg.estimator.velocity_filter.window
+    assert all(not w.valid and w.flags & int(Flags.WARMING_UP) for w in ws[gap.stop : gap.stop + refill])
+    assert engines[0].pipeline.counts.estimator_restarts == 1 and engines[0].pipeline.frames_filled == 0
+    back = first(lambda w: w.valid, ws, gap.stop)
+    assert back - gap.stop <= refill + c.estimator.warmup_ms + 5
+    late = range(back + 150, CYCLES)
+    assert max(float(np.linalg.norm(force(ws[k]) - force(ref[k]))) for k in late) < 2.0
+    assert_never_nan_nor_valid_under_fault(ws)
+
+
 def cfg_frame_id(cfg: Config, j: int) -> int:
-    from gateway.build import build_ingest
+    from proprio.core.build import build_ingest
 
     return build_ingest(cfg).specs[j].codec.frame_id
 
@@ -204,9 +299,10 @@ def test_numerical_trouble_is_flagged_never_published_and_reset(cfg: Config, run
 def test_a_singular_pose_is_flagged_ill_conditioned_and_bounded(cfg: Config) -> None:
     """The elbow straight (q3 = 0) makes the tip Jacobian singular: flagged ill_conditioned,
     invalid, the damped least squares keeps the wrench finite and bounded."""
-    from gateway.build import build_stage
+    from proprio.core.build import build_stage
 
     stage = build_stage(cfg)
+    assert_implementation(observer=stage.estimator.compiled, wrench_map=stage.wrench_map.compiled)
     q = np.array([0.0, 0.3, 0.0, 0.0, 0.0, 0.0])
     stage.reset(q, np.zeros(6))
     tau = np.array([0.0, 40.0, 20.0, 1.0, 0.0, 0.0])  # a torque the straight arm cannot explain
@@ -218,14 +314,22 @@ def test_a_singular_pose_is_flagged_ill_conditioned_and_bounded(cfg: Config) -> 
 
 
 def test_late_data_carries_its_age_and_goes_stale(cfg: Config, run: Run) -> None:
-    """Frames delivered 3 ms late (a starved reader): the wrench says how old its data is;
-    beyond can.stale_after_ms the sample is invalid."""
-    frames = []
+    """Frames delivered 3 ms late (a starved reader: nothing for 3 cycles, then each frame 3 ms
+    after it was sent, then the backlog at once): the wrench says how old its data is; within
+    can.stale_after_ms it stays valid (no frame is lost: the velocity filter's history is whole)."""
+    frames: list[list[can.Message]] = []
     for k, fr in enumerate(run.frames):
-        lag = 3 if 500 <= k < 700 else 0
-        src = run.frames[k - lag] if k - lag >= 0 else []
-        frames.append(src if lag else fr)
-    ws = play(cfg, frames)
+        if 500 <= k < 503:
+            frames.append([])
+        elif 503 <= k < 700:
+            frames.append(run.frames[k - 3])
+        elif k == 700:
+            frames.append([m for j in range(697, 701) for m in run.frames[j]])
+        else:
+            frames.append(fr)
+    engines: list[ReplayEngine] = []
+    ws = play(cfg, frames, engines=engines)
+    assert engines[0].ingest.counters.frames_lost == 0 and engines[0].ingest.counters.duplicate == 0
     assert 0.2 < ws[450].data_age_ms < 1.0, ws[450].data_age_ms
     ages = [ws[k].data_age_ms for k in range(520, 690)]
     assert min(ages) > 3.0 and max(ages) < 4.0, (min(ages), max(ages))

@@ -22,16 +22,20 @@ from __future__ import annotations
 
 import signal
 import time
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 import numpy as np
+import pytest
 import zenoh
 
 from conftest import Proc, assert_invalid_only_after_stalls, free_port, wait_for
-from estimator.quality import describe
-from gateway.client import GatewayClient
-from gateway.config import default_config_path, load_config
-from gateway.zenoh_io import open_session
+from proprio.core.client import GatewayClient
+from proprio.core.config import default_config_path, load_config
+from proprio.core.zenoh_io import open_session
+from proprio.estimator.quality import describe
+
+pytestmark = pytest.mark.slow  # every test here runs the daemon, a benchmark or a simulation: seconds to minutes each
 
 KEY_PREFIX = "proprio/grips6"
 START_TIMEOUT_S = 30.0  # importing pinocchio and zenoh on a cold, shared 2-core machine
@@ -88,7 +92,13 @@ def test_router_gone_and_back_daemon_keeps_cycling_and_subscriber_resumes(spawn:
             direct.clear()
             # the daemon keeps its cycle and keeps publishing, with nobody downstream
             st0 = wait_for(lambda: (s := status()) is not None and s["time_ns"] > t_close_ns and s, 5.0, "a status taken after the router closed", gw)
-            st1 = wait_for(lambda: (s := status()) is not None and s["cycles"] >= st0["cycles"] + down_cycles and s, DOWN_TIMEOUT_S, f"{down_cycles} more daemon cycles with the router gone", gw, poll_s=0.1)
+            st1 = wait_for(
+                lambda: (s := status()) is not None and s["cycles"] >= st0["cycles"] + down_cycles and s,
+                DOWN_TIMEOUT_S,
+                f"{down_cycles} more daemon cycles with the router gone",
+                gw,
+                poll_s=0.1,
+            )
             down_published = st1["published"] - st0["published"]
             down_s = (st1["time_ns"] - st0["time_ns"]) * 1e-9
             assert down_published >= down_cycles, (st0["published"], st1["published"])
@@ -108,6 +118,9 @@ def test_router_gone_and_back_daemon_keeps_cycling_and_subscriber_resumes(spawn:
             t_opened = time.monotonic()
             first = wait_for(sub.latest, RECONNECT_TIMEOUT_S, f"a wrench within {RECONNECT_TIMEOUT_S} s of the router reopening (round {rnd})", gw, poll_s=0.01)
             reconnect_s = time.monotonic() - t_open
+            # both sides retry at most every 1 s (docs/deployment.md: 0.5 s measured); 5 s holds
+            # on a loaded 2-core host where RECONNECT_TIMEOUT_S only bounds the wait
+            assert reconnect_s < 5.0, f"wrenches resumed {reconnect_s:.2f} s after the router reopened (round {rnd})"
             assert sub.connected()
             wait_for(lambda: sub.wrench_count() >= AFTER_SAMPLES, 10.0, f"{AFTER_SAMPLES} wrenches after the reconnection", gw)
             wait_for(lambda: (w := sub.latest()) is not None and w.valid, 10.0, "a valid wrench after the reconnection", gw)
@@ -124,10 +137,22 @@ def test_router_gone_and_back_daemon_keeps_cycling_and_subscriber_resumes(spawn:
             # simulator starved the sensor into 666 invalid of 1034; the floor on valid samples
             # still catches an estimator that does not recover.
             invalid = assert_invalid_only_after_stalls(after, WARMUP_MS)
-            assert len(invalid) <= 0.75 * len(after), f"{len(invalid)} of {len(after)} invalid after the reconnection: {[describe(w.flags) for w in invalid[:5]]}"
+            assert len(invalid) <= 0.75 * len(after), (
+                f"{len(invalid)} of {len(after)} invalid after the reconnection: {[describe(w.flags) for w in invalid[:5]]}"
+            )
             assert sub.malformed == 0
             assert gw.p.poll() is None
-            measured.append({"round": rnd, "closed_s": t_open - t_close, "router_open_s": t_opened - t_open, "reconnect_s": reconnect_s, "seq_jump": first.seq - last.seq, "down_published": down_published, "down_rate_hz": down_published / down_s})
+            measured.append(
+                {
+                    "round": rnd,
+                    "closed_s": t_open - t_close,
+                    "router_open_s": t_opened - t_open,
+                    "reconnect_s": reconnect_s,
+                    "seq_jump": first.seq - last.seq,
+                    "down_published": down_published,
+                    "down_rate_hz": down_published / down_s,
+                }
+            )
         print("router gone and back:", measured)
     finally:
         if sub is not None:

@@ -10,17 +10,18 @@ from __future__ import annotations
 import json
 import struct
 import time
-from typing import Any, Callable
+from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 import pytest
 from websockets.sync.client import ClientConnection, connect
 
 from conftest import free_port
-from gateway.foxglove_bridge import FoxgloveBridge
-from gateway.wire import JointEncoder, WrenchEncoder
-from gateway.zenoh_io import Keys, open_session
-from recording import schemas
+from proprio.core.wire import JointEncoder, WrenchEncoder
+from proprio.core.zenoh_io import Keys, open_session
+from proprio.gateway.foxglove_bridge import FoxgloveBridge
+from proprio.recording import schemas
 
 PREFIX = "test/fox"
 NAMES = [f"joint_{i}" for i in range(1, 7)]
@@ -87,7 +88,7 @@ def test_bridge_serves_recorder_topics_over_foxglove_websocket() -> None:
         pub_joint = session.declare_publisher(keys.joint_state)
         pub_status = session.declare_publisher(keys.status)
 
-        bridge = FoxgloveBridge([endpoint], PREFIX, NAMES, port=0)
+        bridge = FoxgloveBridge([endpoint], PREFIX, NAMES, port=0, rate_hz=0.0)  # every sample: the malformed one below too
         try:
             bridge.start(connect_timeout_s=10.0)
             assert bridge.port > 0
@@ -112,11 +113,18 @@ def test_bridge_serves_recorder_topics_over_foxglove_websocket() -> None:
                 assert set(wschema["properties"]["wrench"]["properties"]["force"]["properties"]) == {"x", "y", "z"}
                 assert set(wschema["properties"]["wrench"]["properties"]["torque"]["properties"]) == {"x", "y", "z"}
 
-                ws.send(json.dumps({"op": "subscribe", "subscriptions": [
-                    {"id": 1, "channelId": channels[schemas.WRENCH]["id"]},
-                    {"id": 2, "channelId": channels[schemas.JOINT_STATE]["id"]},
-                    {"id": 3, "channelId": channels[schemas.STATUS]["id"]},
-                ]}))
+                ws.send(
+                    json.dumps(
+                        {
+                            "op": "subscribe",
+                            "subscriptions": [
+                                {"id": 1, "channelId": channels[schemas.WRENCH]["id"]},
+                                {"id": 2, "channelId": channels[schemas.JOINT_STATE]["id"]},
+                                {"id": 3, "channelId": channels[schemas.STATUS]["id"]},
+                            ],
+                        }
+                    )
+                )
 
                 # /wrench
                 enc = WrenchEncoder()
@@ -176,3 +184,42 @@ def test_bridge_serves_recorder_topics_over_foxglove_websocket() -> None:
             bridge.close()  # idempotent
     finally:
         session.close()
+
+
+def test_the_bridge_forwards_a_dashboards_rate_by_default() -> None:
+    """1 kHz of wrenches in, at most the bridge's rate (50 Hz by default) out to Foxglove; the
+    rest counted as skipped; the status is never skipped."""
+    from proprio.gateway.foxglove_bridge import DASHBOARD_RATE_HZ
+
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    keys = Keys(PREFIX)
+    session = open_session("peer", [endpoint], [])
+    try:
+        pub_wrench = session.declare_publisher(keys.wrench)
+        bridge = FoxgloveBridge([endpoint], PREFIX, NAMES, port=0)
+        assert bridge.rate_hz == DASHBOARD_RATE_HZ == 50.0
+        try:
+            bridge.start(connect_timeout_s=10.0)
+            with connect(f"ws://127.0.0.1:{bridge.port}", subprotocols=[SUBPROTOCOL], open_timeout=10.0, close_timeout=2.0) as ws:  # type: ignore[list-item]
+                msgs = _recv_json_until(ws, lambda ms: any(m.get("op") == "advertise" for m in ms), DEADLINE_S)
+                ch = {c["topic"]: c for m in msgs if m.get("op") == "advertise" for c in m["channels"]}[schemas.WRENCH]
+                ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": 1, "channelId": ch["id"]}]}))
+                _publish_until_message(ws, 1, lambda: pub_wrench.put(bytes(WrenchEncoder().pack(1, 0, time.time_ns(), time.time_ns(), np.zeros(6), 1.0, 0.1))))
+                enc = WrenchEncoder()
+                f0, s0 = bridge.forwarded[schemas.WRENCH], bridge.skipped[schemas.WRENCH]
+                t0 = time.monotonic()
+                for _ in range(2000):  # ~2 s at ~1 kHz
+                    now = time.time_ns()
+                    pub_wrench.put(bytes(enc.pack(1, 0, now, now, np.zeros(6), 1.0, 0.1)))
+                    time.sleep(0.001)
+                elapsed = time.monotonic() - t0
+                _wait(lambda: bridge.forwarded[schemas.WRENCH] + bridge.skipped[schemas.WRENCH] - f0 - s0 >= 1900, 10.0, "the wrenches to arrive")
+                forwarded = bridge.forwarded[schemas.WRENCH] - f0
+                assert 0 < forwarded <= DASHBOARD_RATE_HZ * elapsed + 2, (forwarded, elapsed)
+                assert bridge.skipped[schemas.WRENCH] - s0 > 1500
+        finally:
+            bridge.close()
+    finally:
+        session.close()
+    with pytest.raises(ValueError, match="rate_hz"):
+        FoxgloveBridge([endpoint], PREFIX, NAMES, rate_hz=-1.0)

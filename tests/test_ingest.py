@@ -11,10 +11,10 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from conftest import DEFAULT_YAML
-from drivers.bus import open_bus
-from drivers.ingest import FrameIngest
-from gateway import build
-from gateway.config import load_config
+from proprio.core import build
+from proprio.core.config import load_config
+from proprio.drivers.bus import open_bus
+from proprio.drivers.ingest import FrameIngest
 
 TWO_PI_OVER_2_20 = 2 * math.pi / 2**20
 
@@ -24,7 +24,9 @@ def ingest() -> FrameIngest:
     return build.build_ingest(load_config(DEFAULT_YAML))
 
 
-def frame(ingest: FrameIngest, joint: int, counter: int, position_rad: float = 0.5, p_a_pa: float = 1.0e7, p_b_pa: float = 2.0e6, t: float = 1.0) -> can.Message:
+def frame(
+    ingest: FrameIngest, joint: int, counter: int, position_rad: float = 0.5, p_a_pa: float = 1.0e7, p_b_pa: float = 2.0e6, t: float = 1.0
+) -> can.Message:
     codec = ingest.specs[joint].codec
     n = codec.signal_names
     data = codec.encode({n[0]: position_rad, n[1]: p_a_pa, n[2]: p_b_pa, n[3]: counter})
@@ -161,7 +163,7 @@ def test_wait_for_returns_when_every_joint_has_a_new_frame(ingest: FrameIngest, 
         assert list(ingest.store.frames - before) == [1, 1, 1, 1, 1, 0]
         # a flood of unrelated frames: bounded, the cycle runs
         ingest.max_frames_per_drain = 50
-        for k in range(60):
+        for _ in range(60):
             tx.send(can.Message(arbitration_id=0x600, is_extended_id=False, data=bytes(8)))
         assert ingest.wait_for(rx, time.monotonic_ns() + 2_000_000_000, ingest.store.frames.copy(), busy) == 0
     finally:
@@ -175,6 +177,7 @@ def test_wait_for_returns_when_every_joint_has_a_new_frame(ingest: FrameIngest, 
     bus.shutdown()
 
 
+@pytest.mark.slow
 @settings(max_examples=400, deadline=None)
 @given(arb=st.sampled_from([0x111, 0x112, 0x116, 0x000, 0x7FF, 0x1FFFFFFF]), ext=st.booleans(), data=st.binary(max_size=8), remote=st.booleans())
 def test_hostile_frames_never_raise(arb: int, ext: bool, data: bytes, remote: bool) -> None:

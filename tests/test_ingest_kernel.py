@@ -8,21 +8,23 @@ simulator; SocketCAN in ``test_vcan``), its waits, its errors, and where it is n
 
 from __future__ import annotations
 
+import math
 import os
 import threading
 import time
+
 import can
 import numpy as np
 import pytest
 
 from conftest import DEFAULT_YAML
-from drivers import kernel
-from drivers.dgram_bus import _FRAME, DatagramBus, frame_socket_pair
-from drivers.framelog import FRAME_RECORD, FrameLog
-from drivers.ingest import CAN_ERR_BUSOFF, CAN_ERR_RESTARTED, FrameIngest
-from gateway import build
-from gateway.config import load_config
-from simulator.arm import SimulatedArm
+from proprio.core import build
+from proprio.core.config import load_config
+from proprio.drivers import kernel
+from proprio.drivers.dgram_bus import _FRAME, DatagramBus, frame_socket_pair
+from proprio.drivers.framelog import FRAME_RECORD, FrameLog
+from proprio.drivers.ingest import CAN_ERR_BUSOFF, CAN_ERR_RESTARTED, COUNTER_NAMES, FrameIngest
+from proprio.simulator.arm import SimulatedArm
 
 needs_kernel = pytest.mark.skipif(kernel.kernel_module is None, reason="drivers._ingest not built")
 STORE_FIELDS = ("position_history", "p_a_pa", "p_b_pa", "current_a", "counter", "frames", "status_bits")
@@ -257,8 +259,19 @@ def test_the_kernel_checks_its_construction() -> None:
     assert k is not None
     good = ingest(True)
     st = good.store
-    arrays = [st.position_history, st.p_a_pa, st.p_b_pa, st.current_a, st.rx_time_s, st.counter, st.frames, st.status_bits, good.counters.values, np.zeros(1, np.int64)]
-    from drivers.ingest import _kernel_spec
+    arrays = [
+        st.position_history,
+        st.p_a_pa,
+        st.p_b_pa,
+        st.current_a,
+        st.rx_time_s,
+        st.counter,
+        st.frames,
+        st.status_bits,
+        good.counters.values,
+        np.zeros(1, np.int64),
+    ]
+    from proprio.drivers.ingest import _kernel_spec
 
     specs = [_kernel_spec(s) for s in good.specs]
     k.IngestKernel(specs, *arrays)  # as FrameIngest builds it
@@ -268,33 +281,135 @@ def test_the_kernel_checks_its_construction() -> None:
         k.IngestKernel([(*specs[0][:3], 99, *specs[0][4:])], *arrays)
     with pytest.raises(ValueError, match="signal plans"):
         k.IngestKernel([(*specs[0][:9], specs[0][9][:1])], *arrays)
+    with pytest.raises(ValueError, match="signal plans"):  # a Python decoder, and plans too
+        k.IngestKernel([(*specs[0][:10], lambda d: [])], *arrays)
+    with pytest.raises(TypeError, match="callable"):
+        k.IngestKernel([(*specs[0][:9], (), 3)], *arrays)
+
+    def with_plan(i: int, field: int, value: object) -> list[tuple[object, ...]]:
+        plans = list(specs[0][9])
+        p = list(plans[i])
+        p[field] = value
+        plans[i] = tuple(p)
+        return [(*specs[0][:9], tuple(plans), None)]
+
+    with pytest.raises(ValueError, match="outside the 8-byte frame"):
+        k.IngestKernel(with_plan(0, 0, 41), *arrays)  # a 24-bit signal from bit 41
+    with pytest.raises(ValueError, match="low bits"):
+        k.IngestKernel(with_plan(0, 1, 0b1011), *arrays)
+    with pytest.raises(ValueError, match="float signal"):
+        k.IngestKernel(with_plan(0, 6, 1), *arrays)  # float32, but 24 bits
+    with pytest.raises(ValueError, match="length 0..64"):
+        k.IngestKernel([(specs[0][0], specs[0][1], 65, *specs[0][3:])], *arrays)
     with pytest.raises(TypeError, match="not initialized"):
         k.IngestKernel.__new__(k.IngestKernel).drain(0, int(k.FMT_DGRAM), 1)
 
 
+@pytest.mark.slow
 def test_proprio_no_kernels_selects_the_python_ingest() -> None:
     import subprocess
     import sys
 
     from conftest import REPO
 
-    code = "from gateway import build; from gateway.config import load_config; print(build.build_ingest(load_config('configs/grips6.yaml')).compiled)"
+    code = "from proprio.core import build; from proprio.core.config import load_config; print(build.build_ingest(load_config('configs/grips6.yaml')).compiled)"
     r = subprocess.run([sys.executable, "-c", code], cwd=REPO, env=dict(os.environ, PROPRIO_NO_KERNELS="1"), capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr
     assert r.stdout.split() == ["False"]
 
 
 @needs_kernel
-def test_a_message_the_plan_cannot_decode_keeps_the_python_ingest() -> None:
-    """A float or multiplexed signal (cantools' fallback) in the config: that ingest is Python
-    throughout, and asking for the kernel is an error, not a wrong decode."""
-    from test_properties import rig
+def test_only_the_message_the_plan_lacks_leaves_the_compiled_path(caplog: pytest.LogCaptureFixture) -> None:
+    """A float signal (the plan decodes it, in C too) and a multiplexed message (cantools) in
+    one ingest: the ingest is compiled, the multiplexed message alone is decoded in Python,
+    called from the kernel, and one warning at construction names it and says why; its frames
+    land in the store as the Python reference's do, frame by frame, garbage included."""
+    import logging
+
+    from hypothesis import HealthCheck, given, settings
+    from hypothesis import strategies as st
+    from test_properties import Reference, any_frame, rig
 
     r = rig("fallback")
-    ing = r.make()
-    assert not ing.compiled
-    with pytest.raises(ValueError, match="cannot decode"):
-        FrameIngest(specs=ing.specs, store=type(ing.store)(ing.store.n, 16), compiled=True)
+    with caplog.at_level(logging.WARNING, logger="proprio.drivers.ingest"):
+        ing = r.make()
+    assert ing.compiled and ing.off_compiled.keys() == {"M_State"} and "multiplexed" in ing.off_compiled["M_State"]
+    lines = [rec.getMessage() for rec in caplog.records if rec.name == "proprio.drivers.ingest"]
+    assert len(lines) == 1 and "M_State" in lines[0] and "multiplexed" in lines[0] and "F_State" not in lines[0], lines
+    assert not rig("fallback:python").make().compiled
+
+    @settings(max_examples=150, deadline=None, derandomize=True, database=None, suppress_health_check=[HealthCheck.too_slow])
+    @given(frames=st.lists(any_frame(r), max_size=30))
+    def agree(frames: list[can.Message]) -> None:
+        a, b, ref = r.make(), rig("fallback:python").make(), Reference(r)
+        for m in frames:
+            assert a.handle(m) == b.handle(m)
+            ref.feed(m)
+        assert a.counters.as_dict() == b.counters.as_dict() and a.bus_off == b.bus_off
+        for f in STORE_FIELDS:
+            np.testing.assert_array_equal(getattr(a.store, f), getattr(b.store, f), err_msg=f)
+        ref.assert_matches(a)
+
+    agree()
+
+
+@needs_kernel
+def test_a_decoder_that_raises_is_a_decode_error_and_an_interrupt_propagates() -> None:
+    """The kernel's call into a Python decoder: an Exception is counted as a decode error
+    (nothing stored, nothing raised), as in the Python ingest; what is no Exception
+    (KeyboardInterrupt) propagates out of handle() and drain(), as it would from Python."""
+    from proprio.drivers.ingest import _kernel_spec
+
+    base = ingest(True)
+    spec = base.specs[0]
+    calls: list[bytes] = []
+
+    def decode(data: bytes) -> list[float]:
+        calls.append(data)
+        if data[0] == 1:
+            raise ValueError("cannot")
+        if data[0] == 2:
+            raise KeyboardInterrupt
+        if data[0] == 3:
+            return [0.0]  # the wrong number of values: a decode error
+        if data[0] == 4:
+            return [math.nan, 1.0e5, 2.0e5, 1.0, 0.0]  # a decoder that lets NaN through: a decode error still
+        return [0.25, 1.0e5, 2.0e5, float(data[7] & 0xF), 0.0]
+
+    st = type(base.store)(base.store.n, 8)
+    counts = np.zeros(len(base.counters.values), np.int64)
+    k = kernel.kernel_module.IngestKernel(
+        [_kernel_spec(spec, decode)],
+        st.position_history,
+        st.p_a_pa,
+        st.p_b_pa,
+        st.current_a,
+        st.rx_time_s,
+        st.counter,
+        st.frames,
+        st.status_bits,
+        counts,
+        np.zeros(1, np.int64),
+    )
+    fid = spec.codec.frame_id
+    assert k.handle(1.0, fid, False, False, False, bytes([0, 0, 0, 0, 0, 0, 0, 5])) == 0
+    assert st.position_history[0, -1] == 0.25 and st.p_b_pa[0] == 2.0e5 and st.counter[0] == 5
+    assert k.handle(1.0, fid, False, False, False, bytes([1] + [0] * 7)) == -1
+    assert k.handle(1.0, fid, False, False, False, bytes([3] + [0] * 7)) == -1
+    assert k.handle(1.0, fid, False, False, False, bytes([4] + [0] * 7)) == -1
+    assert k.handle(1.0, fid, False, False, False, bytes([0] * 3)) == -1  # wrong length: the decoder is not called
+    with pytest.raises(KeyboardInterrupt):
+        k.handle(1.0, fid, False, False, False, bytes([2] + [0] * 7))
+    assert len(calls) == 5 and st.frames[0] == 1 and np.isfinite(st.position_history).all()
+    c = dict(zip(COUNTER_NAMES, counts.tolist()))
+    assert c["decode_errors"] == 3 and c["wrong_length"] == 1 and c["frames_decoded"] == 1 and c["frames_received"] == 6
+    link = Link()
+    try:
+        link.tx.send(can.Message(arbitration_id=fid, data=bytes([2] + [0] * 7), is_extended_id=False))
+        with pytest.raises(KeyboardInterrupt):
+            k.drain(link.rx.fileno(), int(kernel.kernel_module.FMT_DGRAM), 10)
+    finally:
+        link.close()
 
 
 def _records(log: FrameLog) -> list[tuple[float, int, int, int, bytes]]:
@@ -322,7 +437,7 @@ def test_the_frame_log_holds_every_frame_read_as_the_python_path_packs_it() -> N
     assert ings[True].reads_socket(links[True].rx) and not ings[False].reads_socket(links[False].rx)
     try:
         t0_s = time.time()
-        for c, link in links.items():
+        for link in links.values():
             for m in frames:
                 link.tx.send(m)
         for c in links:
@@ -330,7 +445,9 @@ def test_the_frame_log_holds_every_frame_read_as_the_python_path_packs_it() -> N
         t1_s = time.time()
         got = {c: _records(logs[c]) for c in links}
         assert len(got[True]) == len(frames) and [r[1:] for r in got[True]] == [r[1:] for r in got[False]]
-        assert [(m.arbitration_id, (1 if m.is_extended_id else 0) | (2 if m.is_error_frame else 0), bytes(m.data)) for m in frames] == [(r[1], r[2], r[4]) for r in got[True]]
+        assert [(m.arbitration_id, (1 if m.is_extended_id else 0) | (2 if m.is_error_frame else 0), bytes(m.data)) for m in frames] == [
+            (r[1], r[2], r[4]) for r in got[True]
+        ]
         assert all(t0_s - 1e-6 <= r[0] <= t1_s for c in links for r in got[c])
         assert len(logs[True].buf) > 64 and logs[True].not_logged == 0
         logs[True] = ings[True].log = FrameLog(capacity_bytes=64)  # room for two records

@@ -12,8 +12,9 @@ import signal
 import socket
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import can
 import numpy as np
@@ -21,9 +22,9 @@ import pytest
 import yaml
 
 from conftest import DEFAULT_YAML, Proc, free_port, run_cycles, wait_for
-from estimator.quality import Flags
-from gateway.client import GatewayClient
-from gateway.config import load_config
+from proprio.core.client import GatewayClient
+from proprio.core.config import load_config
+from proprio.estimator.quality import Flags
 
 START_TIMEOUT_S = 60.0
 
@@ -42,7 +43,7 @@ class NotifySocket:
         while True:
             try:
                 data = self.sock.recv(65536)
-            except (TimeoutError, socket.timeout, BlockingIOError):
+            except (TimeoutError, BlockingIOError):
                 break
             self.messages.append((time.monotonic(), data.decode()))
         return [m for _, m in self.messages]
@@ -54,11 +55,12 @@ class NotifySocket:
         self.sock.close()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT], ids=["SIGTERM", "SIGINT"])
 def test_a_signal_stops_within_a_second_with_the_recording_finalized(tmp_path: Path, sig: int) -> None:
     """Under a systemd-like environment: READY=1 once cycling, WATCHDOG=1 pings at half the
     watchdog period, STOPPING=1, and a stop within 1 s leaving a complete MCAP and exit 0."""
-    from recording.reader import RecordingFile, recording_files
+    from proprio.recording.reader import RecordingFile, recording_files
 
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     ns = NotifySocket(tmp_path / "notify.sock")
@@ -88,14 +90,20 @@ def test_a_signal_stops_within_a_second_with_the_recording_finalized(tmp_path: P
     assert rf.complete and not rf.truncated, (rf.damage, out)
 
 
+@pytest.mark.slow
 def test_the_watchdog_stays_silent_while_the_cycle_is_stuck(tmp_path: Path) -> None:
     """A cycle that stops making progress gets no keep-alive: systemd would restart the unit."""
-    from gateway.daemon import Gateway
-    from gateway.systemd import SystemdNotifier
+    from proprio.gateway.daemon import Gateway
+    from proprio.gateway.systemd import SystemdNotifier
 
     ns = NotifySocket(tmp_path / "notify.sock")
     cfg = load_config(DEFAULT_YAML)
-    gw = Gateway(cfg, listen=[f"tcp/127.0.0.1:{free_port()}"], status_sink=lambda line: None, notifier=SystemdNotifier({"NOTIFY_SOCKET": str(ns.path), "WATCHDOG_USEC": "200000"}))
+    gw = Gateway(
+        cfg,
+        listen=[f"tcp/127.0.0.1:{free_port()}"],
+        status_sink=lambda line: None,
+        notifier=SystemdNotifier({"NOTIFY_SOCKET": str(ns.path), "WATCHDOG_USEC": "200000"}),
+    )
     release = threading.Event()
     stuck = threading.Event()
     real = gw._cycle
@@ -135,6 +143,7 @@ def _status(client: GatewayClient) -> dict[str, Any] | None:
         return None
 
 
+@pytest.mark.slow
 def test_sighup_applies_estimator_changes_live_and_reports_the_rest(tmp_path: Path, write_config: Callable[..., Path]) -> None:
     cfg_path = write_config({})
     endpoint = f"tcp/127.0.0.1:{free_port()}"
@@ -192,8 +201,9 @@ class FlakyBus(can.BusABC):
         super().shutdown()
 
 
+@pytest.mark.slow
 def test_a_bus_that_raises_is_reopened_while_the_daemon_keeps_publishing(tmp_path: Path) -> None:
-    from gateway.daemon import Gateway
+    from proprio.gateway.daemon import Gateway
 
     failing = threading.Event()
     opened: list[int] = []
@@ -256,15 +266,16 @@ def test_the_systemd_unit_matches_what_the_daemon_does() -> None:
     assert unit["Install"]["WantedBy"] == "multi-user.target"
 
 
+@pytest.mark.slow
 def test_realtime_settings_denied_are_reported_not_fatal(tmp_path: Path) -> None:
     """gateway.realtime_priority without the privilege: a warning in status, the cycle runs.
     gateway.cpu_affinity moves every thread of the daemon (Zenoh's, the monitor), not only the
     cycle's; the embedded simulator's process, started before, keeps its CPUs."""
     import os
 
-    from gateway.config import load_config as load
-    from gateway.daemon import Gateway
-    from gateway.loop import set_process_affinity
+    from proprio.core.config import load_config as load
+    from proprio.core.loop import set_process_affinity
+    from proprio.gateway.daemon import Gateway
 
     mine = os.sched_getaffinity(0)
     cpu = min(mine)
@@ -300,12 +311,14 @@ def test_realtime_settings_denied_are_reported_not_fatal(tmp_path: Path) -> None
         gc.unfreeze()  # and froze its objects
 
 
+@pytest.mark.slow
 def test_a_starved_cycle_counts_overruns_and_keeps_its_grid() -> None:
     """Every 20th cycle loses 3.5 ms (the CPU taken away): each such cycle is an overrun,
     the missed periods are skipped (deadlines stay on the original 1 ms grid, never two
     cycles for one deadline to catch up), and status reports it.  (The age a wrench carries
     is pinned in test_faults: here the sender keeps running, so the data stays fresh.)"""
-    from gateway.daemon import Gateway
+    from proprio.gateway.daemon import Gateway
+
     cfg = load_config(DEFAULT_YAML)
     gw = Gateway(cfg, listen=[f"tcp/127.0.0.1:{free_port()}"], status_sink=lambda line: None)
     starts: list[int] = []
@@ -334,3 +347,6 @@ def test_a_starved_cycle_counts_overruns_and_keeps_its_grid() -> None:
     # grid point after an overrun, so lateness stays the scheduler's jitter
     assert st["work_us_max"] >= 3500.0, st["work_us_max"]
     assert st["lateness_us"]["samples"] == min(st["cycles"], len(gw.stats.lateness_us)), st["lateness_us"]  # how many cycles its percentiles span
+    # deadline → the wrench put: every cycle put one (the stall here comes after the put)
+    dp = st["deadline_to_put_us"]
+    assert dp["samples"] == min(st["cycles"], len(gw.stats.response.values_us)) and dp["p50"] <= dp["p99"] <= dp["max"], dp

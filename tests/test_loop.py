@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from gateway.loop import CycleStats, FixedRateLoop, SimulatedClock, WallClock
+from proprio.core.loop import CycleStats, FixedRateLoop, SimulatedClock, WallClock
 
 PERIOD = 1_000_000  # 1 ms
 
@@ -36,6 +36,41 @@ def test_overrun_is_counted_and_skipped_without_burst() -> None:
     assert gaps.count(4 * PERIOD) == 1
     assert all(t % PERIOD == 0 for t in times)
     assert lates[10] is True and lates.count(True) == 1
+
+
+def test_a_stall_shows_in_deadline_to_output_not_in_lateness() -> None:
+    """Lateness is the wake-up's only: an overrun moves the next deadline, so a loop that stalls
+    wakes on time ever after.  Deadline → output (the end of the step, or where the step says
+    its output left) shows the stall itself."""
+    clock = SimulatedClock()
+    n = [0]
+
+    def step(t: int, dt: float, late: bool) -> None:
+        n[0] += 1
+        clock.spend(5_000_000 if n[0] % 20 == 0 else 200_000)  # every 20th cycle stalls 5 periods
+
+    loop = FixedRateLoop(PERIOD, clock, step)
+    loop.run(max_cycles=200)
+    st = loop.stats
+    assert st.overruns == 10 and st.max_lateness_us == 0.0 and st.lateness_percentiles() == (0.0, 0.0)
+    resp = st.response.summary()
+    assert resp["max"] == 5000.0 and resp["p50"] == 200.0 and resp["samples"] == 200
+    assert resp["p99"] == 5000.0  # 5 % of the cycles stalled: the p99 is a stall
+
+    # a step that records its own output time: the put, before the rest of its work
+    clock2 = SimulatedClock()
+    stats = CycleStats()
+    stats.step_records_response = True
+
+    def step2(t: int, dt: float, late: bool) -> None:
+        clock2.spend(100_000)
+        stats.record_response(clock2.now_ns())  # the output leaves 100 µs after the deadline
+        clock2.spend(400_000)  # what the cycle does after it
+
+    FixedRateLoop(PERIOD, clock2, step2, stats).run(max_cycles=50)
+    assert stats.response.summary() == {"p50": 100.0, "p99": 100.0, "max": 100.0, "samples": 50}
+    stats.reset_lateness()
+    assert stats.response.samples == 0 and stats.response.max_us == 0.0
 
 
 def test_dt_reports_the_measured_interval() -> None:
@@ -108,7 +143,7 @@ def test_the_timer_slack_is_set_for_the_calling_thread_only() -> None:
 
     import pytest
 
-    from gateway.loop import set_thread_timer_slack, thread_timer_slack_ns
+    from proprio.core.loop import set_thread_timer_slack, thread_timer_slack_ns
 
     if not sys.platform.startswith("linux"):
         pytest.skip("Linux only")

@@ -6,13 +6,15 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from gateway.loop import FixedRateLoop, SimulatedClock
-from gateway.phase_lock import PhaseLock
+from proprio.core.loop import FixedRateLoop, SimulatedClock
+from proprio.gateway.phase_lock import PhaseLock
 
 P = 1_000_000  # 1 kHz
 
 
-def run(phase_ns: int, margin_ns: int, cycles: int, sensor_period_ns: int = P, jitter_ns: int = 0, silent: tuple[int, int] | None = None, seed: int = 0) -> tuple[np.ndarray, np.ndarray, list[int]]:
+def run(
+    phase_ns: int, margin_ns: int, cycles: int, sensor_period_ns: int = P, jitter_ns: int = 0, silent: tuple[int, int] | None = None, seed: int = 0
+) -> tuple[np.ndarray, np.ndarray, list[int]]:
     """The cycle against a sensor sending at phase_ns + k·sensor_period (+ jitter); returns per
     cycle the age of the newest frame at the cycle's start (ns), the deadlines, and the shifts."""
     rng = np.random.default_rng(seed)
@@ -50,7 +52,14 @@ def test_the_lock_brings_the_newest_frame_to_the_margin(phase_ns: int) -> None:
 
 def test_free_running_grid_waits_up_to_a_period_and_the_lock_removes_it() -> None:
     """Without the lock the wait is the fixed phase difference; with it, the margin."""
-    free = [run(ph, 100_000, 1, )[0][0] for ph in (100_000, 400_000, 800_000)]
+    free = [
+        run(
+            ph,
+            100_000,
+            1,
+        )[0][0]
+        for ph in (100_000, 400_000, 800_000)
+    ]
     assert max(free) > 800_000
     locked = [run(ph, 100_000, 1500)[0][-1] for ph in (100_000, 400_000, 800_000)]
     assert max(abs(a - 100_000) for a in locked) < 2_000
@@ -86,14 +95,15 @@ def test_broken_timestamps_are_ignored() -> None:
         PhaseLock(P, 0, gain=0.0)
 
 
+@pytest.mark.slow
 def test_the_daemon_locks_onto_the_embedded_simulators_frames() -> None:
     """Live: gateway.phase_lock on, the embedded simulator's frames; the deadlines move by at
     most max_step, the lock reports its state, and the wrench stays valid."""
     from dataclasses import replace
 
-    from gateway.config import load_config
-    from gateway.daemon import Gateway
     from conftest import DEFAULT_YAML, free_port, run_cycles
+    from proprio.core.config import load_config
+    from proprio.gateway.daemon import Gateway
 
     cfg = load_config(DEFAULT_YAML)
     cfg = replace(cfg, gateway=replace(cfg.gateway, phase_lock=replace(cfg.gateway.phase_lock, enabled=True, margin_us=120.0)))
@@ -128,12 +138,12 @@ def test_a_tick_that_landed_before_the_previous_deadline_does_not_start_the_cycl
     from dataclasses import replace
 
     import can
+    from test_ingest import frame
 
     from conftest import DEFAULT_YAML, free_port
-    from drivers.bus import open_bus
-    from gateway.config import load_config
-    from gateway.daemon import Gateway
-    from test_ingest import frame
+    from proprio.core.config import load_config
+    from proprio.drivers.bus import open_bus
+    from proprio.gateway.daemon import Gateway
 
     cfg = load_config(DEFAULT_YAML)
     cfg = replace(cfg, gateway=replace(cfg.gateway, phase_lock=replace(cfg.gateway.phase_lock, enabled=True, busy_wait=busy)))

@@ -9,12 +9,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from estimator.quality import Flags
-from gateway.wire import JointEncoder, WrenchEncoder
-from recording.plot import JOINT_PNG, WRENCH_PNG, invalid_spans, main_plot, plot_recording
-from recording.reader import RecordingFile
-from recording.session import SessionInfo
-from recording.writer import Recorder
+from proprio.core.wire import JointEncoder, WrenchEncoder
+from proprio.estimator.quality import Flags
+from proprio.recording.plot import JOINT_PNG, WRENCH_PNG, invalid_spans, main_plot, plot_recording
+from proprio.recording.reader import RecordingFile
+from proprio.recording.session import SessionInfo
+from proprio.recording.writer import Recorder
 
 JOINTS = ["j1_azimuth", "j2_shoulder", "j3_elbow", "j4_wrist_pitch", "j5_wrist_yaw", "j6_wrist_roll"]
 RATE_HZ = 1000.0
@@ -22,16 +22,28 @@ VALID = int(Flags.VALID)
 STALE = int(Flags.STALE_JOINT | Flags.WARMING_UP)
 
 
-def make_recording(directory: Path, duration_s: float = 3.0, joints: bool = True, truth: bool = True, seed: int = 1, chunk_bytes: int = 256 * 1024, boot_clock: bool = False) -> Path:
+def make_recording(
+    directory: Path,
+    duration_s: float = 3.0,
+    joints: bool = True,
+    truth: bool = True,
+    seed: int = 1,
+    chunk_bytes: int = 256 * 1024,
+    boot_clock: bool = False,
+    wrench_mode: str | None = None,
+) -> Path:
     """A recording at 1 kHz: contact force stepping to 150 N on z at t = 1 s (5 ms rise),
     estimate = truth + 2 N noise; a 100 ms stale-joint stretch at t = 2 s (invalid, stamps
     frozen, wrench and τ̂ext zeroed as the pipeline does); 6 joints with τ̂ext = Jᵀ F and
     τm = gravity − τ̂ext.  ``boot_clock``: the bus stamps frames with time since boot
     (1000 s + t) and the first 20 samples are NO_DATA, stamped with wall time as the
-    pipeline does.  Returns the MCAP file."""
+    pipeline does.  ``wrench_mode``: stored as the config's ``estimator.wrench.mode`` (None:
+    not stored); ``force`` publishes the estimate's torque as 0, as the pipeline does.
+    Returns the MCAP file."""
     rng = np.random.default_rng(seed)
     n = int(duration_s * RATE_HZ)
-    session = SessionInfo({"robot": {"name": "grips6"}, "estimator": {"kind": "momentum"}}, "test_plot")
+    estimator: dict[str, object] = {"kind": "momentum", **({"wrench": {"mode": wrench_mode}} if wrench_mode else {})}
+    session = SessionInfo({"robot": {"name": "grips6"}, "estimator": estimator}, "test_plot")
     rec = Recorder(directory, session, JOINTS, chunk_bytes=chunk_bytes, block_when_full=True)
     we, te = WrenchEncoder(), WrenchEncoder()
     je, tau_e = JointEncoder(6, 3), JointEncoder(6, 1)
@@ -65,6 +77,8 @@ def make_recording(directory: Path, duration_s: float = 3.0, joints: bool = True
                 flags, mask, stamp_ns = VALID, 0, (1_000_000_000_000 + round(t * 1e9)) if boot_clock else sample_ns
                 w_est = f_true + np.concatenate([rng.normal(0.0, 2.0, 3), rng.normal(0.0, 0.1, 3)])
                 tau_est = tau_ext_true + rng.normal(0.0, 0.3, 6)
+                if wrench_mode == "force":
+                    w_est[3:] = 0.0  # a point contact: torque not estimated
             pub_ns = sample_ns + 150_000
             rec.wrench(bytes(we.pack(flags, mask, stamp_ns, pub_ns, w_est, 12.0, 0.4)))
             if truth:
@@ -99,6 +113,7 @@ def recording(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return make_recording(tmp_path_factory.mktemp("rec"))
 
 
+@pytest.mark.slow
 def test_plots_both_figures(recording: Path, tmp_path: Path) -> None:
     t = time.perf_counter()
     written = plot_recording([recording], tmp_path / "plots")
@@ -108,12 +123,14 @@ def test_plots_both_figures(recording: Path, tmp_path: Path) -> None:
         assert_not_blank(p)
 
 
+@pytest.mark.slow
 def test_directory_and_main_plot(recording: Path, tmp_path: Path) -> None:
     lines: list[str] = []
     assert main_plot([recording.parent], tmp_path, lines.append) == 0
     assert lines == [str(tmp_path / WRENCH_PNG), str(tmp_path / JOINT_PNG)]
 
 
+@pytest.mark.slow
 def test_truncated_file_still_plots(recording: Path, tmp_path: Path) -> None:
     cut = tmp_path / "cut.mcap"
     shutil.copy(recording, cut)
@@ -157,7 +174,7 @@ def test_empty_directory_raises(tmp_path: Path) -> None:
 def test_time_axis_falls_back_to_log_time(tmp_path: Path) -> None:
     """Stamps that jump back (NO_DATA samples in wall time, then a since-boot bus clock)
     cannot be a time axis: the MCAP log time (publish time) is used and starts at 0."""
-    from recording import plot
+    from proprio.recording import plot
 
     f = make_recording(tmp_path, duration_s=0.3, truth=False, boot_clock=True)
     rec = plot._read([f])
@@ -181,3 +198,41 @@ def test_invalid_spans() -> None:
     v = np.arange(100_000) % 2 == 0
     spans = invalid_spans(t, v, max_spans=100)
     assert 1 <= len(spans) <= 101 and spans[0][0] == pytest.approx(1e-3) and spans[-1][1] == pytest.approx(t[-1])
+
+
+def _wrench_titles(f: Path) -> tuple[list[str], list[str], list[int]]:
+    """(axes titles, y labels, lines per axes) of the wrench figure of recording ``f``."""
+    from proprio.recording import plot
+
+    rec = plot._read([f])
+    base, t0 = plot._time_base(rec, ["/wrench", "/truth/wrench"])
+    fig = plot._wrench_figure(rec, base, t0, "t")
+    return [ax.get_title() for ax in fig.axes], [ax.get_ylabel() for ax in fig.axes], [len(ax.get_lines()) for ax in fig.axes]
+
+
+def test_force_only_recording_says_torque_is_not_estimated(tmp_path: Path) -> None:
+    """estimator.wrench.mode: force publishes torque 0: no all-zero torque curves drawn without a
+    word.  With a true wrench the torque panel shows the true torque only, titled so; without one
+    it is left out and the force panel's title says why."""
+    from proprio.recording.plot import FORCE_ONLY_NOTE
+
+    with_truth = make_recording(tmp_path / "truth", duration_s=0.5, joints=False, wrench_mode="force")
+    titles, ylabels, lines = _wrench_titles(with_truth)
+    assert ylabels == ["force (N)", "torque (N·m)"]
+    assert "not estimated" in titles[1] and "force-only" in titles[1] and "estimator.wrench.mode" in titles[1] and "true torque only" in titles[1]
+    assert lines == [8, 3]  # F x/y/z and |F|, estimate and truth; τ x/y/z true only
+
+    alone = make_recording(tmp_path / "alone", duration_s=0.5, joints=False, truth=False, wrench_mode="force")
+    titles, ylabels, lines = _wrench_titles(alone)
+    assert ylabels == ["force (N)"] and lines == [4]
+    assert FORCE_ONLY_NOTE in titles[0]
+    assert plot_recording([alone], tmp_path / "plots") == [tmp_path / "plots" / WRENCH_PNG]
+    assert_not_blank(tmp_path / "plots" / WRENCH_PNG)
+
+
+def test_full_wrench_recording_draws_the_estimated_torque(tmp_path: Path) -> None:
+    for mode in ("wrench", None):  # the 6-D map, and a recording whose config does not say
+        f = make_recording(tmp_path / str(mode), duration_s=0.5, joints=False, truth=False, wrench_mode=mode)
+        titles, ylabels, lines = _wrench_titles(f)
+        assert ylabels == ["force (N)", "torque (N·m)"] and lines == [4, 3], mode
+        assert not any("not estimated" in t for t in titles), titles

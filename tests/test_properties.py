@@ -24,9 +24,10 @@ import struct
 import time
 import types
 import typing
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable, Iterator, Mapping, Sequence
+from typing import Any
 
 import can
 import cantools
@@ -36,14 +37,14 @@ from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 from conftest import REPO
-from drivers.dbc import MessageCodec
-from drivers.ingest import FrameIngest, JointFrameSpec
-from drivers.store import JointSampleStore
-from gateway import build
-from gateway.config import Config, load_config, parse_config, read_yaml
-from gateway.config import schema as config_schema
-from gateway.errors import ConfigError, WireFormatError
-from gateway.wire import DT, HEADER, WRENCH, JointEncoder, WrenchEncoder, decode_joint, decode_wrench
+from proprio.core import build
+from proprio.core.config import Config, load_config, parse_config, read_yaml
+from proprio.core.config import schema as config_schema
+from proprio.core.errors import ConfigError, WireFormatError
+from proprio.core.wire import DT, HEADER, WRENCH, JointEncoder, WrenchEncoder, decode_joint, decode_wrench
+from proprio.drivers.dbc import MessageCodec
+from proprio.drivers.ingest import FrameIngest, JointFrameSpec
+from proprio.drivers.store import JointSampleStore
 
 CONFIGS = REPO / "configs"
 PROJECT_CONFIGS = ("grips6", "pallet4")
@@ -60,7 +61,9 @@ MODELLED_COUNTERS = ("frames_received", "frames_decoded", *DROP_REASONS, "counte
 
 def fast(max_examples: int) -> Callable[[Any], Any]:
     """Bounded, reproducible hypothesis settings (no example database: CI sees the same cases)."""
-    return settings(max_examples=max_examples, deadline=None, derandomize=True, database=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
+    return settings(
+        max_examples=max_examples, deadline=None, derandomize=True, database=None, suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large]
+    )
 
 
 # ============================================================================ ingest rigs
@@ -112,8 +115,9 @@ def _project_rig(name: str) -> Rig:
     return Rig(name, lambda: FrameIngest(specs=base.specs, store=JointSampleStore(n, h), compiled=compiled), joints, h)
 
 
-# A DBC the shipped configs do not use: a float signal and a multiplexed (extended-id) message,
-# both decoded by the cantools fallback of MessageCodec.
+# A DBC the shipped configs do not use: a float32 signal (decoded by the DBC plan, in Python and
+# in the compiled ingest) and a multiplexed (extended-id) message (cantools, which the compiled
+# ingest calls for that message only).
 FALLBACK_DBC = """VERSION ""
 NS_ :
 BS_:
@@ -133,21 +137,28 @@ SIG_VALTYPE_ 512 F_Position : 1;
 """
 
 
-def _fallback_rig() -> Rig:
+def _fallback_rig(impl: str) -> Rig:
+    """``fallback`` as built (compiled where it was built), ``fallback:python`` the Python reference."""
     db = cantools.database.load_string(FALLBACK_DBC, database_format="dbc", strict=True)
     f, m = db.get_message_by_name("F_State"), db.get_message_by_name("M_State")
     refs = [
-        JointRef(0, f, {"position": "F_Position", "pressure_a": "F_PressureA", "pressure_b": "F_PressureB", "current": None, "counter": "F_Counter", "status": "F_Status"}, 16),
+        JointRef(
+            0,
+            f,
+            {"position": "F_Position", "pressure_a": "F_PressureA", "pressure_b": "F_PressureB", "current": None, "counter": "F_Counter", "status": "F_Status"},
+            16,
+        ),
         JointRef(1, m, {"position": "M_Position", "pressure_a": None, "pressure_b": None, "current": "M_Current", "counter": None, "status": None}, 16),
     ]
     specs = []
     for r in refs:
         names = [r.signals[k] for k in ROLES if r.signals[k] is not None]
         codec = MessageCodec(r.message, names)  # role order == the order build.joint_signal_names uses
-        assert codec.fallback
+        assert codec.fallback == r.message.is_multiplexed()  # cantools only for the multiplexed one
         s = r.signals
         specs.append(JointFrameSpec(r.index, codec, bool(s["pressure_a"]), bool(s["current"]), bool(s["counter"]), bool(s["status"]), r.modulo))
-    return Rig("fallback", lambda: FrameIngest(specs=specs, store=JointSampleStore(2, 16)), refs, 16)
+    compiled = False if impl == "python" else None
+    return Rig("fallback", lambda: FrameIngest(specs=specs, store=JointSampleStore(2, 16), compiled=compiled), refs, 16)
 
 
 _RIGS: dict[str, Rig] = {}
@@ -155,8 +166,8 @@ _RIGS: dict[str, Rig] = {}
 
 def rig(name: str) -> Rig:
     if name not in _RIGS:
-        if name == "fallback":
-            _RIGS[name] = _fallback_rig()
+        if name.partition(":")[0] == "fallback":
+            _RIGS[name] = _fallback_rig(name.partition(":")[2])
         else:
             _RIGS[name] = _project_rig(name)
     return _RIGS[name]
@@ -297,7 +308,8 @@ def _delta(before: dict[str, int], after: dict[str, int]) -> dict[str, int]:
     return {k: after[k] - before[k] for k in after if after[k] != before[k]}
 
 
-@pytest.mark.parametrize("rig_name", [*INGEST_RIGS, "fallback"])
+@pytest.mark.slow
+@pytest.mark.parametrize("rig_name", [*INGEST_RIGS, "fallback", "fallback:python"])
 @fast(200)
 @given(data=st.data())
 def test_every_frame_is_decoded_or_dropped_for_exactly_one_reason(rig_name: str, data: st.DataObject) -> None:
@@ -431,17 +443,20 @@ def test_good_frames_survive_interleaved_garbage(rig_name: str, data: st.DataObj
         assert np.isfinite(a).all()
 
 
+@pytest.mark.parametrize("rig_name", ["fallback", "fallback:python"])
 @fast(400)
 @given(payload=st.binary(min_size=8, max_size=8), ctr=st.integers(0, 15), ts=timestamps)
 @example(payload=struct.pack("<f", math.nan) + bytes(4), ctr=0, ts=1.0)  # NaN position bits
 @example(payload=struct.pack("<f", math.inf) + bytes(4), ctr=0, ts=1.0)
+@example(payload=struct.pack("<f", -math.inf) + bytes(4), ctr=0, ts=1.0)
 @example(payload=bytes([5]) + bytes(7), ctr=0, ts=1.0)  # multiplexer id not in the DBC
 @example(payload=bytes([1]) + bytes(7), ctr=0, ts=1.0)  # a mux page without the position signal
-def test_fallback_codec_never_stores_non_finite_values(payload: bytes, ctr: int, ts: float) -> None:
-    """With a DBC that needs the cantools fallback (a float32 position, a multiplexed message),
-    a well-formed frame whose bits decode to NaN/inf, or a mux page without the configured
-    signals, is counted as a decode error; nothing non-finite reaches the store."""
-    r = rig("fallback")
+def test_fallback_codec_never_stores_non_finite_values(rig_name: str, payload: bytes, ctr: int, ts: float) -> None:
+    """With a DBC beyond the shipped ones (a float32 position, decoded by the plan; a
+    multiplexed message, by cantools), compiled and in Python: a well-formed frame whose bits
+    decode to NaN/inf, or a mux page without the configured signals, is counted as a decode
+    error; nothing non-finite reaches the store."""
+    r = rig(rig_name)
     ing = r.make()
     f, m = r.joints[0].message, r.joints[1].message
     for msg in (
@@ -553,7 +568,7 @@ def test_fuzz_drain_random_frames() -> None:
             expect["unknown_id"] += 1
         elif k in (6, 7):  # error frames, some bus-off / restarted
             cls = int(ext_ids[i]) & ~(ERR_BUSOFF | ERR_RESTARTED)
-            cls |= (ERR_BUSOFF if k == 7 and d[0] & 1 else ERR_RESTARTED if k == 7 else 0)
+            cls |= ERR_BUSOFF if k == 7 and d[0] & 1 else ERR_RESTARTED if k == 7 else 0
             msg = can.Message(timestamp=t, arbitration_id=cls, is_extended_id=True, is_error_frame=True, data=d)
             expect["error_frames"] += 1
             if cls & ERR_BUSOFF:
@@ -609,8 +624,8 @@ def _grips6_cfg() -> Config:
 
 def _cycle_after_frames(bad_ts: float) -> tuple[int, Exception | None]:
     """One pipeline cycle after a frame per joint, joint 2's stamped ``bad_ts``: (fault mask, what pack() raised)."""
-    from gateway.pipeline import Pipeline
-    from gateway.tare import TareControl
+    from proprio.core.pipeline import Pipeline
+    from proprio.core.tare import TareControl
 
     cfg = _grips6_cfg()
     ing = build.build_ingest(cfg)
@@ -645,6 +660,7 @@ _TIMES = st.one_of(
 )
 
 
+@pytest.mark.slow
 @fast(400)
 @given(rx=st.lists(_TIMES, min_size=6, max_size=6), bits=st.lists(st.sampled_from((0, 0, 0, 1, 4)), min_size=6, max_size=6), now_d=st.floats(-1e-3, 1e-3))
 def test_cycle_freshness_matches_the_joint_by_joint_reference(rx: list[float], bits: list[int], now_d: float) -> None:
@@ -652,9 +668,9 @@ def test_cycle_freshness_matches_the_joint_by_joint_reference(rx: list[float], b
     otherwise) against the elementwise definition: stale = not (0 ≤ age ≤ stale_after or age
     ≥ −1 s ahead), the mask names stale and sensor-faulty joints, newest/oldest are taken over
     trusted times (a broken one counts as now)."""
-    from estimator.quality import Flags
-    from gateway.pipeline import FUTURE_TOLERANCE_S, Pipeline
-    from gateway.tare import TareControl
+    from proprio.core.pipeline import FUTURE_TOLERANCE_S, Pipeline
+    from proprio.core.tare import TareControl
+    from proprio.estimator.quality import Flags
 
     cfg = _grips6_cfg()
     ing = build.build_ingest(cfg)
@@ -741,7 +757,18 @@ def _f32(x: float) -> float:
     age_ms=f32_finite,
     wrap=as_buffer,
 )
-def test_wrench_round_trip(flags: int, mask: int, seq: int, frame_id: int, sample_ns: int, publish_ns: int, w: list[float], condition: float, age_ms: float, wrap: Callable[[bytes], Any]) -> None:
+def test_wrench_round_trip(
+    flags: int,
+    mask: int,
+    seq: int,
+    frame_id: int,
+    sample_ns: int,
+    publish_ns: int,
+    w: list[float],
+    condition: float,
+    age_ms: float,
+    wrap: Callable[[bytes], Any],
+) -> None:
     """decode_wrench(pack(...)) returns every field: flags, mask, seq (+1 per message), frame id,
     both times, the six f64 components bit for bit; condition and age as f32, the condition
     clamped to 3e38 (so inf stays representable)."""
@@ -921,9 +948,31 @@ _SCALARS = st.one_of(
     st.sampled_from((10**400, -(10**400), 2**63, -(2**64))),
     st.floats(),
     st.text(max_size=12),
-    st.sampled_from(("", "~", "~nosuchuser/arm.urdf", "x" * 300, "a\x00b", "..", "/", "grips6.urdf", "grips6.dbc", "pallet4.urdf", "pallet4.dbc", "grips6.yaml", "momentum", "lugre", "tcp/127.0.0.1:7447")),
+    st.sampled_from(
+        (
+            "",
+            "~",
+            "~nosuchuser/arm.urdf",
+            "x" * 300,
+            "a\x00b",
+            "..",
+            "/",
+            "grips6.urdf",
+            "grips6.dbc",
+            "pallet4.urdf",
+            "pallet4.dbc",
+            "grips6.yaml",
+            "momentum",
+            "lugre",
+            "tcp/127.0.0.1:7447",
+        )
+    ),
 )
-GARBAGE = st.recursive(st.one_of(st.none(), _SCALARS), lambda inner: st.one_of(st.lists(inner, max_size=4), st.dictionaries(st.one_of(st.text(max_size=8), st.integers(-3, 3)), inner, max_size=4)), max_leaves=10)
+GARBAGE = st.recursive(
+    st.one_of(st.none(), _SCALARS),
+    lambda inner: st.one_of(st.lists(inner, max_size=4), st.dictionaries(st.one_of(st.text(max_size=8), st.integers(-3, 3)), inner, max_size=4)),
+    max_leaves=10,
+)
 
 
 def _of_category(cat: str) -> st.SearchStrategy[Any]:
@@ -957,7 +1006,12 @@ def cross_reference(path: PathT, key: str, slot: Slot) -> bool:
     """Errors legitimately reported where something is *used*: another file swapped in (URDF,
     DBC, parameters), the closed-chain map between the URDF joints and the configured ones, or
     joints sharing one set point frame that disagree about it (reported at the later joint)."""
-    shared_frame = len(path) >= 4 and path[0] == "joints" and path[2] == "setpoint" and re.fullmatch(rf"joints\[\d+\]\.setpoint\.{re.escape(str(path[3]))}", key) is not None
+    shared_frame = (
+        len(path) >= 4
+        and path[0] == "joints"
+        and path[2] == "setpoint"
+        and re.fullmatch(rf"joints\[\d+\]\.setpoint\.{re.escape(str(path[3]))}", key) is not None
+    )
     return is_real_key(key) and (slot.annotation is Path or path[:2] == ("robot", "closed_chain") or key.startswith("robot.closed_chain") or shared_frame)
 
 
@@ -972,6 +1026,7 @@ def test_shipped_configs_parse_from_a_dict(name: str) -> None:
     assert _parse(plain(name)).joints
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", PROJECT_CONFIGS)
 @fast(250)
 @given(data=st.data())
@@ -1045,6 +1100,7 @@ def out_of_range(draw: st.DrawFn, tp: Any, meta: Mapping[str, Any]) -> Any:
     return 10**400 if big else draw(st.floats(min_value=lim, **finite))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", PROJECT_CONFIGS)
 @fast(250)
 @given(data=st.data())
@@ -1063,9 +1119,12 @@ def test_out_of_range_number_is_config_error_at_that_key(name: str, data: st.Dat
 
 
 _ALL_FIELD_NAMES = {f.name for c in vars(config_schema).values() if dataclasses.is_dataclass(c) for f in dataclasses.fields(c)}
-new_keys = st.one_of(st.text(max_size=10), st.integers(-5, 5), st.sampled_from(("", "kind ", "Robot", "rate-hz", "a.b", "x[0]", "j7_extra", "two\nlines"))).filter(lambda k: k not in _ALL_FIELD_NAMES)
+new_keys = st.one_of(
+    st.text(max_size=10), st.integers(-5, 5), st.sampled_from(("", "kind ", "Robot", "rate-hz", "a.b", "x[0]", "j7_extra", "two\nlines"))
+).filter(lambda k: k not in _ALL_FIELD_NAMES)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", PROJECT_CONFIGS)
 @fast(150)
 @given(data=st.data())
@@ -1098,6 +1157,7 @@ def test_unknown_key_is_named(name: str, data: st.DataObject | None) -> None:
     assert e.key == (f"{dotted(path)}.{shown}" if path else shown) and "unknown key" in e.message, str(e)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", PROJECT_CONFIGS)
 @fast(250)
 @given(data=st.data())
@@ -1139,6 +1199,7 @@ FOUND_BUGS: list[tuple[PathT, Any]] = [  # each raised something else than Confi
 ]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", PROJECT_CONFIGS)
 @fast(250)
 @given(data=st.data())
@@ -1165,9 +1226,42 @@ def _check_garbage(name: str, path: PathT, value: Any) -> None:
 
 
 TRICKY_YAML = (
-    "2001-13-45", "2024-02-30 25:61:00", "!!int abc", "!!float x", "!!timestamp x", "!!binary x", "!!python/object:os.system x", "0x_", "0o9",
-    "1e400", "-.inf", ".nan", "9" * 5000, "~", "null", "[", "{a: 1", "*undefined", "&a", "'unterminated", "\"\\x\"", "12:30:00",
-    "yes", "on", "0b102", "1_000", "@", "%", "!", "? x", "- - -", "{[1]: 2}", "!!map [1]", "!!seq {a: 1}", "|", ">-",
+    "2001-13-45",
+    "2024-02-30 25:61:00",
+    "!!int abc",
+    "!!float x",
+    "!!timestamp x",
+    "!!binary x",
+    "!!python/object:os.system x",
+    "0x_",
+    "0o9",
+    "1e400",
+    "-.inf",
+    ".nan",
+    "9" * 5000,
+    "~",
+    "null",
+    "[",
+    "{a: 1",
+    "*undefined",
+    "&a",
+    "'unterminated",
+    '"\\x"',
+    "12:30:00",
+    "yes",
+    "on",
+    "0b102",
+    "1_000",
+    "@",
+    "%",
+    "!",
+    "? x",
+    "- - -",
+    "{[1]: 2}",
+    "!!map [1]",
+    "!!seq {a: 1}",
+    "|",
+    ">-",
 )
 _VALUE = re.compile(r"(?<=: )[^\s,\]\}#][^,\]\}#\n]*")
 
@@ -1181,6 +1275,7 @@ def yaml_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return d
 
 
+@pytest.mark.slow
 @fast(120)
 @given(data=st.data())
 @example(data=None)
@@ -1196,7 +1291,9 @@ def test_yaml_text_mutation_raises_only_config_error(yaml_dir: Path, data: st.Da
         subs = [((a, a + len("grips6")), t) for t in TRICKY_YAML]  # every oddity once, on robot.name
     else:
         span = data.draw(st.sampled_from(spans), label="value")
-        subs = [(span, data.draw(st.one_of(st.sampled_from(TRICKY_YAML), st.text(alphabet=st.characters(blacklist_categories=("Cs",)), max_size=20)), label="text"))]
+        subs = [
+            (span, data.draw(st.one_of(st.sampled_from(TRICKY_YAML), st.text(alphabet=st.characters(blacklist_categories=("Cs",)), max_size=20)), label="text"))
+        ]
     p = yaml_dir / "mutated.yaml"
     for (a, b), new in subs:
         p.write_text(text[:a] + new + text[b:])

@@ -20,12 +20,12 @@ import numpy as np
 import pytest
 
 from conftest import DEFAULT_YAML, free_port, wait_for
-from drivers.dbc import load_dbc
-from gateway import build
-from gateway.command import build_setpoint_frames
-from gateway.config import load_config
-from gateway.wire import decode_joint, decode_wrench
-from simulator.process import SimProcess
+from proprio.core import build
+from proprio.core.config import load_config
+from proprio.core.wire import decode_joint, decode_wrench
+from proprio.drivers.dbc import load_dbc
+from proprio.gateway.command import build_setpoint_frames
+from proprio.simulator.process import SimProcess
 
 
 class Collect:
@@ -50,6 +50,7 @@ def _alive(pid: int) -> bool:
         return False
 
 
+@pytest.mark.slow
 def test_frames_cross_the_socket_pair_carrying_the_true_joint_state() -> None:
     """Every joint's frame arrives, stamped by the kernel after its tick's send time; decoded and
     calibrated, each tick's positions equal the child's true q of that tick within the DBC
@@ -103,6 +104,7 @@ def test_frames_cross_the_socket_pair_carrying_the_true_joint_state() -> None:
     assert len(truth.payloads) >= len(joints) - 1 and np.all(np.isfinite([w.force_n, w.torque_nm]))
 
 
+@pytest.mark.slow
 def test_setpoint_frames_reach_the_child_and_it_follows_them() -> None:
     """The daemon's set point frames go down the same socket pair: the child counts them and its
     arm follows (the in-process runner's behaviour, test_command)."""
@@ -121,12 +123,15 @@ def test_setpoint_frames_reach_the_child_and_it_follows_them() -> None:
             while bus.recv(0.0) is not None:  # keep the sensor frames from filling the pair
                 pass
             time.sleep(0.002)
-        wait_for(lambda: sim.status()["setpoint_frames"] >= 50 * len(frames) and sim.status()["following_setpoints"], 10.0, "the child to follow the set points")
+        wait_for(
+            lambda: sim.status()["setpoint_frames"] >= 50 * len(frames) and sim.status()["following_setpoints"], 10.0, "the child to follow the set points"
+        )
     finally:
         bus.shutdown()
         sim.stop()
 
 
+@pytest.mark.slow
 def test_a_child_that_cannot_start_is_reported_not_fatal(tmp_path: Path) -> None:
     """A URDF that is gone by the time the child builds the arm: it reports why and exits 1;
     the daemon's side records it as the simulator's error, and stop() still returns."""
@@ -142,6 +147,7 @@ def test_a_child_that_cannot_start_is_reported_not_fatal(tmp_path: Path) -> None
         sim.stop()
 
 
+@pytest.mark.slow
 def test_the_child_ends_by_itself_when_the_daemon_is_gone() -> None:
     """The daemon killed hard (its sockets closed, no SIGTERM): the child's next send fails and it exits."""
     cfg = load_config(DEFAULT_YAML)
@@ -164,8 +170,8 @@ def test_the_child_ends_by_itself_when_the_daemon_is_gone() -> None:
 def test_the_daemon_runs_the_simulator_as_its_child_and_ends_it() -> None:
     """``proprio run``'s Gateway with the embedded default: the simulator is a child process
     (status.simulator.process), the wrench goes valid from its frames, and close() ends it."""
-    from gateway.daemon import Gateway
-    from estimator.quality import Flags
+    from proprio.estimator.quality import Flags
+    from proprio.gateway.daemon import Gateway
 
     cfg = load_config(DEFAULT_YAML)
     gw = Gateway(cfg, listen=[f"tcp/127.0.0.1:{free_port()}"], status_sink=lambda line: None)
@@ -188,6 +194,7 @@ def test_the_daemon_runs_the_simulator_as_its_child_and_ends_it() -> None:
     assert pid is not None and not _alive(pid)
 
 
+@pytest.mark.slow
 def test_the_childs_realtime_priority_is_applied_or_reported() -> None:
     """``simulator.realtime_priority``: as root (CI) the child's loop runs SCHED_FIFO at that
     priority (read back from the kernel); without the privilege the child says why and plays on."""
@@ -208,6 +215,7 @@ def test_the_childs_realtime_priority_is_applied_or_reported() -> None:
         sim.stop()
 
 
+@pytest.mark.slow
 def test_frames_queued_before_the_daemon_reads_keep_their_send_stamps() -> None:
     """The child plays before the daemon opens its bus: the backlog must carry the kernel's
     stamps of when each frame was queued, in order with what follows.  (Stamped when read
@@ -236,3 +244,65 @@ def test_frames_queued_before_the_daemon_reads_keep_their_send_stamps() -> None:
     ts = np.array(stamps)
     assert len(ts) >= 3000 and np.all(np.diff(ts) >= 0.0), np.diff(ts).min()
     assert ts[0] < t_open - 0.05  # the backlog's first frame: stamped when sent, well before the bus opened
+
+
+@pytest.mark.slow
+def test_sim_waits_for_the_gateway_before_its_first_frame() -> None:
+    """`proprio sim --wait-for-gateway S` sends nothing until a gateway's status says it cycles
+    (so a separate gateway receives every frame the simulator says it sent); without a
+    gateway it exits 1 after S seconds, naming the option; S ≤ 0 is exit 2."""
+    import re
+    import signal
+    import subprocess
+    import sys
+
+    from conftest import REPO, Proc
+
+    r = subprocess.run([sys.executable, "-m", "proprio.cli", "sim", "--wait-for-gateway", "0"], cwd=REPO, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2 and "--wait-for-gateway" in r.stderr and "Traceback" not in r.stderr, r.stderr
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    t0 = time.monotonic()
+    r = subprocess.run(
+        [sys.executable, "-m", "proprio.cli", "sim", "--connect", ep, "--wait-for-gateway", "2"], cwd=REPO, capture_output=True, text=True, timeout=120
+    )
+    assert r.returncode == 1 and "--wait-for-gateway" in r.stderr and "Traceback" not in r.stderr, r.stderr
+    assert time.monotonic() - t0 >= 2.0 and "no frame before a gateway's status" in r.stdout and "stopped after" not in r.stdout, r.stdout
+    # a gateway (no simulator of its own: it cycles on no data) started after the simulator
+    from proprio.core.client import GatewayClient
+
+    sim = Proc(["sim", "--connect", ep, "--wait-for-gateway", "120"])
+    gw = None
+    try:
+        _wait_for_line(sim, "no frame before a gateway's status", 60.0)  # up and waiting before the gateway starts
+        gw = Proc(["run", "--no-sim", "--listen", ep])
+        with GatewayClient([ep], load_config(DEFAULT_YAML).gateway.zenoh.key_prefix, connect_timeout_s=60.0, truth=True) as client:
+            wait_for(lambda: (st := client.status()) is not None and st["cycles"] > 0, 60.0, "the gateway cycling", gw)
+            # it plays now: its true wrench (published with each tick) reaches the client
+            wait_for(lambda: len(client.truths) > 100, 30.0, "the simulator's true wrench", gw)
+        rc, _, out = sim.stop(signal.SIGTERM, 20.0)
+        assert rc == 0, out
+        m = re.search(r"stopped after (\d+) frames", out)
+        assert m and int(m.group(1)) > 100, out  # 6 frames a tick, more than 100 ticks
+    finally:
+        sim.kill()
+        if gw is not None:
+            gw.stop(signal.SIGTERM, 20.0)
+            gw.kill()
+
+
+def _wait_for_line(proc: Any, text: str, timeout_s: float) -> None:
+    """Read ``proc``'s output until a line holds ``text``, failing after ``timeout_s`` (s).  The
+    lines are read by a thread (a pipe's buffered reader defeats select)."""
+    assert proc.p.stdout is not None
+    seen: list[str] = []
+    found = threading.Event()
+
+    def read() -> None:
+        for line in proc.p.stdout:
+            seen.append(line)
+            if text in line:
+                found.set()
+                return
+
+    threading.Thread(target=read, daemon=True).start()
+    assert found.wait(timeout_s), f"no line with {text!r} within {timeout_s} s: {seen}"

@@ -15,13 +15,13 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from drivers.dbc import load_dbc
-from gateway.build import build_actuators, build_codecs
-from gateway.config import default_config_path, load_config
-from simulator.arm import SimulatedArm
-from simulator.contact import FlatWall
-from simulator.friction import LuGreFriction, MixedFriction, SmoothFriction
-from simulator.runner import SentFrame
+from proprio.core.build import build_actuators, build_codecs
+from proprio.core.config import default_config_path, load_config
+from proprio.drivers.dbc import load_dbc
+from proprio.simulator.arm import SimulatedArm
+from proprio.simulator.contact import FlatWall
+from proprio.simulator.friction import LuGreFriction, MixedFriction, SmoothFriction
+from proprio.simulator.runner import SentFrame
 
 N = 4
 FC = np.array([2.0, 5.0, 1.0, 8.0])  # N·m
@@ -111,7 +111,9 @@ def test_the_impedance_controller_is_its_formula() -> None:
         jac = pin.computeFrameJacobian(model, data, q, arm.robot.tip_frame_id, pin.LOCAL_WORLD_ALIGNED)
         m = data.oMf[arm.robot.tip_frame_id]
         twist = jac @ v
-        task = np.concatenate([ctl.kp * (x_d - m.translation) + ctl.kd * (xd_d - twist[:3]), ctl.kr * pin.log3(ctl.rotation_target @ m.rotation.T) - ctl.dr * twist[3:]])
+        task = np.concatenate(
+            [ctl.kp * (x_d - m.translation) + ctl.kd * (xd_d - twist[:3]), ctl.kr * pin.log3(ctl.rotation_target @ m.rotation.T) - ctl.dr * twist[3:]]
+        )
         want = pin.computeGeneralizedGravity(model, data, q) + jac.T @ task - ctl.joint_damping * v
         np.testing.assert_allclose(got, want, rtol=1e-10, atol=1e-9)
 

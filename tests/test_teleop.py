@@ -11,12 +11,14 @@ from typing import Any
 import numpy as np
 import pytest
 
-from gateway.cli import main as cli_main
-from teleop.loop import TeleopOptions, TeleopRun, TeleopSim
-from teleop.master import CartesianMaster, MasterParams
-from teleop.metrics import run_metrics
-from teleop.report import run_teleop
 from conftest import DEFAULT_YAML
+from proprio.cli import main as cli_main
+from proprio.teleop.loop import TeleopOptions, TeleopRun, TeleopSim
+from proprio.teleop.master import CartesianMaster, MasterParams
+from proprio.teleop.metrics import run_metrics
+from proprio.teleop.report import run_teleop
+
+pytestmark = pytest.mark.slow  # every test here runs the daemon, a benchmark or a simulation: seconds to minutes each
 
 # The open-loop accuracy benchmark (README "Estimators and their accuracy", momentum,
 # `exact` condition: the plant's inertia, friction fitted): steady-state error 16.6 %
@@ -155,7 +157,17 @@ def test_cli_writes_the_json_and_the_png(tmp_path: Path, capsys: pytest.CaptureF
     res = json.loads(js.read_text())
     assert set(res) >= {"robot", "seed", "duration_s", "estimator", "model", "tare", "mapping", "master", "hand", "gains", "schemes", "wall_time_s"}
     assert res["robot"] == "grips6" and res["estimator"] == "momentum" and res["duration_s"] == 5.0
-    keys = {"free_space_drag_rms_n", "free_space_drag_max_n", "contact_error_rms_n", "contact_error_pct_of_peak", "hold_error_pct", "settle_time_s", "passivity_min_energy_j", "max_speed_m_s", "stable"}
+    keys = {
+        "free_space_drag_rms_n",
+        "free_space_drag_max_n",
+        "contact_error_rms_n",
+        "contact_error_pct_of_peak",
+        "hold_error_pct",
+        "settle_time_s",
+        "passivity_min_energy_j",
+        "max_speed_m_s",
+        "stable",
+    }
     for scheme in ("pp", "fp"):
         assert keys <= set(res["schemes"][scheme])
         assert isinstance(res["schemes"][scheme]["free_space_drag_rms_n"], float)

@@ -6,10 +6,10 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from gateway.build import build_plant_robot
-from gateway.config import load_config
-from teleop.mapping import DampedLeastSquaresIK, WorkspaceMapping
 from conftest import REPO
+from proprio.core.build import build_plant_robot
+from proprio.core.config import load_config
+from proprio.core.mapping import DampedLeastSquaresIK, WorkspaceMapping
 
 CONFIGS = REPO / "configs"
 

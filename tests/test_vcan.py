@@ -12,20 +12,21 @@ import subprocess
 import sys
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import can
 import numpy as np
 import pytest
 
 from conftest import DEFAULT_YAML, REPO, Proc, free_port, vcan_overrides
-from drivers.bus import open_bus
-from drivers.ingest import FrameIngest
-from gateway import build
-from gateway.config import load_config
-from gateway.config.schema import Config
-from simulator.arm import SimulatedArm
+from proprio.core import build
+from proprio.core.config import load_config
+from proprio.core.config.schema import Config
+from proprio.drivers.bus import open_bus
+from proprio.drivers.ingest import FrameIngest
+from proprio.simulator.arm import SimulatedArm
 
 pytestmark = pytest.mark.vcan
 
@@ -98,7 +99,9 @@ def test_candump_sees_the_simulator_frames_byte_identical(cfg: Config, vcan: str
 def test_can_logger_recording_is_read_back(cfg: Config, vcan: str, tmp_path: Path) -> None:
     """python-can's own logger records the bus; the project's decoder reads the file."""
     log_file = tmp_path / "bus.log"
-    logger = subprocess.Popen([sys.executable, "-m", "can.logger", "-i", "socketcan", "-c", vcan, "-f", str(log_file)], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    logger = subprocess.Popen(
+        [sys.executable, "-m", "can.logger", "-i", "socketcan", "-c", vcan, "-f", str(log_file)], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True
+    )
     arm = SimulatedArm(cfg)
     tx = open_bus("socketcan", vcan)
     sent_q = []
@@ -187,8 +190,8 @@ def test_the_compiled_ingest_reads_socketcan_as_the_python_reference_does(cfg: C
     in Python.  Joint frames, lost and repeated counters, unknown, 29-bit, short, remote and
     error frames: the store, the counters and bus_off are equal (the receive stamps to 1 ms:
     each socket reads its own copy of the frame)."""
-    from drivers import kernel
-    from drivers.ingest import CAN_ERR_BUSOFF, CAN_ERR_RESTARTED
+    from proprio.drivers import kernel
+    from proprio.drivers.ingest import CAN_ERR_BUSOFF, CAN_ERR_RESTARTED
 
     if kernel.kernel_module is None:
         pytest.skip("drivers._ingest not built")
@@ -247,7 +250,7 @@ class DaemonOnVcan:
     ``silent`` frame ids are not sent (a joint that stopped)."""
 
     def __init__(self, cfg: Config, vcan: str) -> None:
-        from gateway.daemon import Gateway
+        from proprio.gateway.daemon import Gateway
 
         self.cfg = cfg
         self.lines: list[str] = []
@@ -271,7 +274,7 @@ class DaemonOnVcan:
                     pass
             time.sleep(1.0 / self.cfg.simulator.frame_rate_hz)
 
-    def __enter__(self) -> "DaemonOnVcan":
+    def __enter__(self) -> DaemonOnVcan:
         self.gw.start()
         self.player.start()
         self.runner.start()
@@ -297,7 +300,7 @@ class DaemonOnVcan:
 def test_interface_down_is_a_bus_fault_and_recovers(cfg: Config, vcan: str) -> None:
     """`ip link set vcan0 down` → bus_fault and invalid outputs, the daemon keeps
     cycling and reporting; `up` → it reopens by itself and is valid again."""
-    from estimator.quality import Flags
+    from proprio.estimator.quality import Flags
 
     try:
         with DaemonOnVcan(cfg, vcan) as d:
@@ -307,6 +310,9 @@ def test_interface_down_is_a_bus_fault_and_recovers(cfg: Config, vcan: str) -> N
             t_down = time.monotonic()
             d.wait(lambda: bool(gw.last_flags & Flags.BUS_FAULT), 5.0, "bus fault")
             detect_s = time.monotonic() - t_down
+            # the monitor checks the interface every 50 ms (docs/deployment.md: ≤ 50 ms); the
+            # emulated guest runs Python ~25× slower, so the bound is 2 s, not the wait's 5 s
+            assert detect_s < 2.0, f"bus fault detected {detect_s * 1e3:.0f} ms after the interface went down"
             assert not gw.last_flags & Flags.VALID
             n_status, cycles = len(d.lines), gw.stats.cycles
             time.sleep(1.5)
@@ -323,8 +329,8 @@ def test_interface_down_is_a_bus_fault_and_recovers(cfg: Config, vcan: str) -> N
 def test_bus_off_error_frame_and_a_silent_joint_over_vcan(cfg: Config, vcan: str) -> None:
     """A bus-off error frame from the kernel bus → bus_fault until a "restarted" error frame;
     a joint whose frames stop → stale_joint naming it; both recover by themselves."""
-    from drivers.ingest import CAN_ERR_BUSOFF, CAN_ERR_RESTARTED
-    from estimator.quality import Flags
+    from proprio.drivers.ingest import CAN_ERR_BUSOFF, CAN_ERR_RESTARTED
+    from proprio.estimator.quality import Flags
 
     err_flag = 0x20000000  # CAN_ERR_FLAG in the raw can_id
 
@@ -351,44 +357,28 @@ def test_bus_off_error_frame_and_a_silent_joint_over_vcan(cfg: Config, vcan: str
         d.wait(lambda: bool(gw.last_flags & Flags.VALID) and gw.pipeline.mask == 0, 30.0, "recovery when it speaks again")
 
 
-def test_daemon_and_simulator_in_separate_processes(cfg: Config, vcan: str, spawn: Callable[..., Proc], write_config: Callable[..., Path]) -> None:
-    """`proprio sim` plays the arm on vcan0, `proprio run --no-sim` reads it over socketcan,
-    and the wrench arrives over Zenoh in this process."""
-    from gateway.client import GatewayClient
-
-    path = write_config(vcan_overrides())
-    ep = f"tcp/127.0.0.1:{free_port()}"
-    gw = spawn("run", "--no-sim", "--config", str(path), "--listen", ep)
-    sim = spawn("sim", "--config", str(path), "--connect", ep)
-    c = GatewayClient([ep], "proprio/grips6", connect_timeout_s=180.0)
-    try:
-        deadline = time.monotonic() + 180.0
-        while time.monotonic() < deadline and not ((w := c.latest()) is not None and w.valid):
-            assert gw.p.poll() is None and sim.p.poll() is None, "a process died"
-            time.sleep(0.2)
-        w = c.latest()
-        assert w is not None and w.valid, "no valid wrench over Zenoh"
-        c.clear()
-        time.sleep(3.0)
-        ws, _ = c.snapshot()
-        assert len(ws) > 60  # 100 Hz configured; the emulated guest is slow
-        assert all(np.isfinite(s.force_n).all() for _, s in ws)
-        st = c.status(10.0)
-        assert st is not None and st["frames"]["unknown_id"] == 0 and st["frames"]["frames_decoded"] > 0
-    finally:
-        c.close()
-    for p in (sim, gw):
-        rc, _, out = p.stop(signal.SIGTERM, timeout_s=30.0)
-        assert rc == 0, out
-
-
 def test_short_soak_over_vcan(vcan: str, tmp_path: Path) -> None:
-    """tools/soak with a separate simulator on vcan0, at the guest's reduced rate."""
+    """`proprio sim` plays the arm on vcan0, `proprio run --no-sim` reads it over socketcan in
+    another process, and the wrench arrives over Zenoh in the soak's: tools/soak with a
+    separate simulator on vcan0, at the guest's reduced rate."""
     from conftest import vcan_overrides
 
     sets = [f"{k}={__import__('json').dumps(v)}" for k, v in vcan_overrides().items() if not k.startswith("can.")]
     sets += [f"can.{k.split('.', 1)[1]}={v}" for k, v in vcan_overrides().items() if k.startswith("can.") and k not in ("can.interface", "can.channel")]
-    args = [sys.executable, str(REPO / "tools" / "soak"), "--bus", "socketcan", "--channel", vcan, "--duration", "20", "--start-timeout", "240", "--json", str(tmp_path / "soak.json")]
+    args = [
+        sys.executable,
+        str(REPO / "tools" / "soak"),
+        "--bus",
+        "socketcan",
+        "--channel",
+        vcan,
+        "--duration",
+        "20",
+        "--start-timeout",
+        "240",
+        "--json",
+        str(tmp_path / "soak.json"),
+    ]
     for s in sets:
         args += ["--set", s]
     r = subprocess.run(args, cwd=REPO, capture_output=True, text=True, timeout=600)
@@ -396,6 +386,9 @@ def test_short_soak_over_vcan(vcan: str, tmp_path: Path) -> None:
     res = __import__("json").loads((tmp_path / "soak.json").read_text())
     assert res["ok"] and res["exceptions"] == 0
     assert res["frames"]["frames_decoded"] > 500 and res["frames"]["unknown_id"] == 0
+    assert res["exit_codes"] == {"sim": 0, "gateway": 0}, res["exit_codes"]
+    pub = res["published"]  # the subscriber saw the sequence advance over the run: 100 Hz configured, the emulated guest is slow
+    assert pub["cycles"] > 500 and pub["received_seq_span"] > 0.2 * pub["cycles"], pub
 
 
 def test_ingest_rate_over_vcan_is_reported(cfg: Config, vcan: str) -> None:
@@ -406,7 +399,7 @@ def test_ingest_rate_over_vcan_is_reported(cfg: Config, vcan: str) -> None:
     printed (the CI log) for the README."""
     import json
 
-    from bench.perf import ingest_rate
+    from proprio.bench.perf import ingest_rate
 
     rows = [ingest_rate(cfg, fps, 2.0, "socketcan", vcan, drain_hz=cfg.gateway.rate_hz) for fps in (250, 1000, 4000)]  # the guest's daemon rate (100 Hz)
     for r in rows:
@@ -423,13 +416,15 @@ def test_command_path_closes_the_loop_over_vcan(vcan: str, spawn: Callable[..., 
     sends set point frames on vcan0; `proprio sim` follows them; the daemon's measured joint
     state (decoded from vcan0) shows the tip there; when the master stops, the set point holds."""
     from conftest import write_client_auth, write_usrpwd
-    from gateway.client import GatewayClient
-    from gateway.command import mapping_from_config
-    from gateway.wire import CMD_POSE, CommandEncoder
+    from proprio.core.client import GatewayClient
+    from proprio.core.wire import CMD_POSE, CommandEncoder
+    from proprio.gateway.command import mapping_from_config
 
     daemon_auth = write_usrpwd(tmp_path, {"haptic": "haptic-secret"})
     haptic = write_client_auth(tmp_path, "haptic", "haptic-secret")
-    path = write_config({**vcan_overrides(), "gateway.command.enabled": True, "gateway.zenoh.config_file": str(daemon_auth), "gateway.command.limits.timeout_ms": 2000.0})
+    path = write_config(
+        {**vcan_overrides(), "gateway.command.enabled": True, "gateway.zenoh.config_file": str(daemon_auth), "gateway.command.limits.timeout_ms": 2000.0}
+    )
     cfg = load_config(path)
     robot = build.build_plant_robot(cfg)
     mapping = mapping_from_config(cfg)

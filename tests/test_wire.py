@@ -9,8 +9,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from gateway.errors import WireFormatError
-from gateway.wire import WRENCH, JointEncoder, WrenchEncoder, decode_joint, decode_wrench
+from proprio.core.errors import WireFormatError
+from proprio.core.wire import WRENCH, JointEncoder, WrenchEncoder, decode_joint, decode_wrench
 
 
 def test_wrench_layout_matches_the_documented_offsets() -> None:
@@ -83,14 +83,27 @@ def test_status_json_stays_valid_with_non_finite_values() -> None:
     numpy values: the status document becomes null there, and is strict JSON everywhere."""
     import json
 
-    from gateway.status import to_json
+    from proprio.core.status import to_json
 
     def strict(text: str) -> object:
         return json.loads(text, parse_constant=lambda c: pytest.fail(f"{c} in the status JSON"))
 
     assert strict(to_json({"a": 1.5, "b": [np.float64(2.0), np.int32(3)], "c": np.arange(2.0)})) == {"a": 1.5, "b": [2.0, 3], "c": [0.0, 1.0]}
-    doc = {"wrench": {"condition": float("inf"), "force_n": [1.0, float("nan"), 2.0]}, "x": np.float32("nan"),
-           "y": np.array([1.0, -np.inf]), "n": 4, "s": "ok", "t": (np.bool_(True), None)}
-    assert strict(to_json(doc)) == {"wrench": {"condition": None, "force_n": [1.0, None, 2.0]}, "x": None, "y": [1.0, None], "n": 4, "s": "ok", "t": [True, None]}
+    doc = {
+        "wrench": {"condition": float("inf"), "force_n": [1.0, float("nan"), 2.0]},
+        "x": np.float32("nan"),
+        "y": np.array([1.0, -np.inf]),
+        "n": 4,
+        "s": "ok",
+        "t": (np.bool_(True), None),
+    }
+    assert strict(to_json(doc)) == {
+        "wrench": {"condition": None, "force_n": [1.0, None, 2.0]},
+        "x": None,
+        "y": [1.0, None],
+        "n": 4,
+        "s": "ok",
+        "t": [True, None],
+    }
     with pytest.raises(TypeError, match="object is not JSON serializable"):
         to_json({"o": object()})

@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 
 from conftest import DEFAULT_YAML
-from estimator.wrench import WrenchMap, _sym3_eig_extremes
-from gateway.build import build_robot, build_wrench_map
-from gateway.config import load_config
+from proprio.core.build import build_robot, build_wrench_map
+from proprio.core.config import load_config
+from proprio.estimator.wrench import WrenchMap, _sym3_eig_extremes
 
 
 def reference_force(jl: np.ndarray, tau: np.ndarray, w_sqrt: np.ndarray, lambda_max_sq: float, eps: float) -> tuple[np.ndarray, float]:

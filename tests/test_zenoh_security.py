@@ -17,17 +17,20 @@ import signal
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import pytest
 import zenoh
 
 from conftest import REPO, Proc, free_port, wait_for, write_usrpwd
-from gateway.client import GatewayClient
-from gateway.config import load_config
-from gateway.errors import ConfigError
-from gateway.zenoh_io import NotReachable, make_config
+from proprio.core.client import GatewayClient
+from proprio.core.config import load_config
+from proprio.core.errors import ConfigError
+from proprio.core.zenoh_io import NotReachable, make_config
+
+pytestmark = pytest.mark.slow  # every test here runs the daemon, a benchmark or a simulation: seconds to minutes each
 
 KEY_PREFIX = "proprio/grips6"
 START_TIMEOUT_S = 30.0
@@ -46,8 +49,16 @@ BAD_FILES: list[tuple[str, str, str]] = [
     ("own connect endpoint", '{ connect: { endpoints: ["tcp/10.0.0.1:7447"] } }', "connect/endpoints"),
     ("JSON5 syntax", "{ mode: 'peer', ", "zenoh cannot parse it"),
     ("unknown zenoh key", "{ multicast_please: true }", "unknown field"),
-    ("ACL message name", '{ access_control: { enabled: true, rules: [{ id: "r", permission: "allow", flows: ["ingress"], messages: ["publish"], key_exprs: ["a"] }] } }', "unknown variant `publish`"),
-    ("ACL policy naming no rule", '{ access_control: { enabled: true, rules: [], subjects: [{ id: "s", usernames: ["u"] }], policies: [{ rules: ["nope"], subjects: ["s"] }] } }', "rule 'nope'"),
+    (
+        "ACL message name",
+        '{ access_control: { enabled: true, rules: [{ id: "r", permission: "allow", flows: ["ingress"], messages: ["publish"], key_exprs: ["a"] }] } }',
+        "unknown variant `publish`",
+    ),
+    (
+        "ACL policy naming no rule",
+        '{ access_control: { enabled: true, rules: [], subjects: [{ id: "s", usernames: ["u"] }], policies: [{ rules: ["nope"], subjects: ["s"] }] } }',
+        "rule 'nope'",
+    ),
     ("missing dictionary", '{ transport: { auth: { usrpwd: { user: "g", password: "p", dictionary_file: "absent.txt" } } } }', "does not exist"),
     ("usrpwd user without password", '{ transport: { auth: { usrpwd: { user: "g" } } } }', "user and password together"),
     ("missing certificate", '{ transport: { link: { tls: { root_ca_certificate: "absent.pem" } } } }', "does not exist"),
@@ -69,7 +80,9 @@ def test_paths_are_relative_to_their_file_and_own_endpoints_may_repeat_ours(writ
     repeat the YAML's endpoints, and the dictionary format is checked."""
     (tmp_path / "zenoh").mkdir()
     (tmp_path / "zenoh" / "users.txt").write_text("haptic:pw\n")
-    (tmp_path / "zenoh" / "gw.json5").write_text('{ listen: { endpoints: ["tcp/127.0.0.1:7447"] }, transport: { auth: { usrpwd: { user: "g", password: "p", dictionary_file: "users.txt" } } } }')
+    (tmp_path / "zenoh" / "gw.json5").write_text(
+        '{ listen: { endpoints: ["tcp/127.0.0.1:7447"] }, transport: { auth: { usrpwd: { user: "g", password: "p", dictionary_file: "users.txt" } } } }'
+    )
     cfg = load_config(write_config({"gateway.zenoh.config_file": "zenoh/gw.json5", "gateway.zenoh.allow_tare": True}))
     assert cfg.gateway.zenoh.config_file == tmp_path / "zenoh" / "gw.json5"
     conf = make_config("peer", ["tcp/127.0.0.1:7447"], [], cfg.gateway.zenoh.config_file)
@@ -84,7 +97,10 @@ def _tls_file(tmp_path: Path, mtls: bool = True) -> Path:
     for n in ("ca.pem", "gw.pem", "gw.key"):
         (tmp_path / n).write_text("placeholder")  # the loader checks the files exist; zenoh reads them at open
     f = tmp_path / "tls.json5"
-    f.write_text('{ transport: { link: { tls: { root_ca_certificate: "ca.pem", listen_certificate: "gw.pem", listen_private_key: "gw.key", enable_mtls: %s } } } }' % str(mtls).lower())
+    f.write_text(
+        '{ transport: { link: { tls: { root_ca_certificate: "ca.pem", listen_certificate: "gw.pem", listen_private_key: "gw.key", enable_mtls: %s } } } }'
+        % str(mtls).lower()
+    )
     return f
 
 
@@ -126,7 +142,7 @@ def test_allow_tare_needs_authentication(write_config: Callable[..., Path], tmp_
 
 
 def _cli(*args: str, timeout: float = 60.0) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([sys.executable, "-m", "gateway.cli", *args], cwd=REPO, capture_output=True, text=True, timeout=timeout)
+    return subprocess.run([sys.executable, "-m", "proprio.cli", *args], cwd=REPO, capture_output=True, text=True, timeout=timeout)
 
 
 def test_cli_stops_with_exit_code_2_naming_the_key(write_config: Callable[..., Path], tmp_path: Path) -> None:
@@ -139,7 +155,10 @@ def test_cli_stops_with_exit_code_2_naming_the_key(write_config: Callable[..., P
     # a file that turns multicast scouting on: check-config and run both refuse it
     bad = tmp_path / "multicast.json5"
     bad.write_text("{ scouting: { multicast: { enabled: true } } }")
-    for cmd in (["check-config", str(write_config({"gateway.zenoh.config_file": str(bad)}))], ["run", "--listen", f"tcp/127.0.0.1:{port}", "--zenoh-config", str(bad)]):
+    for cmd in (
+        ["check-config", str(write_config({"gateway.zenoh.config_file": str(bad)}))],
+        ["run", "--listen", f"tcp/127.0.0.1:{port}", "--zenoh-config", str(bad)],
+    ):
         r = _cli(*cmd)
         lines = [ln for ln in r.stderr.splitlines() if ln.strip()]
         assert r.returncode == 2 and len(lines) == 1 and "'gateway.zenoh.config_file'" in lines[0] and "multicast" in lines[0], (cmd, r.stdout, r.stderr)
@@ -147,7 +166,9 @@ def test_cli_stops_with_exit_code_2_naming_the_key(write_config: Callable[..., P
     r = _cli("watch", "--once", "--connect", f"tcp/127.0.0.1:{port}", "--zenoh-config", str(bad), "--timeout", "1")
     assert r.returncode == 2 and "'--zenoh-config'" in r.stderr, r.stdout + r.stderr
     # mTLS covers TLS endpoints only: a tcp endpoint added on the command line stops start-up (checked when the session opens)
-    tls_cfg = write_config({"gateway.zenoh.config_file": str(_tls_file(tmp_path)), "gateway.zenoh.allow_tare": True, "gateway.zenoh.listen": [f"tls/127.0.0.1:{port}"]})
+    tls_cfg = write_config(
+        {"gateway.zenoh.config_file": str(_tls_file(tmp_path)), "gateway.zenoh.allow_tare": True, "gateway.zenoh.listen": [f"tls/127.0.0.1:{port}"]}
+    )
     r = _cli("run", "--config", str(tls_cfg), "--listen", f"tcp/127.0.0.1:{port}")
     assert r.returncode == 2 and "'gateway.zenoh.allow_tare'" in r.stderr and f"tcp/127.0.0.1:{port}" in r.stderr, r.stdout + r.stderr
     # `proprio estimate` declares tare itself in the split wiring: its own session must authenticate too
@@ -254,7 +275,13 @@ def test_acl_example_only_the_haptic_client_subscribes(spawn: Callable[..., Proc
                         pub.put(payload)
                         time.sleep(0.002)
                 else:
-                    wait_for(lambda: (pub.put(payload), (x := haptic.status(timeout_s=0.5)) is not None and x["command"]["rejected"]["version"] > 0)[1], 10.0, "the haptic user's command counted", gw, poll_s=0.2)
+                    wait_for(
+                        lambda: (pub.put(payload), (x := haptic.status(timeout_s=0.5)) is not None and x["command"]["rejected"]["version"] > 0)[1],
+                        10.0,
+                        "the haptic user's command counted",
+                        gw,
+                        poll_s=0.2,
+                    )
             finally:
                 sess.close()
         st = wait_for(haptic.status, 5.0, "the status query")
@@ -275,11 +302,30 @@ def make_pki(pki: Path) -> None:
     client's, and a client certificate from another CA (``rogue``), as tls.json5 describes."""
     pki.mkdir(parents=True, exist_ok=True)
     for ca in ("ca", "rogue-ca"):
-        _openssl("req", "-x509", "-newkey", "rsa:2048", "-nodes", "-days", "2", "-subj", f"/CN=proprio-{ca}", "-keyout", f"{ca}.key", "-out", f"{ca}.pem", cwd=pki)
+        _openssl(
+            "req", "-x509", "-newkey", "rsa:2048", "-nodes", "-days", "2", "-subj", f"/CN=proprio-{ca}", "-keyout", f"{ca}.key", "-out", f"{ca}.pem", cwd=pki
+        )
     (pki / "san.ext").write_text("subjectAltName=IP:127.0.0.1,DNS:localhost\n")
     for name, ca in (("gateway", "ca"), ("haptic", "ca"), ("rogue", "rogue-ca")):
         _openssl("req", "-newkey", "rsa:2048", "-nodes", "-subj", f"/CN={name}", "-keyout", f"{name}.key", "-out", f"{name}.csr", cwd=pki)
-        _openssl("x509", "-req", "-days", "2", "-in", f"{name}.csr", "-CA", f"{ca}.pem", "-CAkey", f"{ca}.key", "-CAcreateserial", "-extfile", "san.ext", "-out", f"{name}.pem", cwd=pki)
+        _openssl(
+            "x509",
+            "-req",
+            "-days",
+            "2",
+            "-in",
+            f"{name}.csr",
+            "-CA",
+            f"{ca}.pem",
+            "-CAkey",
+            f"{ca}.key",
+            "-CAcreateserial",
+            "-extfile",
+            "san.ext",
+            "-out",
+            f"{name}.pem",
+            cwd=pki,
+        )
 
 
 def test_tls_example_mutual_tls_on_loopback(spawn: Callable[..., Proc], write_config: Callable[..., Path], tmp_path: Path) -> None:
@@ -335,7 +381,7 @@ def test_the_split_wiring_off_this_machine_needs_authentication(write_config: Ca
     """`proprio estimate` turns joint state from Zenoh into the wrench: on loopback it runs as
     before (the tests of the split wiring), on any other endpoint only with an authenticating
     session; the refusal comes before any session opens (192.0.2.1 is a documentation address)."""
-    from gateway.zenoh_io import is_loopback
+    from proprio.core.zenoh_io import is_loopback
 
     assert all(is_loopback(e) for e in ("tcp/127.0.0.1:7447", "tls/localhost:7447", "tcp/[::1]:7447", "tcp/127.0.0.5:1#iface=lo"))
     assert not any(is_loopback(e) for e in ("tcp/192.0.2.1:7447", "tcp/0.0.0.0:7447", "tcp/[::]:7447", "tls/gateway.lab:7447"))

@@ -52,7 +52,9 @@ def link(name: str, m: float, com: tuple[float, float, float], inertia: str) -> 
     return f'  <link name="{name}"><inertial><origin xyz="{com[0]} {com[1]} {com[2]}"/><mass value="{m}"/>{inertia}</inertial></link>\n'
 
 
-def joint(name: str, parent: str, child: str, xyz: tuple[float, float, float], axis: str, lo: float, hi: float, vel: float, effort: float, rpy: str = "0 0 0") -> str:
+def joint(
+    name: str, parent: str, child: str, xyz: tuple[float, float, float], axis: str, lo: float, hi: float, vel: float, effort: float, rpy: str = "0 0 0"
+) -> str:
     return (
         f'  <joint name="{name}" type="revolute"><parent link="{parent}"/><child link="{child}"/>'
         f'<origin xyz="{xyz[0]} {xyz[1]} {xyz[2]}" rpy="{rpy}"/><axis xyz="{axis}"/>'

@@ -1,5 +1,6 @@
 """Run the whole test suite the way CI does (``make test``).
 
+0. ``tools/check.py --no-tests``: ruff (lint, format), mypy, the import contracts;
 1. pytest over ``tests/`` without the ``vcan`` tests;
 2. ``tools/vcan-test``: the tests that need a real SocketCAN bus, natively where
    vcan0 exists, otherwise in a Linux guest under QEMU (it installs what it needs
@@ -23,7 +24,12 @@ def main(argv: list[str] | None = None) -> int:
     extra = list(sys.argv[1:] if argv is None else argv)
     skip_vcan = "--no-vcan" in extra
     extra = [a for a in extra if a != "--no-vcan"]
-    cmd = [sys.executable, "-m", "pytest", "-m", "not vcan", *extra]
+    check = [sys.executable, str(REPO / "tools" / "check.py"), "--no-tests"]
+    print("+", " ".join(check), flush=True)
+    crc = subprocess.call(check, cwd=REPO)
+    if crc != 0:
+        print(f"error: the static checks failed (exit {crc})", file=sys.stderr)
+    cmd = [sys.executable, "-m", "pytest", "-m", "not vcan", "--durations=30", *extra]  # the slowest, in the CI log
     print("+", " ".join(cmd), flush=True)
     rc = subprocess.call(cmd, cwd=REPO)
     if rc == 5:
@@ -31,13 +37,13 @@ def main(argv: list[str] | None = None) -> int:
         rc = 1
     if skip_vcan:
         print("warning: --no-vcan: the SocketCAN tests were NOT run", file=sys.stderr)
-        return rc
+        return crc or rc
     vcmd = [sys.executable, str(REPO / "tools" / "vcan-test")]
     print("+", " ".join(vcmd), flush=True)
     vrc = subprocess.call(vcmd, cwd=REPO)
     if vrc != 0:
         print(f"error: the vcan tests failed (exit {vrc})", file=sys.stderr)
-    return rc or vrc
+    return crc or rc or vrc
 
 
 if __name__ == "__main__":

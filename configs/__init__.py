@@ -1,0 +1,1 @@
+"""The reference robot installations (YAML, URDF, DBC) shipped as package data."""

@@ -1,0 +1,218 @@
+"""Config → objects: the one place that turns a validated config into models,
+actuators, the ingest and the estimation stage (used by the daemon, the
+estimator process, the simulator and the benchmarks)."""
+
+from __future__ import annotations
+
+from dataclasses import asdict
+from typing import Any
+
+import numpy as np
+import pinocchio as pin
+
+from proprio.core.config.schema import Config, JointConfig
+from proprio.core.errors import ConfigError
+from proprio.core.pipeline import Pipeline
+from proprio.core.tare import TareControl
+from proprio.drivers.dbc import MessageCodec, SignalError, load_dbc
+from proprio.drivers.ingest import FrameIngest, JointFrameSpec
+from proprio.drivers.store import JointSampleStore
+from proprio.estimator.actuators import Actuator, make_actuator
+from proprio.estimator.base import estimator_class
+from proprio.estimator.friction import CoulombViscous
+from proprio.estimator.joint_state import JointStateBuilder
+from proprio.estimator.model import RobotModel
+from proprio.estimator.stage import EstimationStage
+from proprio.estimator.wrench import WrenchMap
+
+# the velocity differentiator and later estimators read this many past positions
+HISTORY_LEN = 64
+
+
+def build_plant_robot(cfg: Config) -> RobotModel:
+    """The URDF's model with the config's armature and locked joints: the simulator's truth."""
+    cc = cfg.robot.closed_chain
+    return RobotModel.from_urdf(
+        cfg.robot.urdf,
+        cfg.robot.tip_frame,
+        cfg.joint_names,
+        armature_kgm2=[j.armature_kgm2 for j in cfg.joints],
+        gravity_m_s2=cfg.robot.gravity_m_s2,
+        closed_chain=None if cc is None else {k: dict(v) for k, v in cc.tree.items()},
+        loops=() if cc is None else cc.loops,
+        locked_joints=cfg.robot.locked_joints,
+    )
+
+
+def _identified(cfg: Config) -> Any:
+    if cfg.robot.parameters is None:
+        return None
+    from proprio.core import params
+    from proprio.core.config import model_joint_names
+
+    return params.load(cfg.robot.parameters, cfg.joint_names, model_joint_names(cfg))
+
+
+def build_robot(cfg: Config) -> RobotModel:
+    """The estimators' model: the URDF, with the identified parameters when ``robot.parameters`` is set."""
+    robot = build_plant_robot(cfg)
+    ident = _identified(cfg)
+    if ident is None:
+        return robot
+    m = robot.model
+    bodies = robot.body_names
+    for i, name in enumerate(bodies, start=1):
+        m.inertias[i] = pin.Inertia.FromDynamicParameters(ident.bodies[name])
+    arm = np.zeros(m.nv)
+    for n in cfg.joint_names:
+        arm[bodies.index(n)] = ident.joints[n].armature_kgm2
+    m.armature = arm
+    return robot
+
+
+def build_actuators(cfg: Config) -> list[Actuator]:
+    out = []
+    for j in cfg.joints:
+        params = {k: v for k, v in asdict(j.actuator).items() if k != "kind"}
+        out.append(make_actuator(j.actuator.kind, **params))
+    return out
+
+
+def joint_signal_names(j: JointConfig) -> list[str]:
+    """Signals in the order the ingest expects: position, [p_a, p_b], [current], [counter], [status]."""
+    s = j.signals
+    names = [s.position]
+    if s.pressure_a and s.pressure_b:
+        names += [s.pressure_a, s.pressure_b]
+    if s.current:
+        names.append(s.current)
+    if s.counter:
+        names.append(s.counter)
+    if s.status:
+        names.append(s.status)
+    return names
+
+
+def _signal_key(i: int, j: JointConfig, signal: str | None) -> str:
+    """The config key of joint ``i``'s ``signal`` (its frame if no role names it)."""
+    for role in ("position", "pressure_a", "pressure_b", "current", "counter", "status"):
+        if signal is not None and getattr(j.signals, role) == signal:
+            return f"joints[{i}].signals.{role}"
+    return f"joints[{i}].frame"
+
+
+def build_codecs(cfg: Config) -> list[MessageCodec]:
+    """Each joint's sensor frame codec; a layout no codec path handles is a ConfigError naming the signal's key."""
+    db = load_dbc(cfg.can.dbc)
+    out = []
+    for i, j in enumerate(cfg.joints):
+        try:
+            out.append(MessageCodec(db.get_message_by_name(j.frame), joint_signal_names(j)))
+        except SignalError as e:
+            raise ConfigError(_signal_key(i, j, e.signal), str(e)) from None
+        except KeyError as e:  # load_config checks the names first; kept so a caller's config cannot traceback here
+            raise ConfigError(f"joints[{i}].frame", f"{e.args[0] if e.args else e}") from None
+    return out
+
+
+def build_ingest(cfg: Config) -> FrameIngest:
+    """The ingest of the joints' sensor frames; ConfigError (naming the key) for a counter or
+    status signal the store cannot hold exactly (``drivers.ingest.JointFrameSpec``)."""
+    codecs = build_codecs(cfg)
+    specs = []
+    for i, (j, codec) in enumerate(zip(cfg.joints, codecs)):
+        s = j.signals
+        modulo = 16
+        if s.counter:
+            modulo = 1 << codec.plan(s.counter).length
+        try:
+            specs.append(
+                JointFrameSpec(
+                    joint_index=i,
+                    codec=codec,
+                    has_pressures=bool(s.pressure_a and s.pressure_b),
+                    has_current=bool(s.current),
+                    has_counter=bool(s.counter),
+                    has_status=bool(s.status),
+                    counter_modulo=modulo,
+                )
+            )
+        except SignalError as e:
+            raise ConfigError(_signal_key(i, j, e.signal), str(e)) from None
+    return FrameIngest(specs=specs, store=JointSampleStore(len(cfg.joints), HISTORY_LEN))
+
+
+def build_joint_state_builder(cfg: Config) -> JointStateBuilder:
+    vf = cfg.estimator.velocity_filter
+    return JointStateBuilder(
+        build_actuators(cfg),
+        [j.position_scale for j in cfg.joints],
+        [j.position_offset_rad for j in cfg.joints],
+        vf.window,
+        vf.polyorder,
+        cfg.can.sensor_period_ms * 1e-3,
+    )
+
+
+def build_friction(cfg: Config) -> CoulombViscous:
+    """The estimators' friction: the joints' (or the identified, with ``robot.parameters``)."""
+    ident = _identified(cfg)
+    vs = np.array([j.friction.smooth_velocity_rad_s for j in cfg.joints])
+    if ident is not None:
+        j = ident.joints
+        return CoulombViscous(np.array([j[n].coulomb_nm for n in cfg.joint_names]), np.array([j[n].viscous_nm_s_per_rad for n in cfg.joint_names]), vs)
+    return CoulombViscous(np.array([j.friction.coulomb_nm for j in cfg.joints]), np.array([j.friction.viscous_nm_s_per_rad for j in cfg.joints]), vs)
+
+
+def build_estimator(cfg: Config, robot: RobotModel, kind: str | None = None, friction: CoulombViscous | None = None) -> Any:
+    """The configured estimator (or ``kind``), with its gains; defaults derived from the rate."""
+    est_cfg = cfg.estimator
+    kind = kind or est_cfg.kind
+    friction = friction or build_friction(cfg)
+    cls = estimator_class(kind)
+    dt = 1.0 / cfg.gateway.rate_hz
+    if kind == "momentum":
+        return cls(robot, friction, est_cfg.momentum.gain_per_s)
+    if kind == "direct":
+        d = est_cfg.direct
+        return cls(robot, friction, d.window, d.polyorder, dt, d.lowpass_hz)
+    if kind in ("luenberger", "sliding"):
+        o = est_cfg.luenberger if kind == "luenberger" else est_cfg.sliding
+        bw = o.bandwidth_hz if o.bandwidth_hz is not None else cfg.gateway.rate_hz / 40.0
+        if kind == "luenberger":
+            return cls(robot, friction, bw, o.damping_ratio)
+        return cls(robot, friction, bw, o.damping_ratio, o.k3_rad_s, o.k4_rad_s2, o.boundary_layer_rad)
+    raise ValueError(f"estimator {kind!r} is registered but not wired in gateway.build")  # pragma: no cover
+
+
+def build_stage(cfg: Config, robot: RobotModel | None = None, kind: str | None = None, friction: CoulombViscous | None = None) -> EstimationStage:
+    robot = robot or build_robot(cfg)
+    friction = friction or build_friction(cfg)
+    est_cfg = cfg.estimator
+    estimator = build_estimator(cfg, robot, kind, friction)
+    wm = est_cfg.wrench
+    return EstimationStage(
+        robot, estimator, build_wrench_map(cfg, robot, friction), wm.max_condition, est_cfg.warmup_ms * 1e-3, est_cfg.max_force_n, est_cfg.max_torque_nm
+    )
+
+
+def build_wrench_map(cfg: Config, robot: RobotModel, friction: CoulombViscous | None = None) -> WrenchMap:
+    wm = cfg.estimator.wrench
+    fr = friction or build_friction(cfg)
+    std = np.array(wm.joint_torque_std_nm, dtype=float) if wm.joint_torque_std_nm else np.maximum(fr.fc, 0.1)
+    return WrenchMap(robot, wm.max_damping, wm.singular_threshold, wm.mode, std)
+
+
+def build_pipeline(cfg: Config, ingest: FrameIngest, builder: JointStateBuilder, stage: EstimationStage | None, tare: TareControl) -> Pipeline:
+    """The per-cycle pipeline of the daemon and of replay (the same, so replay is bit for bit):
+    staleness, error hold, and the gap check on the velocity filter's window."""
+    return Pipeline(
+        ingest,
+        builder,
+        stage,
+        tare,
+        cfg.can.stale_after_ms * 1e-3,
+        cfg.can.error_hold_ms * 1e-3,
+        refill_frames=cfg.estimator.velocity_filter.window,
+        sensor_period_s=cfg.can.sensor_period_ms * 1e-3,
+    )

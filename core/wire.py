@@ -1,0 +1,218 @@
+"""The Zenoh wire format, version 1: compact little-endian binary layouts.
+
+Documented in docs/wire-format.md so a C++ haptic client can
+implement it.  Every message starts with the same 32-byte header:
+
+    offset size type  field
+    0      1    u8    version (= 1)
+    1      1    u8    kind-specific byte: wrench → frame id; joint messages → number of joints n
+    2      2    u16   flags (estimator.quality.Flags; bit 0 = VALID)
+    4      4    u32   joint fault mask (bit i: joint i stale, never seen or sensor fault)
+    8      8    u64   seq (per publisher, +1 per message, starts at 0)
+    16     8    i64   sample time, ns since the Unix epoch: bus timestamp of the newest joint frame used
+    24     8    i64   publish time, ns since the Unix epoch
+
+Wrench (88 bytes): header, then fx fy fz (N), tx ty tz (N·m) as 6 × f64 — the wrench
+applied by the environment to the tool, at the tip frame origin, axes given by the
+frame id (0 = world-aligned) — then f32 Jacobian condition number, f32 data age in
+ms (publish time minus the oldest joint frame used).
+
+Joint state (40 + 24n bytes): header, f64 cycle dt (s), then q (rad), q̇ (rad/s) and
+measured τm (N·m), each n × f64.
+
+Joint torques (40 + 8n bytes): header, f64 cycle dt (s), then τ̂ext (N·m), n × f64.
+
+Command (master → gateway, ``P/command``; gateway.command), its own 32-byte header:
+
+    0  u8 version (= 1) · 1 u8 mode (1 = pose, 2 = joint) · 2 u16 flags (bit 0: pose carries
+    an orientation) · 4 u32 count of f64 values that follow · 8 u64 seq (must increase) ·
+    16 i64 sample time (ns since the Unix epoch: when the master measured it) · 24 i64 publish time
+
+then pose (count 7, 88 bytes): x y z (m, master base axes), qx qy qz qw (unit quaternion of
+the master tool in master base axes, read only with flag bit 0); joint (count n, 32 + 8n
+bytes): q (rad), n × f64, in config order.
+"""
+
+from __future__ import annotations
+
+import struct
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from proprio.core.errors import WireFormatError
+
+DASHBOARD_RATE_HZ = 50.0
+"""A dashboard's rate (Hz): how often ``proprio watch`` and the Foxglove bridge take the
+per-cycle topics by default (``--rate-hz``; 0: every sample).  A dashboard needs tens of
+hertz, not every 1 kHz cycle; recorders keep every sample."""
+
+VERSION = 1
+HEADER = struct.Struct("<BBHIQqq")
+WRENCH = struct.Struct("<BBHIQqq6dff")
+DT = struct.Struct("<d")
+FRAME_WORLD_ALIGNED = 0
+FRAME_NAMES = {FRAME_WORLD_ALIGNED: "tip (world-aligned axes)"}
+assert HEADER.size == 32 and WRENCH.size == 88
+
+CMD_HEADER = struct.Struct("<BBHIQqq")
+CMD_POSE = 1
+CMD_JOINT = 2
+CMD_HAS_ORIENTATION = 1
+CMD_POSE_COUNT = 7
+CMD_MAX_COUNT = 64
+
+
+@dataclass(frozen=True)
+class WrenchSample:
+    """A decoded wrench message.  Forces in N, torques in N·m, times in ns since the Unix epoch."""
+
+    seq: int
+    sample_time_ns: int
+    publish_time_ns: int
+    frame_id: int
+    flags: int
+    joint_fault_mask: int
+    force_n: tuple[float, float, float]
+    torque_nm: tuple[float, float, float]
+    condition: float
+    data_age_ms: float
+
+    @property
+    def valid(self) -> bool:
+        return bool(self.flags & 1)
+
+
+@dataclass(frozen=True)
+class JointSample:
+    """A decoded joint-state or joint-torque message; arrays are per joint, in config order."""
+
+    seq: int
+    sample_time_ns: int
+    publish_time_ns: int
+    flags: int
+    joint_fault_mask: int
+    dt_s: float
+    arrays: tuple[NDArray[np.float64], ...]
+
+
+class WrenchEncoder:
+    """Packs into one preallocated buffer (no allocation but the final ``bytes``)."""
+
+    def __init__(self, frame_id: int = FRAME_WORLD_ALIGNED) -> None:
+        self.buf = bytearray(WRENCH.size)
+        self.frame_id = frame_id
+        self.seq = 0
+
+    def pack(self, flags: int, mask: int, sample_ns: int, publish_ns: int, w: NDArray[np.float64], condition: float, age_ms: float) -> bytearray:
+        cond = condition if condition < 3.0e38 else 3.0e38
+        WRENCH.pack_into(self.buf, 0, VERSION, self.frame_id, flags, mask, self.seq, sample_ns, publish_ns, w[0], w[1], w[2], w[3], w[4], w[5], cond, age_ms)
+        self.seq += 1
+        return self.buf
+
+
+class JointEncoder:
+    """Joint state (3 arrays) or joint torques (1 array) for ``n`` joints."""
+
+    def __init__(self, n: int, n_arrays: int) -> None:
+        self.n = n
+        self.n_arrays = n_arrays
+        self.buf = bytearray(HEADER.size + DT.size + 8 * n * n_arrays)
+        self._view = np.frombuffer(self.buf, dtype="<f8", offset=HEADER.size + DT.size)
+        self.seq = 0
+
+    def pack(self, flags: int, mask: int, sample_ns: int, publish_ns: int, dt_s: float, *arrays: NDArray[np.float64]) -> bytearray:
+        HEADER.pack_into(self.buf, 0, VERSION, self.n, flags, mask, self.seq, sample_ns, publish_ns)
+        DT.pack_into(self.buf, HEADER.size, dt_s)
+        for k, a in enumerate(arrays):
+            self._view[k * self.n : (k + 1) * self.n] = a
+        self.seq += 1
+        return self.buf
+
+
+def decode_wrench(payload: bytes | bytearray | memoryview) -> WrenchSample:
+    if len(payload) != WRENCH.size:
+        raise WireFormatError(f"wrench payload must be {WRENCH.size} bytes, got {len(payload)}")
+    v = WRENCH.unpack(payload)
+    if v[0] != VERSION:
+        raise WireFormatError(f"unsupported wrench layout version {v[0]} (this client reads {VERSION})")
+    return WrenchSample(
+        seq=v[4],
+        sample_time_ns=v[5],
+        publish_time_ns=v[6],
+        frame_id=v[1],
+        flags=v[2],
+        joint_fault_mask=v[3],
+        force_n=(v[7], v[8], v[9]),
+        torque_nm=(v[10], v[11], v[12]),
+        condition=v[13],
+        data_age_ms=v[14],
+    )
+
+
+def decode_joint(payload: bytes | bytearray | memoryview, n_arrays: int) -> JointSample:
+    if len(payload) < HEADER.size + DT.size:
+        raise WireFormatError(f"joint payload too short: {len(payload)} bytes")
+    version, n, flags, mask, seq, sample, publish = HEADER.unpack_from(payload, 0)
+    if version != VERSION:
+        raise WireFormatError(f"unsupported joint layout version {version} (this client reads {VERSION})")
+    expected = HEADER.size + DT.size + 8 * n * n_arrays
+    if len(payload) != expected:
+        raise WireFormatError(f"joint payload for n={n} and {n_arrays} arrays must be {expected} bytes, got {len(payload)}")
+    (dt,) = DT.unpack_from(payload, HEADER.size)
+    flat = np.frombuffer(bytes(payload), dtype="<f8", offset=HEADER.size + DT.size)
+    arrays = tuple(flat[k * n : (k + 1) * n].copy() for k in range(n_arrays))
+    return JointSample(seq=seq, sample_time_ns=sample, publish_time_ns=publish, flags=flags, joint_fault_mask=mask, dt_s=dt, arrays=arrays)
+
+
+@dataclass(frozen=True)
+class CommandSample:
+    """A decoded command.  Pose: ``values`` = x y z (m, master axes), qx qy qz qw; joint: q (rad)."""
+
+    mode: int
+    flags: int
+    seq: int
+    sample_time_ns: int
+    publish_time_ns: int
+    values: tuple[float, ...]
+
+    @property
+    def has_orientation(self) -> bool:
+        return bool(self.flags & CMD_HAS_ORIENTATION)
+
+
+class CommandEncoder:
+    """Packs commands (the master's side) into one buffer per layout; ``seq`` +1 per message."""
+
+    def __init__(self, mode: int, n_joints: int = 0) -> None:
+        if mode not in (CMD_POSE, CMD_JOINT):
+            raise ValueError(f"unknown command mode {mode}")
+        self.mode = mode
+        self.count = CMD_POSE_COUNT if mode == CMD_POSE else int(n_joints)
+        self.body = struct.Struct(f"<{self.count}d")
+        self.buf = bytearray(CMD_HEADER.size + self.body.size)
+        self.seq = 0
+
+    def pack(self, values: NDArray[np.float64] | tuple[float, ...] | list[float], sample_ns: int, publish_ns: int, flags: int = 0) -> bytes:
+        """:param values: pose: x y z (m) [+ qx qy qz qw, with ``flags`` bit 0]; joint: q (rad)."""
+        v = list(values)
+        if self.mode == CMD_POSE and len(v) == 3:
+            v += [0.0, 0.0, 0.0, 1.0]
+        CMD_HEADER.pack_into(self.buf, 0, VERSION, self.mode, flags, self.count, self.seq, sample_ns, publish_ns)
+        self.body.pack_into(self.buf, CMD_HEADER.size, *v)
+        self.seq += 1
+        return bytes(self.buf)
+
+
+def decode_command(payload: bytes | bytearray | memoryview) -> CommandSample:
+    """Raises WireFormatError (its message starts with the reason: ``malformed``, ``version``)."""
+    if len(payload) < CMD_HEADER.size:
+        raise WireFormatError(f"malformed: command payload of {len(payload)} bytes is shorter than its {CMD_HEADER.size}-byte header")
+    version, mode, flags, count, seq, sample, publish = CMD_HEADER.unpack_from(payload, 0)
+    if version != VERSION:
+        raise WireFormatError(f"version: unsupported command layout version {version} (this gateway reads {VERSION})")
+    if count > CMD_MAX_COUNT or len(payload) != CMD_HEADER.size + 8 * count:
+        raise WireFormatError(f"malformed: a command with {count} values must be {CMD_HEADER.size + 8 * min(count, CMD_MAX_COUNT)} bytes, got {len(payload)}")
+    values = struct.unpack_from(f"<{count}d", payload, CMD_HEADER.size)
+    return CommandSample(mode=mode, flags=flags, seq=seq, sample_time_ns=sample, publish_time_ns=publish, values=values)
