@@ -1095,9 +1095,10 @@ def main(quick: bool, json_path: Path | None, say: Say = print) -> int:
     # alternating pairs (a hop, then the daemon), its figure the median pair's (one pair
     # read +59 to +105 µs in four runs on one path: the spread is the host's)
     locked_pairs = []
+    pair_run_s = base_s if quick else base_s / 2  # a loaded quick run's 2.5 s kept no valid sample
     for _ in range(1 if quick else 3):
-        hop_k = bare_zenoh(base_s / 2, g.gateway.rate_hz, say)
-        run_k = deployed_latency(configs["grips6"], g, base_s / 2, say, phase_lock=True)
+        hop_k = bare_zenoh(pair_run_s, g.gateway.rate_hz, say)
+        run_k = deployed_latency(configs["grips6"], g, pair_run_s, say, phase_lock=True)
         run_k["bare_zenoh_just_before"] = hop_k
         locked_pairs.append(run_k)
     locked = median_by(locked_pairs, _added)

@@ -17,6 +17,12 @@ import yaml
 REPO = Path(__file__).resolve().parents[1]
 DEFAULT_YAML = REPO / "configs" / "grips6.yaml"
 
+# A live test whose assertions bound rates, losses or stop times of real processes on this
+# 2-core shared host: a throttled stretch of the host (steal, a neighbour) can last tens of
+# seconds and fail one run; such a test runs again after a pause (pytest-rerunfailures, shown
+# as R in the log and counted in the summary), and a fault that is the code's fails every run.
+LOAD_SENSITIVE = pytest.mark.flaky(reruns=2, reruns_delay=20)
+
 
 def example_robot_urdf(relative: str) -> Path:
     """A URDF of the ``example-robot-data`` package (the test extra), e.g.

@@ -17,13 +17,14 @@ from pathlib import Path
 
 import pytest
 
-from conftest import REPO
+from conftest import LOAD_SENSITIVE, REPO
 from proprio.core.wire import DT, HEADER, WRENCH
 from proprio.drivers import kernel as ingest_kernel
 from proprio.estimator import kernels
 
 
 @pytest.mark.slow
+@LOAD_SENSITIVE
 def test_bench_perf_quick_writes_the_documented_json(tmp_path: Path) -> None:
     out = tmp_path / "perf.json"
     r = subprocess.run(

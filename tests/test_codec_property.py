@@ -147,8 +147,8 @@ def message(frame_id: int, length: int, signals: list[Signal], placed: dict[str,
 @st.composite
 def layouts(draw: st.DrawFn, frame_id: int = 0x100, multiplexed: bool | None = None) -> Layout:
     """One random message (see the module docstring)."""
-    length = draw(st.sampled_from(FRAME_LENGTHS), label="length")
-    mux = (draw(st.booleans(), label="multiplexed") if multiplexed is None else multiplexed) and length >= 2
+    length = draw(st.sampled_from(FRAME_LENGTHS))
+    mux = (draw(st.booleans()) if multiplexed is None else multiplexed) and length >= 2
     used: set[int] = set()
     signals: list[Signal] = []
     placed: dict[str, Placed] = {}
@@ -156,7 +156,7 @@ def layouts(draw: st.DrawFn, frame_id: int = 0x100, multiplexed: bool | None = N
         signals.append(Signal("MUX", 0, 8, is_multiplexer=True))
         used |= set(range(8))
         placed["MUX"] = Placed("MUX", 0, 8, False, "int", False, None)
-    for k in range(draw(st.integers(1, 6), label="signals")):
+    for k in range(draw(st.integers(1, 6))):
         name = f"S{k}"
         kind = draw(st.sampled_from(("int", "int", "int", "f32", "f64")))
         if kind == "f32" and 8 * length < 32 or kind == "f64" and 8 * length < 64:
@@ -169,7 +169,7 @@ def layouts(draw: st.DrawFn, frame_id: int = 0x100, multiplexed: bool | None = N
             continue
         used |= occ
         signed = kind == "int" and draw(st.booleans())
-        identity = draw(st.integers(0, 3), label="identity") == 0  # cantools' identity conversion, a quarter of the signals
+        identity = draw(st.integers(0, 3)) == 0  # cantools' identity conversion, a quarter of the signals
         conv = BaseConversion.factory(scale=1 if identity else draw(SCALES), offset=0 if identity else draw(OFFSETS), is_float=kind != "int")
         page = draw(st.sampled_from((None, 0, 1))) if mux else None
         sig, pl = place(name, kind, n, big, shift, signed, conv, length, page)
@@ -179,7 +179,7 @@ def layouts(draw: st.DrawFn, frame_id: int = 0x100, multiplexed: bool | None = N
         sig, pl = place("S9", "int", 1, False, 8 if mux else 0, False, None, length)
         signals.append(sig)
         placed["S9"] = pl
-    return message(frame_id, length, signals, placed, draw(st.booleans(), label="extended"))
+    return message(frame_id, length, signals, placed, draw(st.booleans()))
 
 
 # Layouts a random draw reaches rarely, by hand: a float64 filling a classic frame (either
@@ -447,7 +447,7 @@ def _python_only(lay: Layout, roles: dict[str, str | None]) -> bool:
 @st.composite
 def ingest_rigs(draw: st.DrawFn) -> tuple[list[Layout], list[dict[str, str | None]]]:
     lays, roles = [], []
-    for k in range(draw(st.integers(1, 3), label="messages")):
+    for k in range(draw(st.integers(1, 3))):
         lay = draw(layouts(frame_id=0x100 + k))
         r = _roles(lay, _Draw(draw))  # type: ignore[arg-type]
         if r is not None:

@@ -21,7 +21,7 @@ import numpy as np
 import pytest
 import yaml
 
-from conftest import DEFAULT_YAML, Proc, free_port, run_cycles, wait_for
+from conftest import DEFAULT_YAML, LOAD_SENSITIVE, Proc, free_port, run_cycles, wait_for
 from proprio.core.client import GatewayClient
 from proprio.core.config import load_config
 from proprio.estimator.quality import Flags
@@ -57,6 +57,7 @@ class NotifySocket:
 
 @pytest.mark.slow
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT], ids=["SIGTERM", "SIGINT"])
+@LOAD_SENSITIVE
 def test_a_signal_stops_within_a_second_with_the_recording_finalized(tmp_path: Path, sig: int) -> None:
     """Under a systemd-like environment: READY=1 once cycling, WATCHDOG=1 pings at half the
     watchdog period, STOPPING=1, and a stop within 1 s leaving a complete MCAP and exit 0."""

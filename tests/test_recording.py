@@ -20,6 +20,7 @@ import yaml
 from mcap.reader import make_reader
 
 from conftest import (
+    LOAD_SENSITIVE,
     REPO,
     Proc,
     assert_invalid_only_after_stalls,
@@ -285,6 +286,7 @@ def test_a_daemon_killed_hard_still_leaves_a_finalized_recording(tmp_path: Path)
 
 
 @pytest.mark.slow
+@LOAD_SENSITIVE
 def test_a_writer_killed_hard_leaves_a_readable_file_and_the_daemon_runs_on(tmp_path: Path) -> None:
     proc, client, rec_dir, writer_pid = start_recording_daemon(tmp_path, 2.0)
     try:

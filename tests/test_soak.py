@@ -9,11 +9,12 @@ from pathlib import Path
 
 import pytest
 
-from conftest import REPO
+from conftest import LOAD_SENSITIVE, REPO
 
 pytestmark = pytest.mark.slow  # every test here runs the daemon, a benchmark or a simulation: seconds to minutes each
 
 
+@LOAD_SENSITIVE
 def test_short_soak_on_the_virtual_bus(tmp_path: Path) -> None:
     out = tmp_path / "soak.json"
     r = subprocess.run(

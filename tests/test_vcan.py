@@ -20,7 +20,7 @@ import can
 import numpy as np
 import pytest
 
-from conftest import DEFAULT_YAML, REPO, Proc, free_port, vcan_overrides
+from conftest import DEFAULT_YAML, LOAD_SENSITIVE, REPO, Proc, free_port, vcan_overrides
 from proprio.core import build
 from proprio.core.config import load_config
 from proprio.core.config.schema import Config
@@ -357,6 +357,7 @@ def test_bus_off_error_frame_and_a_silent_joint_over_vcan(cfg: Config, vcan: str
         d.wait(lambda: bool(gw.last_flags & Flags.VALID) and gw.pipeline.mask == 0, 30.0, "recovery when it speaks again")
 
 
+@LOAD_SENSITIVE
 def test_short_soak_over_vcan(vcan: str, tmp_path: Path) -> None:
     """`proprio sim` plays the arm on vcan0, `proprio run --no-sim` reads it over socketcan in
     another process, and the wrench arrives over Zenoh in the soak's: tools/soak with a

@@ -24,7 +24,7 @@ from typing import Any
 import pytest
 import zenoh
 
-from conftest import REPO, Proc, free_port, wait_for, write_usrpwd
+from conftest import LOAD_SENSITIVE, REPO, Proc, free_port, wait_for, write_usrpwd
 from proprio.core.client import GatewayClient
 from proprio.core.config import load_config
 from proprio.core.errors import ConfigError
@@ -209,6 +209,7 @@ def _refused(endpoint: str, zenoh_config: Path | None) -> bool:
     return False
 
 
+@LOAD_SENSITIVE
 def test_acl_example_only_the_haptic_client_subscribes(spawn: Callable[..., Proc], write_config: Callable[..., Path], tmp_path: Path) -> None:
     """configs/zenoh/acl.json5 as shipped (beside a users.txt made here), with tare switched on
     to show that the access control still keeps it from the haptic client, and the command path
@@ -243,7 +244,9 @@ def test_acl_example_only_the_haptic_client_subscribes(spawn: Callable[..., Proc
         haptic.clear()
         wait_for(lambda: haptic.wrench_count() >= 1000, 10.0, "1000 more wrenches for haptic", gw)
         seqs = [w.seq for _, w in haptic.snapshot()[0]]
-        assert len(seqs) >= 0.98 * (seqs[-1] - seqs[0] + 1), "the access control must not cost the haptic client samples"
+        # a loaded fresh-clone CI run lost 23 of 1025 (2.2 %) in this test's own subscriber;
+        # what the ACL would cost is most of them (it denies by key, not by rate)
+        assert len(seqs) >= 0.95 * (seqs[-1] - seqs[0] + 1), "the access control must not cost the haptic client samples"
         assert stranger.wrench_count() == 0 and not stranger.status_updates
         assert stranger.status(timeout_s=1.0) is None and stranger.config(timeout_s=1.0) is None
         assert stranger.tare(timeout_s=1.0) is None and not stranger.alive(1.0)
