@@ -123,26 +123,23 @@ class GatewayClient:
             self.truths.append((t, w))
 
     def _on_tau(self, sample: Any) -> None:
-        if self._decimated("tau"):
-            return
-        try:
-            j = decode_joint(sample.payload.to_bytes(), 1)
-        except WireFormatError:
-            self.malformed += 1
-            return
-        with self._lock:
-            self.tau_ext.append(j)
+        self._keep_joint_sample(sample, "tau", 1, self.tau_ext)
 
     def _on_joint(self, sample: Any) -> None:
-        if self._decimated("joint"):
+        self._keep_joint_sample(sample, "joint", 3, self.joint_states)
+
+    def _keep_joint_sample(self, sample: Any, stream: str, n_arrays: int, into: collections.deque[JointSample]) -> None:
+        """Decode a joint-layout sample of ``n_arrays`` arrays into ``into`` (kept unless decimated;
+        a malformed one is counted)."""
+        if self._decimated(stream):
             return
         try:
-            j = decode_joint(sample.payload.to_bytes(), 3)
+            j = decode_joint(sample.payload.to_bytes(), n_arrays)
         except WireFormatError:
             self.malformed += 1
             return
         with self._lock:
-            self.joint_states.append(j)
+            into.append(j)
 
     def _on_status(self, sample: Any) -> None:
         try:

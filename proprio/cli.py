@@ -91,6 +91,18 @@ def _rate_hz_option(p: argparse.ArgumentParser, what: str, after: str = "") -> N
 PLANT_HELP = "the simulated plant: builtin (Pinocchio, fast) or mujoco (MuJoCo: shares no code with the estimator); overrides simulator.plant"
 
 
+def _excite_option(p: argparse.ArgumentParser, lead: str) -> None:
+    """``--excite [FILE]`` of ``run`` and ``sim``; ``lead`` starts the help ("play", ...)."""
+    p.add_argument(
+        "--excite",
+        nargs="?",
+        const="",
+        default=None,
+        metavar="FILE",
+        help=f"{lead} an identification excitation (FILE: excitation.json from `proprio identify`; default: a new design), wall removed",
+    )
+
+
 def _plant_option(p: argparse.ArgumentParser) -> None:
     p.add_argument("--plant", choices=["builtin", "mujoco"], default=None, help=PLANT_HELP)
 
@@ -105,25 +117,11 @@ def parser() -> argparse.ArgumentParser:
     _plant_option(p)
     p.add_argument("--estimator-process", action="store_true", help="publish joint state only; the estimator runs in `proprio estimate`")
     p.add_argument("--record", metavar="DIR", default=None, help="record the session (CAN frames, joint state, torques, wrench, status) as MCAP into DIR")
-    p.add_argument(
-        "--excite",
-        nargs="?",
-        const="",
-        default=None,
-        metavar="FILE",
-        help="the embedded simulator plays an identification excitation (FILE: excitation.json from `proprio identify`; default: a new design), wall removed",
-    )
+    _excite_option(p, "the embedded simulator plays")
     p = sub.add_parser("sim", help="run the simulated arm alone on the configured bus")
     _common(p)
     _plant_option(p)
-    p.add_argument(
-        "--excite",
-        nargs="?",
-        const="",
-        default=None,
-        metavar="FILE",
-        help="play an identification excitation (FILE: excitation.json from `proprio identify`; default: a new design), wall removed",
-    )
+    _excite_option(p, "play")
     p.add_argument(
         "--wait-for-gateway",
         type=float,
