@@ -44,7 +44,6 @@ from proprio.core.config import load_config
 from proprio.core.config.schema import Config
 from proprio.core.errors import ConfigError
 from proprio.estimator.base import ESTIMATOR_NAMES
-from proprio.estimator.friction import CoulombViscous
 from proprio.estimator.model import RobotModel
 from proprio.simulator.conditions import EstimatorModel, condition_models, floor_wrench, make_stage
 from proprio.simulator.offline import ClosedRun, Recording, record, replay
@@ -104,7 +103,7 @@ def identified_model(cfg: Config, plant: RobotModel, prior: EstimatorModel, seed
     periods = 1.5 if quick else 3.0
     data = excitation_run(cfg, tr, periods, seed=seed)
     ident = solve(idm, base, iddata.prepare(data, smooth_velocity_rad_s=vs), idm.theta_of(prior.robot, prior.friction), DEFAULT_MIN_SPEED_RAD_S)
-    robot, fc, fv = idm.apply(plant, ident.theta)
+    robot = idm.apply(plant, ident.theta)
     info = {
         "excitation_periods": periods,
         "period_s": tr.period_s,
@@ -113,7 +112,7 @@ def identified_model(cfg: Config, plant: RobotModel, prior: EstimatorModel, seed
         "base_parameters": base.r,
         "plausible": ident.plausible,
     }
-    return EstimatorModel(robot, CoulombViscous(fc, fv, vs)), info
+    return EstimatorModel(robot, idm.friction(ident.theta, vs)), info
 
 
 # ----------------------------------------------------------------- metrics

@@ -155,12 +155,17 @@ def build_joint_state_builder(cfg: Config) -> JointStateBuilder:
 
 
 def build_friction(cfg: Config) -> CoulombViscous:
-    """The estimators' friction: the joints' (or the identified, with ``robot.parameters``)."""
+    """The estimators' friction: the joints' (or the identified, with its torque offsets, with ``robot.parameters``)."""
     ident = _identified(cfg)
     vs = np.array([j.friction.smooth_velocity_rad_s for j in cfg.joints])
     if ident is not None:
         j = ident.joints
-        return CoulombViscous(np.array([j[n].coulomb_nm for n in cfg.joint_names]), np.array([j[n].viscous_nm_s_per_rad for n in cfg.joint_names]), vs)
+        return CoulombViscous(
+            np.array([j[n].coulomb_nm for n in cfg.joint_names]),
+            np.array([j[n].viscous_nm_s_per_rad for n in cfg.joint_names]),
+            vs,
+            np.array([j[n].torque_offset_nm for n in cfg.joint_names]),
+        )
     return CoulombViscous(np.array([j.friction.coulomb_nm for j in cfg.joints]), np.array([j.friction.viscous_nm_s_per_rad for j in cfg.joints]), vs)
 
 

@@ -15,11 +15,12 @@
         armature_kgm2: ...
         coulomb_nm: ...
         viscous_nm_s_per_rad: ...
+        torque_offset_nm: ...     # optional (0): the constant torque τ0 of estimator.friction
     identification: {...}         # provenance: sources, condition number, base parameters, validation
 
 The estimators use the bodies' inertias and the armature in place of the URDF's and
-the config's, and the friction in place of ``joints[].friction`` (its
-``smooth_velocity_rad_s`` stays the config's).
+the config's, and the friction (with the offset) in place of ``joints[].friction``
+(its ``smooth_velocity_rad_s`` stays the config's).
 """
 
 from __future__ import annotations
@@ -47,6 +48,7 @@ class JointParameters:
     armature_kgm2: float
     coulomb_nm: float
     viscous_nm_s_per_rad: float
+    torque_offset_nm: float = 0.0
 
 
 def write(path: str | Path, robot_name: str, urdf: Path, idm: Any, theta: NDArray[np.float64], provenance: dict[str, Any]) -> None:
@@ -64,9 +66,10 @@ def write(path: str | Path, robot_name: str, urdf: Path, idm: Any, theta: NDArra
                 "inertia_kgm2": [float(I[0, 0]), float(I[0, 1]), float(I[1, 1]), float(I[0, 2]), float(I[1, 2]), float(I[2, 2])],
             },
         }
-    arm, fc, fv = idm.armature(theta), idm.coulomb(theta), idm.viscous(theta)
+    arm, fc, fv, off = idm.armature(theta), idm.coulomb(theta), idm.viscous(theta), idm.offset(theta)
     joints = {
-        name: {"armature_kgm2": float(arm[k]), "coulomb_nm": float(fc[k]), "viscous_nm_s_per_rad": float(fv[k])} for k, name in enumerate(idm.robot.joint_names)
+        name: {"armature_kgm2": float(arm[k]), "coulomb_nm": float(fc[k]), "viscous_nm_s_per_rad": float(fv[k]), "torque_offset_nm": float(off[k])}
+        for k, name in enumerate(idm.robot.joint_names)
     }
     doc = {
         "robot": robot_name,
@@ -120,10 +123,16 @@ def load(path: Path, joint_names: Sequence[str], body_names: Sequence[str]) -> P
         if not isinstance(j, dict):
             raise ConfigError(KEY, f"{path}: joint {name!r} missing")
         try:
-            jp = JointParameters(bodies.get(name, np.zeros(10)), float(j["armature_kgm2"]), float(j["coulomb_nm"]), float(j["viscous_nm_s_per_rad"]))
+            jp = JointParameters(
+                bodies.get(name, np.zeros(10)),
+                float(j["armature_kgm2"]),
+                float(j["coulomb_nm"]),
+                float(j["viscous_nm_s_per_rad"]),
+                float(j.get("torque_offset_nm", 0.0)),
+            )
         except (KeyError, TypeError, ValueError) as e:
             raise ConfigError(KEY, f"{path}: joint {name!r}: {type(e).__name__}: {e}") from None
-        if not np.isfinite([jp.armature_kgm2, jp.coulomb_nm, jp.viscous_nm_s_per_rad]).all():
+        if not np.isfinite([jp.armature_kgm2, jp.coulomb_nm, jp.viscous_nm_s_per_rad, jp.torque_offset_nm]).all():
             raise ConfigError(KEY, f"{path}: joint {name!r}: non-finite value")
         joints[name] = jp
     for section, names in (("bodies", body_names), ("joints", joint_names)):

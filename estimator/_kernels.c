@@ -276,7 +276,8 @@ static PyTypeObject JointStateKernelType = {
 typedef struct {
     PyObject_HEAD
     Py_ssize_t n;
-    double *k, *fc, *fv, *inv_vs;
+    double *k, *fc, *fv, *inv_vs, *offset;
+    int has_offset; /* any offset != 0: as the Python reference, which adds them only then */
     Py_buffer integral, p0, tau_ext; /* bound: the observer's state and output */
     int bound;
 } MomentumKernel;
@@ -292,26 +293,31 @@ static void mk_dealloc(MomentumKernel *self)
     PyMem_Free(self->fc);
     PyMem_Free(self->fv);
     PyMem_Free(self->inv_vs);
+    PyMem_Free(self->offset);
     Py_TYPE(self)->tp_free((PyObject *)self);
 }
 
-/* MomentumKernel(k, fc, fv, inv_vs, integral, p0, tau_ext): gains (1/s), Coulomb (N m),
- * viscous (N m s/rad), 1/smoothing velocity (s/rad); the observer's arrays. */
+/* MomentumKernel(k, fc, fv, inv_vs, offset, integral, p0, tau_ext): gains (1/s), Coulomb (N m),
+ * viscous (N m s/rad), 1/smoothing velocity (s/rad), constant torque (N m); the observer's arrays. */
 static int mk_init(MomentumKernel *self, PyObject *args, PyObject *kw)
 {
-    PyObject *k, *fc, *fv, *inv_vs, *integral, *p0, *tau_ext;
+    PyObject *k, *fc, *fv, *inv_vs, *offset, *integral, *p0, *tau_ext;
     if (self->bound) {
         PyErr_SetString(PyExc_TypeError, "already initialized");
         return -1;
     }
-    if (!PyArg_ParseTuple(args, "OOOOOOO", &k, &fc, &fv, &inv_vs, &integral, &p0, &tau_ext))
+    if (!PyArg_ParseTuple(args, "OOOOOOOO", &k, &fc, &fv, &inv_vs, &offset, &integral, &p0, &tau_ext))
         return -1;
     Py_ssize_t n = PySequence_Size(k);
     if (n < 0)
         return -1;
     self->n = n;
-    if (!(self->k = seq_to_doubles(k, n, "k")) || !(self->fc = seq_to_doubles(fc, n, "fc")) || !(self->fv = seq_to_doubles(fv, n, "fv")) || !(self->inv_vs = seq_to_doubles(inv_vs, n, "inv_vs")))
+    if (!(self->k = seq_to_doubles(k, n, "k")) || !(self->fc = seq_to_doubles(fc, n, "fc")) || !(self->fv = seq_to_doubles(fv, n, "fv")) || !(self->inv_vs = seq_to_doubles(inv_vs, n, "inv_vs")) ||
+        !(self->offset = seq_to_doubles(offset, n, "offset")))
         return -1;
+    self->has_offset = 0;
+    for (Py_ssize_t j = 0; j < n; j++)
+        self->has_offset |= self->offset[j] != 0.0;
     if (get_f64(integral, &self->integral, 1, n, -1, 1, "integral") < 0)
         return -1;
     if (get_f64(p0, &self->p0, 1, n, -1, 0, "p0") < 0) {
@@ -328,7 +334,7 @@ static int mk_init(MomentumKernel *self, PyObject *args, PyObject *kw)
 }
 
 /* update(C (n x n), g, rnea(q, 0, dq) = H dq + g, tau_m, dq, dt_s) -> all of tau_ext finite
- *   beta = C^T dq - g;  tau_f = fc tanh(dq inv_vs) + fv dq
+ *   beta = C^T dq - g;  tau_f = fc tanh(dq inv_vs) + fv dq + offset
  *   integral += (tau_m - tau_f + beta + r) dt;  r = k ((rnea - g) - p0 - integral) */
 static PyObject *mk_update(MomentumKernel *self, PyObject *const *args, Py_ssize_t nargs)
 {
@@ -359,6 +365,8 @@ static PyObject *mk_update(MomentumKernel *self, PyObject *const *args, Py_ssize
         double gj = V1(g, j), v = V1(dq, j);
         beta -= gj;
         double tau_f = tanh(v * self->inv_vs[j]) * self->fc[j] + self->fv[j] * v;
+        if (self->has_offset)
+            tau_f += self->offset[j]; /* last, as the Python reference (bit-equal) */
         double integ = V1(self->integral, j) + (((V1(tm, j) - tau_f) + beta) + V1(self->tau_ext, j)) * dt;
         V1(self->integral, j) = integ;
         double r = (((V1(rn, j) - gj) - V1(self->p0, j)) - integ) * self->k[j];

@@ -44,7 +44,7 @@ class MomentumObserver:
         if (kernels.enabled() if use_kernels is None else use_kernels) and kernels.kernels is not None:
             f = friction
             self._kernel = kernels.kernels.MomentumKernel(
-                self.k.tolist(), f.fc.tolist(), f.fv.tolist(), f.inv_vs.tolist(), self._integral, self._p0, self.tau_ext_nm
+                self.k.tolist(), f.fc.tolist(), f.fv.tolist(), f.inv_vs.tolist(), f.offset.tolist(), self._integral, self._p0, self.tau_ext_nm
             )
 
     @property

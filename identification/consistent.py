@@ -14,7 +14,13 @@ parameters; J ≻ 0 ⇔ m > 0 and the inertia is that of a real mass distributio
 triangle inequalities included), J0_b the prior's (the URDF).  D is the log-det
 (Burg) divergence D(J‖J0) = tr(J0⁻¹J) − log det(J0⁻¹J) − 4, the one the
 affine-invariant geometry of positive definite matrices gives; d(a‖a0) = a/a0 −
-log(a/a0) − 1 its 1×1 case for armature and friction (> 0).  Near the prior
+log(a/a0) − 1 its 1×1 case for armature and friction (> 0).  A joint's constant
+torque τ0 (a sensor offset, either sign) has a Gaussian prior instead,
+½·((τ0 − τ0_prior)/s0)² with s0 the prior's Coulomb friction (at least
+:data:`OFFSET_PRIOR_STD_FLOOR_NM`): an offset of the order of the joint's friction.
+The data fix τ0 on its own wherever gravity has no constant part at that joint;
+on a vertical prismatic joint it sums with the masses above it, and this prior
+and the masses' split it.  Near the prior
 D ≈ ½‖J0^-½·δJ·J0^-½‖²: λ = 1/ε² makes the prior a Gaussian of relative standard
 deviation ε; far from it D grows linearly as a body gets heavier and without bound
 as it approaches a degenerate one (the boundary of the cone), so no mass or
@@ -51,7 +57,7 @@ import scipy.linalg
 from numpy.typing import NDArray
 
 from proprio.identification.base import BaseParameters
-from proprio.identification.model import IdentificationModel
+from proprio.identification.model import POSITIVE_JOINT_PARAMETERS, IdentificationModel
 
 _REVERSE = np.eye(4)[::-1]
 # J(π) = Σ_k π_k·_PSEUDO[k]: the pseudo-inertia is linear in the 10 dynamic parameters
@@ -64,6 +70,8 @@ DEFAULT_PRIOR_REL_STD = 0.1
 PRIOR_EIG_FLOOR = 1e-4
 # armature and friction priors ≤ 0 (unknown) are taken as this (kg·m², N·m, N·m·s/rad)
 PRIOR_JOINT_FLOOR = 1e-3
+# the smallest standard deviation of a joint's constant-torque prior (N·m)
+OFFSET_PRIOR_STD_FLOOR_NM = 1.0
 
 
 def pseudo_inertia(pi: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -92,12 +100,15 @@ def log_cholesky_of(pi: NDArray[np.float64]) -> NDArray[np.float64]:
 
 def prior_scale(idm: IdentificationModel, theta_prior: NDArray[np.float64]) -> NDArray[np.float64]:
     """The scale of each parameter in a relative distance to the prior: |θ₀|, floored per body at
-    1 % of its largest value (so small parameters stay small) and at 1e-3 for the joints'."""
+    1 % of its largest value (so small parameters stay small) and at 1e-3 for the joints'; an
+    offset's is that of its Gaussian prior (see the module docstring)."""
     s = np.abs(theta_prior).astype(float)
     for i in range(idm.nb):
         blk = slice(10 * i, 10 * i + 10)
         s[blk] = np.maximum(s[blk], 0.01 * max(float(s[blk].max()), 1e-6))
-    s[10 * idm.nb :] = np.maximum(s[10 * idm.nb :], 1e-3)
+    b0 = 10 * idm.nb
+    s[b0:] = np.maximum(s[b0:], 1e-3)
+    s[b0 + POSITIVE_JOINT_PARAMETERS * idm.n :] = np.maximum(np.abs(idm.offset(theta_prior)), np.maximum(idm.coulomb(theta_prior), OFFSET_PRIOR_STD_FLOOR_NM))
     return s
 
 
@@ -136,8 +147,9 @@ def consistent_full(
     """The physically consistent θ (every tree body a real rigid body, armature and friction > 0)
     maximizing the posterior of β (standard deviations ``beta_std``) and a prior at ``theta_prior``
     of relative standard deviation ``prior_rel_std`` (see the module docstring)."""
-    nb, p = idm.nb, idm.p
-    nj = p - 10 * nb
+    nb, p, n = idm.nb, idm.p, idm.n
+    b0 = 10 * nb  # θ[b0:b0+npos] armature and friction (> 0), θ[b0+npos:] the offsets
+    npos = POSITIVE_JOINT_PARAMETERS * n
     lam = 1.0 / prior_rel_std**2
     sl = np.sqrt(lam)
     T = base.matrix(p)
@@ -147,11 +159,13 @@ def consistent_full(
     # tr(J0⁻¹·A_k): the linear part of D in each body's parameters
     c = np.einsum("bij,kji->bk", np.linalg.inv(J0), _PSEUDO)
     logdet0 = float(sum(np.linalg.slogdet(J)[1] for J in J0))
-    a0 = np.where(theta_prior[10 * nb :] > 0.0, theta_prior[10 * nb :], PRIOR_JOINT_FLOOR)
+    a0 = np.where(theta_prior[b0 : b0 + npos] > 0.0, theta_prior[b0 : b0 + npos], PRIOR_JOINT_FLOOR)
+    o0 = theta_prior[b0 + npos :].astype(float)
+    so = np.maximum(idm.coulomb(theta_prior), OFFSET_PRIOR_STD_FLOOR_NM)
 
     def chol(theta: NDArray[np.float64]) -> NDArray[np.float64] | None:
         """Cholesky factors of the bodies' pseudo-inertias, None outside the domain."""
-        if (theta[10 * nb :] <= 0.0).any():
+        if (theta[b0 : b0 + npos] <= 0.0).any():
             return None
         try:
             return np.asarray(np.linalg.cholesky(np.einsum("bk,kij->bij", theta[: 10 * nb].reshape(nb, 10), _PSEUDO)))
@@ -160,17 +174,20 @@ def consistent_full(
 
     def divergence(theta: NDArray[np.float64], L: NDArray[np.float64]) -> float:
         logdet = 2.0 * float(np.log(np.diagonal(L, axis1=1, axis2=2)).sum())
-        ra = theta[10 * nb :] / a0
-        return float((c * theta[: 10 * nb].reshape(nb, 10)).sum()) - logdet + logdet0 - 4.0 * nb + float((ra - np.log(ra) - 1.0).sum())
+        ra = theta[b0 : b0 + npos] / a0
+        return float((c * theta[:b0].reshape(nb, 10)).sum()) - logdet + logdet0 - 4.0 * nb + float((ra - np.log(ra) - 1.0).sum())
+
+    def offset_term(theta: NDArray[np.float64]) -> float:
+        return 0.5 * float((((theta[b0 + npos :] - o0) / so) ** 2).sum())
 
     def objective(theta: NDArray[np.float64]) -> tuple[float, NDArray[np.float64] | None]:
         L = chol(theta)
         if L is None:
             return np.inf, None
         r = Ts @ theta - bs
-        return 0.5 * float(r @ r) + lam * divergence(theta, L), L
+        return 0.5 * float(r @ r) + lam * divergence(theta, L) + offset_term(theta), L
 
-    theta = np.concatenate([*(dynamic_parameters(J) for J in J0), a0])
+    theta = np.concatenate([*(dynamic_parameters(J) for J in J0), a0, o0])
     f, L = objective(theta)
     assert L is not None  # the prior made positive definite is inside the domain
     eye16 = np.eye(4).reshape(16)
@@ -179,8 +196,8 @@ def consistent_full(
         # Newton step as a linear least squares (better conditioned than the normal equations):
         # the Hessian of the prior term is Gᵀ·G, G's columns vec(L⁻¹·A_k·L⁻ᵀ) per body (J = L·Lᵀ),
         # and its gradient Gᵀ·u
-        G = np.zeros((16 * nb + nj, p))
-        u = np.zeros(16 * nb + nj)
+        G = np.zeros((16 * nb + npos + n, p))
+        u = np.zeros(16 * nb + npos + n)
         r = Ts @ theta - bs
         g = Ts.T @ r
         for b in range(nb):
@@ -190,11 +207,15 @@ def consistent_full(
             g[10 * b : 10 * b + 10] += gb
             G[16 * b : 16 * b + 16, 10 * b : 10 * b + 10] = sl * Gb
             u[16 * b : 16 * b + 16] = np.linalg.lstsq(sl * Gb.T, gb, rcond=None)[0]
-        a = theta[10 * nb :]
+        a = theta[b0 : b0 + npos]
         ga = lam * (1.0 / a0 - 1.0 / a)
-        g[10 * nb :] += ga
-        G[16 * nb :, 10 * nb :] = np.diag(sl / a)
-        u[16 * nb :] = ga * a / sl
+        g[b0 : b0 + npos] += ga
+        G[16 * nb : 16 * nb + npos, b0 : b0 + npos] = np.diag(sl / a)
+        u[16 * nb : 16 * nb + npos] = ga * a / sl
+        do = (theta[b0 + npos :] - o0) / so  # the offsets' prior: quadratic, its Newton rows exact
+        g[b0 + npos :] += do / so
+        G[16 * nb + npos :, b0 + npos :] = np.diag(1.0 / so)
+        u[16 * nb + npos :] = do
         step = np.linalg.lstsq(np.vstack([Ts, G]), -np.concatenate([r, u]), rcond=None)[0]
         decrement = -float(g @ step)  # Newton decrement², ≈ 2·(f − f*) near the optimum
         if decrement <= 1e-10 * max(1.0, abs(f)):

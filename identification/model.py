@@ -1,12 +1,14 @@
 """The identification model: joint torques linear in the dynamic parameters.
 
-    τm = Y(q, q̇, q̈)·π + diag(q̈)·Ia + diag(tanh(q̇/v_s))·Fc + diag(q̇)·Fv
+    τm = Y(q, q̇, q̈)·π + diag(q̈)·Ia + diag(tanh(q̇/v_s))·Fc + diag(q̇)·Fv + τ0
 
 π: Pinocchio's 10 dynamic parameters per body (m, m·c, inertia about the joint
 frame origin: Ixx Ixy Iyy Ixz Iyz Izz), Y from ``computeJointTorqueRegressor``;
 Ia the armature (rotor/actuator inertia, N·m·s²/rad), Fc and Fv the estimator's
-Coulomb (smooth sign, as in :mod:`estimator.friction`) and viscous friction.
-The full vector θ = [π (10 per tree body), Ia, Fc, Fv (per actuated joint)] is
+Coulomb (smooth sign, as in :mod:`estimator.friction`) and viscous friction, τ0 a
+constant torque per joint (N·m; a current sensor's zero offset: without it the fit
+puts that offset into the gravity parameters, see docs/accuracy.md).
+The full vector θ = [π (10 per tree body), Ia, Fc, Fv, τ0 (per actuated joint)] is
 not identifiable as a whole; for a closed chain Y is Gᵀ·Y_tree; :mod:`identification.base` reduces it to base parameters.
 """
 
@@ -24,6 +26,9 @@ from proprio.estimator.friction import CoulombViscous
 from proprio.estimator.model import RobotModel
 
 INERTIAL_NAMES = ("m", "mcx", "mcy", "mcz", "Ixx", "Ixy", "Iyy", "Ixz", "Iyz", "Izz")
+# per actuated joint, in θ's order after the bodies; the first POSITIVE_JOINT_PARAMETERS are > 0
+JOINT_PARAMETER_NAMES = ("armature", "coulomb", "viscous", "offset")
+POSITIVE_JOINT_PARAMETERS = 3
 
 
 class IdentificationModel:
@@ -38,10 +43,8 @@ class IdentificationModel:
         self.nb = len(robot.body_names)  # moving bodies of the (spanning) tree
         self.inv_vs = 1.0 / np.asarray(smooth_velocity_rad_s, dtype=float)
         n, nb = self.n, self.nb
-        self.p = 10 * nb + 3 * n
-        self.names = [f"{j}.{k}" for j in robot.body_names for k in INERTIAL_NAMES] + [
-            f"{j}.{k}" for k in ("armature", "coulomb", "viscous") for j in robot.joint_names
-        ]
+        self.p = 10 * nb + 4 * n
+        self.names = [f"{j}.{k}" for j in robot.body_names for k in INERTIAL_NAMES] + [f"{j}.{k}" for k in JOINT_PARAMETER_NAMES for j in robot.joint_names]
         # the actuated joints' armature sits on their tree counterparts (same names)
         self._arm_idx = np.array([robot.body_names.index(j) for j in robot.joint_names])
 
@@ -57,12 +60,20 @@ class IdentificationModel:
         return theta[10 * self.nb + self.n : 10 * self.nb + 2 * self.n]
 
     def viscous(self, theta: NDArray[np.float64]) -> NDArray[np.float64]:
-        return theta[10 * self.nb + 2 * self.n :]
+        return theta[10 * self.nb + 2 * self.n : 10 * self.nb + 3 * self.n]
+
+    def offset(self, theta: NDArray[np.float64]) -> NDArray[np.float64]:
+        """τ0 per joint (N·m)."""
+        return theta[10 * self.nb + 3 * self.n :]
+
+    def friction(self, theta: NDArray[np.float64], smooth_velocity_rad_s: Sequence[float] | NDArray[np.float64]) -> CoulombViscous:
+        """θ's friction model (Fc, Fv, τ0) with the given smoothing speed v_s (rad/s)."""
+        return CoulombViscous(self.coulomb(theta).copy(), self.viscous(theta).copy(), np.asarray(smooth_velocity_rad_s, dtype=float), self.offset(theta).copy())
 
     def regressor(
         self, q: NDArray[np.float64], dq: NDArray[np.float64], ddq: NDArray[np.float64], coulomb: NDArray[np.float64] | None = None
     ) -> NDArray[np.float64]:
-        """Y (n × 13n) at one sample; ``coulomb`` replaces tanh(q̇/v_s) (filtered data, see
+        """Y (n × p) at one sample; ``coulomb`` replaces tanh(q̇/v_s) (filtered data, see
         :func:`identification.data.prepare`)."""
         n, b = self.n, 10 * self.nb
         out = np.zeros((n, self.p))
@@ -71,12 +82,13 @@ class IdentificationModel:
         out[idx, b + idx] = ddq
         out[idx, b + n + idx] = np.tanh(dq * self.inv_vs) if coulomb is None else coulomb
         out[idx, b + 2 * n + idx] = dq
+        out[idx, b + 3 * n + idx] = 1.0
         return out
 
     def stack(
         self, q: NDArray[np.float64], dq: NDArray[np.float64], ddq: NDArray[np.float64], coulomb: NDArray[np.float64] | None = None
     ) -> NDArray[np.float64]:
-        """Regressors of N samples stacked sample by sample: (N·n × 13n); rows of sample k are k·n … k·n+n−1."""
+        """Regressors of N samples stacked sample by sample: (N·n × p); rows of sample k are k·n … k·n+n−1."""
         N = len(q)
         out = np.zeros((N * self.n, self.p))
         for k in range(N):
@@ -87,10 +99,10 @@ class IdentificationModel:
         """θ of a model (its link inertias and armature) and a friction model."""
         m = robot.model
         pi = np.concatenate([m.inertias[i].toDynamicParameters() for i in range(1, m.njoints)])
-        return np.concatenate([pi, np.asarray(m.armature, dtype=float)[self._arm_idx], friction.fc, friction.fv])
+        return np.concatenate([pi, np.asarray(m.armature, dtype=float)[self._arm_idx], friction.fc, friction.fv, friction.offset])
 
-    def apply(self, robot: RobotModel, theta: NDArray[np.float64]) -> tuple[RobotModel, NDArray[np.float64], NDArray[np.float64]]:
-        """A copy of ``robot`` with θ's inertias and armature, and θ's (Fc, Fv)."""
+    def apply(self, robot: RobotModel, theta: NDArray[np.float64]) -> RobotModel:
+        """A copy of ``robot`` with θ's inertias and armature (its friction: :meth:`friction`)."""
         n, b = self.n, 10 * self.nb
         m = robot.model.copy()
         for i in range(self.nb):
@@ -98,11 +110,7 @@ class IdentificationModel:
         arm = np.zeros(m.nv)
         arm[self._arm_idx] = theta[b : b + n]
         m.armature = arm
-        return (
-            RobotModel(model=m, tip_frame_id=robot.tip_frame_id, joint_names=robot.joint_names, G=robot.G, loops=robot.loops),
-            theta[b + n : b + 2 * n].copy(),
-            theta[b + 2 * n :].copy(),
-        )
+        return RobotModel(model=m, tip_frame_id=robot.tip_frame_id, joint_names=robot.joint_names, G=robot.G, loops=robot.loops)
 
 
 def model_for(cfg: Config) -> IdentificationModel:

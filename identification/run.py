@@ -65,14 +65,14 @@ def load_data(paths: Sequence[Path], cfg: Config) -> iddata.JointData:
 
 def _table(cfg: Config, ident: Identified, val: dict[str, Any]) -> str:
     lines = [
-        f"| joint | validation RMS (N·m), moving ≥ {val['min_speed_rad_s']:g} rad/s | % of torque range | all samples, % of range | torque range (N·m) | rows used | body consistent |",
-        "|---|---|---|---|---|---|---|",
+        f"| joint | validation RMS (N·m), moving ≥ {val['min_speed_rad_s']:g} rad/s | % of torque range | all samples, % of range | torque range (N·m) | torque offset τ0 (N·m) | rows used | body consistent |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     plaus = {p["joint"]: p for p in ident.plausibility}
     for i, j in enumerate(cfg.joints):
         p = plaus[j.name]
         lines.append(
-            f"| {j.name} | {val['rms_nm'][i]:.2f} | {val['rms_pct_of_range'][i]:.2f} | {val['rms_all_pct_of_range'][i]:.2f} | {val['range_nm'][i]:.1f} | {100 * ident.kept_fraction[i]:.0f} % | {'yes' if p['ok'] else '; '.join(p['problems'])} |"
+            f"| {j.name} | {val['rms_nm'][i]:.2f} | {val['rms_pct_of_range'][i]:.2f} | {val['rms_all_pct_of_range'][i]:.2f} | {val['range_nm'][i]:.1f} | {p['torque_offset_nm']:.3g} | {100 * ident.kept_fraction[i]:.0f} % | {'yes' if p['ok'] else '; '.join(p['problems'])} |"
         )
     passive = [p for p in ident.plausibility if p["joint"] not in cfg.joint_names]
     if passive:

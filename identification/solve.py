@@ -136,13 +136,13 @@ def plausibility(idm: IdentificationModel, theta: NDArray[np.float64], theta_pri
     friction (N·m, N·m·s/rad) ≥ 0; with ``theta_prior`` also the prior's mass (kg), for comparison."""
     out: list[dict[str, Any]] = []
     act = {name: k for k, name in enumerate(idm.robot.joint_names)}
-    arms, fcs, fvs = idm.armature(theta), idm.coulomb(theta), idm.viscous(theta)
+    arms, fcs, fvs, offs = idm.armature(theta), idm.coulomb(theta), idm.viscous(theta), idm.offset(theta)
     for i, name in enumerate(idm.robot.body_names):
         pi = idm.body(theta, i)
         mass = float(pi[0])
         eig = np.linalg.eigvalsh(pin.PseudoInertia.FromDynamicParameters(np.asarray(pi, dtype=float)).toMatrix())
         k = act.get(name)
-        arm, fc, fv = (float(arms[k]), float(fcs[k]), float(fvs[k])) if k is not None else (0.0, 0.0, 0.0)
+        arm, fc, fv, off = (float(arms[k]), float(fcs[k]), float(fvs[k]), float(offs[k])) if k is not None else (0.0, 0.0, 0.0, 0.0)
         problems = []
         if mass <= 0.0:
             problems.append(f"mass {mass:.3g} kg ≤ 0")
@@ -160,6 +160,7 @@ def plausibility(idm: IdentificationModel, theta: NDArray[np.float64], theta_pri
                 "armature_kgm2": arm,
                 "coulomb_nm": fc,
                 "viscous_nm_s_per_rad": fv,
+                "torque_offset_nm": off,  # either sign: no plausibility bound
                 "ok": not problems,
                 "problems": problems,
             }

@@ -4,6 +4,7 @@ condition on both plants."""
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -315,3 +316,35 @@ def test_the_bus_delivers_every_frame_in_the_cycle_it_arrives() -> None:
             last[i] = t_rx
             seen += 1
     assert seen > 6 * 495
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("robot, plant", [("pallet4", "builtin"), ("ur5", "mujoco")])
+def test_identification_finds_the_current_offsets_the_field_plant_draws(robot: str, plant: str, tmp_path: Path) -> None:
+    """The truth comes from the field module's draw, not from the identification: a drive whose
+    current sensor reads i0 (A) too much reads k·i0 (N·m) too much (k the config's torque per
+    ampere), at rest and in motion.  The fit's constant-torque column finds it on every joint
+    (pallet4 on the builtin plant; UR5 brought by ``proprio init``, on MuJoCo), and the
+    estimator built from the fit carries it.  (pallet4's MuJoCo plant identifies j2 and j3 badly
+    with or without offsets: docs/accuracy.md.)"""
+    from conftest import example_robot_urdf
+    from proprio.bench.accuracy import identified_model
+    from proprio.bringup.scaffold import init_robot
+    from proprio.core.build import build_actuators
+    from proprio.simulator.conditions import condition_models
+
+    path = PALLET
+    if robot == "ur5":
+        path = Path(init_robot(example_robot_urdf("ur_description/urdf/ur5_robot.urdf"), tmp_path)["config"])
+    cfg = _cfg({"current_offset_rel": 0.01}, path, **{"simulator.seed": 3, "simulator.plant": plant})
+    draws = field.draw(cfg)
+    assert draws is not None
+    k = np.array([a.k for a in build_actuators(cfg)])  # type: ignore[attr-defined]
+    expected_nm = k * draws.current_offset_a
+    assert (np.abs(expected_nm) > 0.1).all(), expected_nm  # large enough to matter against each joint's friction
+    plant_model = build_plant_robot(cfg)
+    nominal = condition_models(cfg, plant_model, 0)["exact"]
+    model, _ = identified_model(cfg, plant_model, nominal, 3, quick=True)
+    err = model.friction.offset - expected_nm
+    print(robot, plant, "identified", model.friction.offset.round(3).tolist(), "drawn", expected_nm.round(3).tolist())
+    assert (np.abs(err) < 0.1 * np.abs(expected_nm) + 0.02 * np.abs(expected_nm).max()).all(), (model.friction.offset, expected_nm)

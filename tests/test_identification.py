@@ -370,8 +370,12 @@ def test_identification_through_the_closed_chain(tmp_path: Path) -> None:
 
     cfg = load_config(REPO / "configs" / "pallet4.yaml")
     report = identify_simulated(cfg, tmp_path, periods=2.0, harmonics=5, f0_hz=0.1, seed=0, sweeps=False, say=lambda s: None)
-    assert report["full_parameters"] == 10 * 7 + 3 * 4  # 7 tree bodies, 4 actuated joints
-    assert report["beta_vs_truth"]["max_rel_error_pct"] < 5.0, report["beta_vs_truth"]  # measured 2.6 % (3 periods)
+    assert report["full_parameters"] == 10 * 7 + 4 * 4  # 7 tree bodies; armature, Coulomb, viscous, offset of 4 actuated joints
+    # measured 6.5 % (2.4 % before the model had a constant torque per joint): j3_drive's zero
+    # offset fits −1.5 N·m of the LuGre plant's unmodelled stiction and moves an inertia
+    # combination with it; the median stays 0.5 %
+    assert report["beta_vs_truth"]["max_rel_error_pct"] < 8.0, report["beta_vs_truth"]
+    assert report["beta_vs_truth"]["median_rel_error_pct"] < 1.0, report["beta_vs_truth"]
     assert max(report["validation"]["rms_pct_of_range"]) < 3.0, report["validation"]
     assert report["plausible"], report["plausibility"]  # the bars of the spanning tree too
     ident = load_config(REPO / "configs" / "pallet4.yaml", {"robot.parameters": str(tmp_path / "parameters.yaml")})

@@ -380,19 +380,21 @@ def test_an_actuator_the_kernel_does_not_know_keeps_python() -> None:
     np.testing.assert_allclose(b.tau_m_nm, [20.0, 10.0])
 
 
-def _observers(seed: int) -> tuple[MomentumObserver, MomentumObserver]:
+def _observers(seed: int, with_offsets: bool = True) -> tuple[MomentumObserver, MomentumObserver]:
     cfg = load_config(REPO / "configs" / "grips6.yaml")
     robot = build.build_robot(cfg)
     n = robot.nv
     rng = np.random.default_rng(seed)
-    fr = CoulombViscous(rng.uniform(0.0, 20.0, n), rng.uniform(0.0, 5.0, n), rng.uniform(0.01, 0.1, n))
+    offsets = rng.uniform(-5.0, 5.0, n) if with_offsets else None
+    fr = CoulombViscous(rng.uniform(0.0, 20.0, n), rng.uniform(0.0, 5.0, n), rng.uniform(0.01, 0.1, n), offsets)
     k = rng.uniform(10.0, 100.0, n)
     return MomentumObserver(robot, fr, k, use_kernels=False), MomentumObserver(robot, fr, k, use_kernels=True)
 
 
 @needs_kernels
-def test_momentum_kernel_equals_python_over_a_trajectory() -> None:
-    ref, fast = _observers(3)
+@pytest.mark.parametrize("with_offsets", [True, False], ids=["torque_offsets", "no_offsets"])
+def test_momentum_kernel_equals_python_over_a_trajectory(with_offsets: bool) -> None:
+    ref, fast = _observers(3, with_offsets)
     assert ref._kernel is None and fast._kernel is not None
     n = ref.robot.nv
     rng = np.random.default_rng(4)
