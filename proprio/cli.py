@@ -171,7 +171,7 @@ def parser() -> argparse.ArgumentParser:
     b.add_argument(
         "--scenarios",
         default="default",
-        help="scenario set: default (free space, contact step, sustained push, sliding, payload), contacts (a side wall, an inclined wall, a tangential push, a forearm contact; docs/accuracy.md) or all",
+        help="scenario set: default (free space, contact step, sustained push, sliding, payload), contacts (a side wall, an inclined wall, a tangential push, a forearm contact; docs/accuracy.md), poses (the sustained push at four other hover points) or all",
     )
     b.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override one config value (VALUE is YAML; repeatable)")
     b = bsub.add_parser("perf", help="latency, jitter, ingest, control rate and memory, each against a baseline measured in the same run")

@@ -14,9 +14,11 @@ before anything touches the tool.  ``hold_s`` scales the holds (``--quick``
 shortens them).
 
 Those five are the ``default`` set.  :func:`contact_scenarios` (the ``contacts`` set,
-``--scenarios contacts``; ``all`` is both) adds contacts in other directions: a side wall, an
+``--scenarios contacts``) adds contacts in other directions: a side wall, an
 inclined wall, a push with a tangential part, and a force on the forearm with the tool free
-(compared in joint space).  Their walls are the scenario's ``simulator.wall`` override, so
+(compared in joint space).  :func:`pose_scenarios` (the ``poses`` set) repeats the sustained
+push at four other hover points around the first, so the figures are not those of one
+configuration of the arm; ``all`` is every set.  Their walls are the scenario's ``simulator.wall`` override, so
 both plants use them; the forearm force is a ``body_force`` the benchmark's hook applies.
 """
 
@@ -213,7 +215,7 @@ def scenarios(cfg: Config, hold_s: float = 2.0) -> list[Scenario]:
 
 
 # ----------------------------------------------------------------- contacts in several directions
-SCENARIO_SETS = ("default", "contacts", "all")  # ``--scenarios``: the five above, the ones below, or both
+SCENARIO_SETS = ("default", "contacts", "poses", "all")  # ``--scenarios``: the five above, the ones below, or all
 WALL_GAP_M = 0.03  # the side and inclined walls' surface this far from the hover point along the push
 TANGENTIAL_FRICTION = 0.5  # the wall's friction coefficient in push_tangential (a rubber pad on the tool)
 TANGENTIAL_DRAG_M = 0.10  # push_tangential drags the pressed tool this far towards the base
@@ -365,4 +367,42 @@ def scenario_set(cfg: Config, hold_s: float = 2.0, which: str = "default") -> li
     out = scenarios(cfg, hold_s) if which in ("default", "all") else []
     if which in ("contacts", "all"):
         out += contact_scenarios(cfg, hold_s)
+    if which in ("poses", "all"):
+        out += pose_scenarios(cfg, hold_s)
+    return out
+
+
+# ----------------------------------------------------------------- the static push at other poses
+POSE_SHIFT_M = 0.08  # the other hover points: this far from the first, along the reach and to each side
+POSES = (("reach_in", -1.0, 0.0), ("reach_out", 1.0, 0.0), ("left", 0.0, 1.0), ("right", 0.0, -1.0))  # (name, × reach, × side)
+
+
+def pose_scenarios(cfg: Config, hold_s: float = 2.0) -> list[Scenario]:
+    """``sustained_push_<pose>``: the sustained push (press slowly through the config's wall and
+    hold) at the hover point moved ``POSE_SHIFT_M`` along the reach (towards the base and away)
+    and to either side, parallel to the wall.  The joints sit elsewhere, so gravity, friction and
+    the Jacobian through which joint errors reach the tool differ from the first pose's; the
+    press depth is the first pose's.  The tool moves to its pose's hover point first (where
+    ``tared`` zeros the estimate), then presses."""
+    h = float(hold_s)
+    cap = capacity(cfg)
+    hover_l, press_l = anchor_points(cfg, cap.press_depth_m)
+    hover, press = np.array(hover_l), np.array(press_l)
+    _, reach, side = _frames(cfg, hover)
+    n = np.array(cfg.simulator.wall.normal, dtype=float)
+    n /= float(np.linalg.norm(n))
+    out = []
+    for name, a, b in POSES:
+        shift = POSE_SHIFT_M * (a * reach + b * side)
+        shift -= float(np.dot(shift, n)) * n  # parallel to the wall: the same height above it
+        out.append(
+            Scenario(
+                f"sustained_push_{name}",
+                f"press slowly and hold, {POSE_SHIFT_M * 100:g} cm {name.replace('_', ' ')} of the first hover point",
+                [(1.5, (hover + shift).tolist()), (3.0, (press + shift).tolist())],
+                3.0 + 1.0 + h,
+                (4.0, 4.0 + h),
+                extra={"shift_m": shift.tolist()},
+            )
+        )
     return out

@@ -21,7 +21,7 @@ from proprio.core.config.schema import Config
 from proprio.core.errors import ConfigError
 from proprio.simulator.offline import Recording, record
 from proprio.simulator.plants import make_arm
-from proprio.simulator.scenarios import SCENARIO_SETS, Scenario, contact_scenarios, scenario_set
+from proprio.simulator.scenarios import POSE_SHIFT_M, SCENARIO_SETS, Scenario, contact_scenarios, pose_scenarios, scenario_set
 
 NEW = ("push_side_wall", "push_inclined_wall", "push_tangential", "forearm_contact")
 DEFAULT = ("free_space", "contact_step", "sustained_push", "sliding", "payload")
@@ -59,8 +59,10 @@ def test_scenario_sets_keep_the_default_five() -> None:
     cfg = load_config(DEFAULT_YAML)
     assert tuple(s.name for s in scenario_set(cfg, 1.0, "default")) == DEFAULT
     assert tuple(s.name for s in scenario_set(cfg, 1.0, "contacts")) == NEW
-    assert tuple(s.name for s in scenario_set(cfg, 1.0, "all")) == DEFAULT + NEW
-    assert SCENARIO_SETS == ("default", "contacts", "all")
+    poses = tuple(f"sustained_push_{p}" for p in ("reach_in", "reach_out", "left", "right"))
+    assert tuple(s.name for s in scenario_set(cfg, 1.0, "poses")) == poses
+    assert tuple(s.name for s in scenario_set(cfg, 1.0, "all")) == DEFAULT + NEW + poses
+    assert SCENARIO_SETS == ("default", "contacts", "poses", "all")
     with pytest.raises(ConfigError) as e:
         scenario_set(cfg, 1.0, "bogus")
     assert e.value.key == "--scenarios"
@@ -180,6 +182,33 @@ def test_quick_contacts_run_gives_finite_figures() -> None:
     tool = [n for n in NEW if n != "forearm_contact"]
     assert w["steady_state_scenario"] in tool
     assert w["steady_state_error_pct"] == max(e["scenarios"][n]["steady_state_error_pct"] for n in tool)
+
+
+@pytest.mark.slow
+def test_the_pose_scenarios_press_the_same_wall_elsewhere_with_the_joints_elsewhere() -> None:
+    """Each of the four other poses: its hover point 8 cm from the first, parallel to the wall; on
+    the plant the tool ends up pressing the wall (the true force along the wall's normal, as large
+    as the first pose's within a factor of 2) with the joints at another configuration."""
+    base = load_config(DEFAULT_YAML)
+    n = np.array(base.simulator.wall.normal, dtype=float)
+    n /= np.linalg.norm(n)
+
+    def steady(sc: Scenario) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        rec = record(load_config(DEFAULT_YAML, sc.overrides()), sc.duration_s)
+        return _window_mean(sc, rec, rec.wrench_true[:, :3]), _window_mean(sc, rec, rec.q_true)
+
+    first = next(s for s in scenario_set(base, HOLD_S) if s.name == "sustained_push")
+    f0, q0 = steady(first)
+    assert float(-f0 @ n) > 50.0 or float(f0 @ n) > 50.0, f0
+    for sc in pose_scenarios(base, HOLD_S):
+        shift = np.array(sc.extra["shift_m"])
+        assert np.linalg.norm(shift) == pytest.approx(POSE_SHIFT_M, rel=1e-9) and abs(float(shift @ n)) < 1e-12, sc.name
+        np.testing.assert_allclose(np.array(sc.waypoints[0][1]) - np.array(first.waypoints[0][1]), shift, atol=1e-12)
+        f, q = steady(sc)
+        normal = abs(float(f @ n))
+        assert 0.5 * np.linalg.norm(f0) < normal < 2.0 * np.linalg.norm(f0), (sc.name, f, f0)
+        assert np.linalg.norm(f - float(f @ n) * n) < 0.25 * normal, (sc.name, f)  # pressed straight down: along the normal, within the wall's friction
+        assert np.abs(q - q0).max() > 0.05, (sc.name, q, q0)
 
 
 def test_cli_rejects_an_unknown_scenario_set() -> None:
