@@ -6,7 +6,9 @@ import json
 import subprocess
 import sys
 from pathlib import Path
+from typing import Any
 
+import numpy as np
 import pytest
 
 from conftest import LOAD_SENSITIVE, REPO
@@ -35,3 +37,43 @@ def test_short_soak_on_the_virtual_bus(tmp_path: Path) -> None:
     # the daemon alone (the issue's ≤ 200 MB, with room for a slower allocator), and with the
     # embedded simulator's process beside it (Pinocchio and numpy in each: ~180 + ~220 MB here)
     assert res["rss_mb"]["daemon_alone_max"] < 300 and res["rss_mb"]["max"] < 600, res["rss_mb"]
+
+
+def _soak_module() -> Any:
+    import importlib.util
+    from importlib.machinery import SourceFileLoader
+
+    loader = SourceFileLoader("proprio_soak_tool", str(REPO / "tools" / "soak"))
+    spec = importlib.util.spec_from_loader(loader.name, loader)
+    assert spec is not None
+    module = importlib.util.module_from_spec(spec)
+    loader.exec_module(module)
+    return module
+
+
+def _readings(duration_s: float, slope_mb_per_min: float, warmup_mb: float = 0.0, base_mb: float = 350.0) -> list[tuple[float, float, float]]:
+    """RSS readings every 0.5 s: a start-up growth of ``warmup_mb`` over the first 1.5 s, then a
+    steady leak of ``slope_mb_per_min``, with ±0.1 MB of allocator jitter."""
+    rng = np.random.default_rng(0)
+    t = np.arange(0.5, duration_s + 1e-9, 0.5)
+    m = base_mb + warmup_mb * np.minimum(t / 1.5, 1.0) + slope_mb_per_min * t / 60.0 + rng.uniform(-0.1, 0.1, len(t))
+    return [(float(a), float(b), float(b) / 2.0) for a, b in zip(t, m)]
+
+
+def test_the_memory_check_sees_a_leak_an_8_s_run_can_show() -> None:
+    """An 8 s run leaking 37 MB/min (+4.9 MB) passed the old check (5 MB over the whole run, and
+    2 MB/min); the check now fails on the growth fitted past the warm-up, and says the slope it
+    could have seen.  A flat run with a start-up growth passes; a one-hour flat run sees slopes of
+    a few hundredths of a MB/min."""
+    soak = _soak_module()
+    figures, problem = soak.memory_verdict(_readings(8.0, 37.0))
+    assert problem is not None and "RSS grows" in problem, figures
+    assert figures["detectable_slope_mb_per_min"] < 37.0
+    figures, problem = soak.memory_verdict(_readings(8.0, 0.0, warmup_mb=3.0))
+    assert problem is None, (problem, figures)
+    figures, problem = soak.memory_verdict(_readings(3600.0, 0.0, warmup_mb=3.0))
+    assert problem is None and figures["detectable_slope_mb_per_min"] < 0.05, figures
+    figures, problem = soak.memory_verdict(_readings(3600.0, 0.1))  # 0.1 MB/min: +4.8 MB over the 48 min window
+    assert problem is not None, figures
+    figures, problem = soak.memory_verdict(_readings(1.0, 0.0))
+    assert figures is None and problem is not None and "not checked" in problem
