@@ -27,6 +27,9 @@ on the machine is shown beside a baseline measured in the same run:
    process, the default free-running grid) sustains with < 0.1 % overruns, each next to a
    bare loop at the same rate; and the same with the simulator embedded.
 6. **Memory**: the daemon's RSS at steady state and its slope.
+7. **Dashboards**: what ``proprio watch`` and ``proprio foxglove`` (with a WebSocket client
+   subscribed to every channel) cost the 1 kHz cycle at their default rate: overruns and
+   deadline → wrench put beside a run without them, and their own CPU.
 
 ``--quick`` shortens every phase (CI: no assertions on timings).
 """
@@ -536,12 +539,14 @@ def deployed_latency(
     rate_hz: float | None = None,
     own_core: int | None = None,
     realtime: int = 0,
+    dashboard: str | None = None,
 ) -> dict[str, Any]:
     """Frame → subscriber latency of the daemon as deployed (no simulator thread in its
     process; a sensor replays frames on its own drifting clock: another process whose frames
     cross the kernel, or a thread on the virtual bus), with or without the phase lock; the
     subscriber is this process.  ``own_core``: the daemon alone on that CPU, the sensor and
-    this process (for the run) on the others; ``realtime``: the cycle's SCHED_FIFO priority."""
+    this process (for the run) on the others; ``realtime``: the cycle's SCHED_FIFO priority;
+    ``dashboard``: ``watch`` or ``foxglove`` (:data:`DASHBOARDS`) attached for the window."""
     endpoint = f"tcp/127.0.0.1:{_free_port()}"
     args = (
         [
@@ -569,6 +574,9 @@ def deployed_latency(
     args += (["--own-core", str(own_core)] if own_core is not None else []) + (["--realtime", str(realtime)] if realtime else [])
     mine = os.sched_getaffinity(0)
     rest = other_cpus(own_core) if own_core is not None else None  # a core not to be had fails here, before anything starts
+    dash: dict[str, subprocess.Popen[str]] = {}
+    dash_cpu: dict[str, float] = {}
+    dash_received: dict[str, Any] = {}
     p = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, preexec_fn=_die_with_parent)  # with every CPU: it places itself
     if rest is not None:
         set_process_affinity(rest)  # this process's subscriber off the daemon's core, for the run
@@ -579,20 +587,33 @@ def deployed_latency(
         with _client(endpoint, cfg.gateway.zenoh.key_prefix) as client:
             _wait(lambda: (w := client.latest()) is not None and w.valid, 90.0, "a valid wrench", p)
             placement = _placement(p.pid, own_core) if own_core is not None else None
+            if dashboard is not None:
+                dash = attach_dashboard(dashboard, config, endpoint, seconds)
             time.sleep(1.0)  # the lock settles (~20 cycles at gain 0.05; 1 s is plenty)
             st0 = _status_after(client, time.time_ns(), p)  # the window's counts start here
             steal0 = cpu_steal_ms()  # over the window, as its counts
+            cpu0 = {name: _cpu_s(q.pid) for name, q in dash.items()}
             client.clear()
             t0 = time.monotonic()
             while time.monotonic() - t0 < seconds:
                 if p.poll() is not None:
                     raise RuntimeError(f"the gateway peer exited: {p.stderr.read() if p.stderr else ''}")
+                for name, q in dash.items():
+                    if q.poll() is not None:
+                        raise RuntimeError(f"the dashboard's {name} exited ({q.returncode}): {q.stderr.read() if q.stderr else ''}")
                 time.sleep(0.05)
             st = _status_after(client, time.time_ns(), p)
             steal = steal_between(steal0, cpu_steal_ms())
+            window_s = time.monotonic() - t0
+            dash_cpu = {name: 100.0 * (_cpu_s(q.pid) - cpu0[name]) / window_s for name, q in dash.items()}
             rss_mb = _rss_mb(p.pid)  # the daemon's at the end of the run (the sensor is its child process, not counted)
             wrenches, _ = client.snapshot()
     finally:
+        for name, q in reversed(list(dash.items())):
+            stop_process(q)
+            if name == "foxglove_client" and q.stdout is not None:
+                lines = [ln for ln in q.stdout.read().splitlines() if ln.startswith("{")]
+                dash_received = json.loads(lines[-1]) if lines else {}
         rc = stop_process(p)
         if rest is not None:
             set_process_affinity(mine)
@@ -623,6 +644,9 @@ def deployed_latency(
         "own_core": own_core,
         "placement": placement,
         "realtime": st.get("realtime", {}),
+        "dashboard": dashboard,
+        "dashboard_cpu_pct": dash_cpu,  # % of one core per process over the window
+        "dashboard_received": dash_received,
     }
     where = (
         ""
@@ -633,6 +657,96 @@ def deployed_latency(
     say(
         f"  daemon as deployed at {out['rate_hz']:g} Hz (sensor {sensor}, {sensor_ppm:g} ppm{where}), phase lock {('on, busy wait' if busy_wait else 'on') if phase_lock else 'off'}: overruns {out['overrun_pct']:.3f} %, frame→subscriber p50 {out['latency_frame_to_subscriber_us']['p50']:.0f} µs, p99 {out['latency_frame_to_subscriber_us']['p99']:.0f} µs; frame→publish p50 {out['frame_to_publish_us']['p50']:.0f} µs; publish→subscriber p50 {out['latency_publish_to_subscriber_us']['p50']:.0f} µs"
     )
+    return out
+
+
+DASHBOARDS = ("watch", "foxglove")
+
+
+def _cpu_s(pid: int) -> float:
+    """A process's CPU time so far (user + system, s), from ``/proc/PID/stat``."""
+    try:
+        fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    except (OSError, IndexError, ValueError):
+        return float("nan")
+
+
+def attach_dashboard(kind: str, config: Path, endpoint: str, seconds: float) -> dict[str, subprocess.Popen[str]]:
+    """Start a dashboard on the daemon at ``endpoint`` with its default (decimated) rate and
+    return its processes once it receives: ``watch`` (``proprio watch``, its live view to
+    /dev/null) or ``foxglove`` (``proprio foxglove`` and a WebSocket client subscribed to every
+    channel, as the Foxglove app would be).  Raises RuntimeError if it does not come up."""
+    cli = [sys.executable, "-m", "proprio.cli"]
+    common = ["--config", str(config), "--connect", endpoint]
+    if kind == "watch":
+        w = subprocess.Popen([*cli, "watch", *common], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, preexec_fn=_die_with_parent)
+        time.sleep(3.0)  # its session up and its first sample drawn
+        if w.poll() is not None:
+            raise RuntimeError(f"proprio watch exited ({w.returncode}): {w.stderr.read() if w.stderr else ''}")
+        return {"watch": w}
+    if kind != "foxglove":
+        raise ValueError(f"unknown dashboard {kind!r} (known: {DASHBOARDS})")
+    port = _free_port()
+    bridge = subprocess.Popen(
+        [*cli, "foxglove", *common, "--port", str(port)], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, preexec_fn=_die_with_parent
+    )
+    procs = {"foxglove": bridge}
+    try:
+        assert bridge.stdout is not None
+        deadline = time.monotonic() + 60.0
+        while time.monotonic() < deadline:
+            line = bridge.stdout.readline()
+            if not line:
+                raise RuntimeError(f"proprio foxglove exited ({bridge.poll()}) before serving")
+            if "ws://" in line:
+                break
+        client = subprocess.Popen(
+            [sys.executable, "-m", "proprio.bench.perf_peer", "foxglove-client", "--port", str(port), "--seconds", f"{seconds + 60:g}"],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+            preexec_fn=_die_with_parent,
+        )
+        procs["foxglove_client"] = client
+        assert client.stdout is not None
+        line = client.stdout.readline()
+        if not line.startswith("subscribed"):
+            raise RuntimeError(f"the Foxglove client did not subscribe: {line!r} {client.stderr.read() if client.stderr else ''}")
+        # the bridge's output is not read any more: it goes nowhere (a full pipe would block it)
+        threading.Thread(target=lambda: [None for _ in bridge.stdout or ()], daemon=True).start()
+    except BaseException:
+        for q in reversed(list(procs.values())):
+            stop_process(q)
+        raise
+    return procs
+
+
+def dashboard_cost(config: Path, cfg: Config, seconds: float, say: Say, pairs: int, baseline: dict[str, Any] | None = None) -> dict[str, Any]:
+    """What each dashboard costs the 1 kHz cycle: the daemon as deployed (the sensor process,
+    the free-running grid) with it attached, beside a run without it just before, ``pairs``
+    times each (the median pair's figures by added deadline → put p99).  ``baseline``: a run
+    without a dashboard measured already (``--quick``), used for every pair instead."""
+    out: dict[str, Any] = {}
+    for kind in DASHBOARDS:
+        rows = []
+        for _ in range(pairs):
+            without = baseline if baseline is not None else deployed_latency(config, cfg, seconds, say, phase_lock=False)
+            with_it = deployed_latency(config, cfg, seconds, say, phase_lock=False, dashboard=kind)
+            rows.append((without, with_it))
+        a, b = median_by(rows, lambda ab: ab[1]["deadline_to_put_us"]["p99"] - ab[0]["deadline_to_put_us"]["p99"])
+        out[kind] = {
+            "seconds": seconds,
+            "pairs": pairs,
+            "without": {k: a[k] for k in ("overrun_pct", "deadline_to_put_us", "lateness_us", "latency_frame_to_subscriber_us", "invalid_pct")},
+            "with": {k: b[k] for k in ("overrun_pct", "deadline_to_put_us", "lateness_us", "latency_frame_to_subscriber_us", "invalid_pct")},
+            "dashboard_cpu_pct": b["dashboard_cpu_pct"],
+            "dashboard_received": b["dashboard_received"],
+        }
+        o = out[kind]
+        say(
+            f"  {kind}: overruns {o['without']['overrun_pct']:.3f} % → {o['with']['overrun_pct']:.3f} %, deadline → put p50 {o['without']['deadline_to_put_us']['p50']:.0f} → {o['with']['deadline_to_put_us']['p50']:.0f} µs, p99 {o['without']['deadline_to_put_us']['p99']:.0f} → {o['with']['deadline_to_put_us']['p99']:.0f} µs; the dashboard's CPU {', '.join(f'{n} {v:.1f} %' for n, v in o['dashboard_cpu_pct'].items())}"
+        )
     return out
 
 
@@ -1107,6 +1221,10 @@ def main(quick: bool, json_path: Path | None, say: Say = print) -> int:
     locked_busy = deployed_latency(configs["grips6"], g, base_s, say, phase_lock=True, busy_wait=True)
     locked_busy["bare_zenoh_just_before"] = hop_busy
     locked_thread = deployed_latency(configs["grips6"], g, base_s, say, phase_lock=True, sensor="thread")
+    say(
+        "7. dashboards: the daemon as deployed (free-running) with `proprio watch`, then `proprio foxglove` and a WebSocket client, each at its default rate, beside a run without:"
+    )
+    result["dashboards"] = dashboard_cost(configs["grips6"], g, base_s, say, 1 if quick else 3, baseline=free if quick else None)
     gw_lat = locked["latency_frame_to_subscriber_us"]
     result["latency_us"] = {
         "gateway": gw_lat,  # as deployed with gateway.phase_lock on
@@ -1348,6 +1466,12 @@ def summary_markdown(r: dict[str, Any]) -> str:
             ]
             if r.get("own_core") is not None
             else []
+        ),
+        *(
+            [
+                f"| `proprio {k}` attached at its default rate: overruns, deadline → put p50 / p99 (µs); the dashboard's CPU (% of a core) | {d['with']['overrun_pct']:.3f} %, {d['with']['deadline_to_put_us']['p50']:.0f} / {d['with']['deadline_to_put_us']['p99']:.0f}; {', '.join(f'{n} {v:.0f} %' for n, v in d['dashboard_cpu_pct'].items())} | without it {d['without']['overrun_pct']:.3f} %, {d['without']['deadline_to_put_us']['p50']:.0f} / {d['without']['deadline_to_put_us']['p99']:.0f} | {d['with']['deadline_to_put_us']['p99'] - d['without']['deadline_to_put_us']['p99']:+.0f} µs p99 | — |"
+                for k, d in r.get("dashboards", {}).items()
+            ]
         ),
         f"| RSS (MB) / slope (MB/min): the daemon; beside it the simulator's process, and the daemon as deployed | {r['rss_mb']:.1f} / {r['rss_slope_mb_per_min']:+.3f} | simulator process {r['rss_simulator_process_mb']:.1f}; as deployed {r['rss_mb_as_deployed']:.1f} | — | ≤ 200, flat |",
         "",

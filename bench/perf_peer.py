@@ -17,6 +17,10 @@
 * ``sensor``: that sensor process.
 * ``sub``: a subscriber of the daemon's three per-cycle streams in its own process, for
   the CPU the cycle's puts cost with a subscriber on the other end (``bench.perf.publish_cpu``).
+* ``foxglove-client``: a Foxglove WebSocket client (the ``foxglove.sdk.v1`` subprotocol, the ``websockets`` library)
+  of a ``proprio foxglove`` bridge that subscribes to every channel it advertises, as the
+  Foxglove app does, and prints what it received: the dashboard whose cost
+  ``bench.perf.dashboard_cost`` measures.
 * ``loop``: a bare fixed-rate loop — the daemon's :class:`gateway.loop.FixedRateLoop`
   and :class:`gateway.loop.WallClock` with the same spin, timer slack and GIL switch interval, and a
   step that does nothing — printing its lateness percentiles as JSON: the jitter
@@ -124,6 +128,44 @@ def run_sub(connect: str, prefix: str, seconds: float) -> None:
     finally:
         session.close()
     print(json.dumps(counts), flush=True)
+
+
+FOXGLOVE_SUBPROTOCOL = "foxglove.sdk.v1"  # what the foxglove-sdk server speaks (docs/recording.md)
+
+
+def run_foxglove_client(port: int, seconds: float) -> None:
+    """Subscribe to every channel the bridge on ``port`` advertises; print ``subscribed N`` once
+    subscribed, and on SIGTERM (or after ``seconds``) the binary messages received as JSON."""
+    from websockets.exceptions import ConnectionClosed
+    from websockets.sync.client import connect
+
+    stop = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    received = 0
+    deadline = time.monotonic() + seconds
+    with connect(f"ws://127.0.0.1:{port}", subprotocols=[FOXGLOVE_SUBPROTOCOL], open_timeout=30.0, close_timeout=2.0) as ws:  # type: ignore[list-item]
+        channels: dict[int, str] = {}
+        t_adv = time.monotonic() + 30.0
+        while time.monotonic() < t_adv and not channels:
+            m = ws.recv(timeout=5.0)
+            if isinstance(m, str):
+                msg = json.loads(m)
+                if msg.get("op") == "advertise":
+                    channels.update({int(c["id"]): str(c["topic"]) for c in msg["channels"]})
+        if not channels:
+            raise SystemExit("foxglove-client: the bridge advertised no channel")
+        ws.send(json.dumps({"op": "subscribe", "subscriptions": [{"id": k, "channelId": c} for k, c in enumerate(channels)]}))
+        print(f"subscribed {len(channels)}", flush=True)
+        while not stop.is_set() and time.monotonic() < deadline:
+            try:
+                m = ws.recv(timeout=0.2)
+            except TimeoutError:
+                continue
+            except ConnectionClosed:
+                break
+            if isinstance(m, bytes):
+                received += 1
+    print(json.dumps({"messages": received, "channels": len(channels)}), flush=True)
 
 
 def _sensor_frames(cfg: Config, seconds: float) -> list[list[can.Message]]:
@@ -483,6 +525,9 @@ def main() -> None:
     p.add_argument("--rate", type=float, default=None, help="the cycle's rate (Hz) instead of the config's")
     p.add_argument("--own-core", type=int, default=None, help="the daemon alone on this CPU (gateway.cpu_affinity: all its threads), the sensor on the others")
     p.add_argument("--realtime", type=int, default=0, help="the cycle's SCHED_FIFO priority (gateway.realtime_priority; 0: the config's)")
+    p = sub.add_parser("foxglove-client")
+    p.add_argument("--port", type=int, required=True, help="the bridge's WebSocket port on 127.0.0.1")
+    p.add_argument("--seconds", type=float, default=60.0)
     p = sub.add_parser("sensor")
     p.add_argument("--config", required=True)
     p.add_argument("--channel", required=True, help="the daemon's datagram socket")
@@ -498,6 +543,8 @@ def main() -> None:
         run_sub(a.connect, a.prefix, a.seconds)
     elif a.cmd == "sensor":
         run_sensor(a.config, a.channel, a.seconds, a.sensor_ppm, a.bitrate)
+    elif a.cmd == "foxglove-client":
+        run_foxglove_client(a.port, a.seconds)
     else:
         run_loop(a.rate, a.spin_us, a.seconds, a.timer_slack_us, a.own_core, a.realtime, a.sensor_config, a.sensor_ppm, a.bitrate)
 

@@ -145,6 +145,16 @@ def test_bench_perf_quick_writes_the_documented_json(tmp_path: Path) -> None:
     if os.geteuid() == 0:  # CI runs as root: granted
         assert rt["realtime"]["priority"] == 50 and rt["simulator"]["realtime"] == {"priority": 40, "error": None}, (rt["realtime"], rt["simulator"])
     assert 0.0 <= res["jitter"]["with_embedded_sim_realtime_overrun_pct"] <= 100.0
+    # each dashboard attached to the daemon as deployed, beside a run without it; it received
+    # (the Foxglove client subscribed to every advertised channel got messages) and its CPU is measured
+    assert set(res["dashboards"]) == {"watch", "foxglove"}, res.get("dashboards")
+    for kind, d in res["dashboards"].items():
+        assert 0.0 <= d["with"]["overrun_pct"] <= 100.0 and d["with"]["deadline_to_put_us"]["p99"] > 0.0, (kind, d)
+        assert d["without"]["deadline_to_put_us"]["p99"] > 0.0, (kind, d)
+        assert all(math.isfinite(v) and v >= 0.0 for v in d["dashboard_cpu_pct"].values()) and d["dashboard_cpu_pct"], (kind, d)
+    assert set(res["dashboards"]["foxglove"]["dashboard_cpu_pct"]) == {"foxglove", "foxglove_client"}
+    assert res["dashboards"]["foxglove"]["dashboard_received"]["messages"] > 0, res["dashboards"]["foxglove"]
+    assert "| `proprio foxglove` attached at its default rate" in r.stdout
     assert "| measure | gateway | baseline (same run) |" in r.stdout
 
 
