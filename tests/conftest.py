@@ -24,6 +24,15 @@ DEFAULT_YAML = REPO / "configs" / "grips6.yaml"
 LOAD_SENSITIVE = pytest.mark.flaky(reruns=2, reruns_delay=20)
 
 
+def pytest_addoption(parser: pytest.Parser) -> None:
+    parser.addoption(
+        "--vcan-soak-s",
+        type=float,
+        default=20.0,
+        help="seconds of the soak over vcan (tests/test_vcan.py); CI runs 20, a longer run: tools/vcan-test -k soak --vcan-soak-s 900",
+    )
+
+
 def example_robot_urdf(relative: str) -> Path:
     """A URDF of the ``example-robot-data`` package (the test extra), e.g.
     ``ur_description/urdf/ur5_robot.urdf``: real arms' models nobody here wrote."""

@@ -358,7 +358,7 @@ def test_bus_off_error_frame_and_a_silent_joint_over_vcan(cfg: Config, vcan: str
 
 
 @LOAD_SENSITIVE
-def test_short_soak_over_vcan(vcan: str, tmp_path: Path) -> None:
+def test_short_soak_over_vcan(vcan: str, tmp_path: Path, request: pytest.FixtureRequest) -> None:
     """`proprio sim` plays the arm on vcan0, `proprio run --no-sim` reads it over socketcan in
     another process, and the wrench arrives over Zenoh in the soak's: tools/soak with a
     separate simulator on vcan0, at the guest's reduced rate."""
@@ -374,7 +374,7 @@ def test_short_soak_over_vcan(vcan: str, tmp_path: Path) -> None:
         "--channel",
         vcan,
         "--duration",
-        "20",
+        f"{request.config.getoption('--vcan-soak-s'):g}",
         "--start-timeout",
         "240",
         "--json",
@@ -382,7 +382,8 @@ def test_short_soak_over_vcan(vcan: str, tmp_path: Path) -> None:
     ]
     for s in sets:
         args += ["--set", s]
-    r = subprocess.run(args, cwd=REPO, capture_output=True, text=True, timeout=600)
+    r = subprocess.run(args, cwd=REPO, capture_output=True, text=True, timeout=600 + 2 * request.config.getoption("--vcan-soak-s"))
+    print(r.stdout[-3000:])  # the figures, in the log (-rA) of a long run
     assert r.returncode == 0, r.stdout[-4000:] + r.stderr[-2000:]
     res = __import__("json").loads((tmp_path / "soak.json").read_text())
     assert res["ok"] and res["exceptions"] == 0
@@ -483,6 +484,12 @@ def test_command_path_closes_the_loop_over_vcan(vcan: str, spawn: Callable[..., 
         x_held = tip()
         assert x_held is not None and np.linalg.norm(x_held - target) < 0.01, (x_held, target)
         pub.undeclare()
+        # over the whole run, not only up to the first accepted command: every command the
+        # master sent was accepted (the reasons counted, in the log, if one was not)
+        final = c.status(10.0)
+        assert final is not None
+        print("vcan command path (guest): " + __import__("json").dumps(final["command"]))
+        assert final["command"]["rejected_total"] == 0, final["command"]
     finally:
         c.close()
     for p in (sim, gw):
