@@ -1303,9 +1303,12 @@ def main(quick: bool, json_path: Path | None, say: Say = print) -> int:
     )
     from dataclasses import replace
 
+    # --quick proves the sweep runs: 1 and 2 kHz (4 kHz is the same code at another rate)
+    rates_hz = RATES_HZ[:2] if quick else RATES_HZ
+    result["rates_hz"] = list(rates_hz)
     rates = []
     own = own_core()
-    for hz in RATES_HZ:  # as deployed: the sensor process feeds it (its frames at 1 kHz whatever the cycle's rate)
+    for hz in rates_hz:  # as deployed: the sensor process feeds it (its frames at 1 kHz whatever the cycle's rate)
         fed = free if hz == g.gateway.rate_hz else deployed_latency(configs["grips6"], g, base_s, say, phase_lock=False, rate_hz=hz)
         bare = bare_loop(base_s / 2, hz, g.gateway.spin_us, g.gateway.timer_slack_us, say, sensor_config=configs["grips6"])
         rates.append(
@@ -1364,7 +1367,7 @@ def main(quick: bool, json_path: Path | None, say: Say = print) -> int:
             "seconds": run_s,
         }
     )
-    for hz in RATES_HZ:
+    for hz in rates_hz:
         if hz == g.gateway.rate_hz:
             continue
         dr = daemon_run(configs["grips6"], replace(g, gateway=replace(g.gateway, rate_hz=hz)), base_s if quick else 20.0, 10.0, say, embedded_sim=True)

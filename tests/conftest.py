@@ -24,6 +24,49 @@ DEFAULT_YAML = REPO / "configs" / "grips6.yaml"
 LOAD_SENSITIVE = pytest.mark.flaky(reruns=2, reruns_delay=20)
 
 
+# Test files whose tests only compute: no process of ours beside the test's, no Zenoh session,
+# no wall-clock bound.  `tools/run_tests.py` runs these (marker ``compute``) two at a time with
+# pytest-xdist, then the rest (live processes, rates, stop times) one at a time, alone on the
+# machine.  A test of such a file that bounds real time, or a LOAD_SENSITIVE one, stays serial.
+COMPUTE_ONLY_FILES = frozenset(
+    {
+        "test_actuators.py",
+        "test_bench_accuracy.py",
+        "test_closed_chain.py",
+        "test_closed_estimation.py",
+        "test_codec_property.py",
+        "test_config.py",
+        "test_contact_directions.py",
+        "test_dbc.py",
+        "test_estimators.py",
+        "test_faults.py",
+        "test_field_errors.py",
+        "test_identification.py",
+        "test_identification_plausible.py",
+        "test_init.py",
+        "test_kernels.py",
+        "test_mujoco_plant.py",
+        "test_plot.py",
+        "test_properties.py",
+        "test_readme.py",
+        "test_robot_import.py",
+        "test_saturation.py",
+        "test_simulator.py",
+        "test_teleop.py",
+        "test_teleop_mapping.py",
+        "test_wire.py",
+        "test_wrench_map.py",
+    }
+)
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """Mark the tests of :data:`COMPUTE_ONLY_FILES` ``compute`` (not the LOAD_SENSITIVE ones)."""
+    for item in items:
+        if item.path.name in COMPUTE_ONLY_FILES and item.get_closest_marker("flaky") is None and item.get_closest_marker("vcan") is None:
+            item.add_marker(pytest.mark.compute)
+
+
 def pytest_addoption(parser: pytest.Parser) -> None:
     parser.addoption(
         "--vcan-soak-s",

@@ -115,8 +115,9 @@ def test_bench_perf_quick_writes_the_documented_json(tmp_path: Path) -> None:
             assert row["decoded"] == row["sent"] and row["lost"] == 0
     own = res["own_core"]
     placements = (False, True) if own is not None else (False,)  # own-core rows need a second CPU
+    assert res["rates_hz"] == [1000.0, 2000.0]  # --quick: the sweep's first two rates (a full run: 1, 2, 4 kHz)
     assert sorted((x["rate_hz"], x["embedded_sim"], x["own_core"] is not None) for x in res["rates"]) == sorted(
-        [(hz, True, False) for hz in (1000.0, 2000.0, 4000.0)] + [(hz, False, alone) for hz in (1000.0, 2000.0, 4000.0) for alone in placements]
+        [(hz, True, False) for hz in res["rates_hz"]] + [(hz, False, alone) for hz in res["rates_hz"] for alone in placements]
     )
     for x in res["rates"]:  # as deployed: fed by the sensor process, next to a bare loop at its rate
         if not x["embedded_sim"]:

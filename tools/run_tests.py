@@ -1,14 +1,17 @@
 """Run the whole test suite the way CI does (``make test``).
 
 0. ``tools/check.py --no-tests``: ruff (lint, format), mypy, the import contracts;
-1. pytest over ``tests/`` without the ``vcan`` tests;
-2. ``tools/vcan-test``: the tests that need a real SocketCAN bus, natively where
+1. pytest over the ``compute`` tests (``tests/conftest.py``: files that only compute),
+   two at a time (pytest-xdist, one file per worker);
+2. pytest over the rest but the ``vcan`` tests, one at a time: live processes whose
+   rates, losses and stop times are bounded run alone on the machine;
+3. ``tools/vcan-test``: the tests that need a real SocketCAN bus, natively where
    vcan0 exists, otherwise in a Linux guest under QEMU (it installs what it needs
    when it can, and fails loudly when it cannot).
 
-pytest's exit code 5 ("no tests collected") is a failure in both.  The exit
-code is non-zero if either part fails.  ``--no-vcan`` skips part 2 for quick
-local runs and says so; CI never passes it.
+pytest's exit code 5 ("no tests collected") is a failure in every part.  The exit
+code is non-zero if any part fails.  ``--no-vcan`` skips part 3 for quick local
+runs and says so; CI never passes it.  Extra arguments go to both pytest runs.
 """
 
 from __future__ import annotations
@@ -29,12 +32,18 @@ def main(argv: list[str] | None = None) -> int:
     crc = subprocess.call(check, cwd=REPO)
     if crc != 0:
         print(f"error: the static checks failed (exit {crc})", file=sys.stderr)
-    cmd = [sys.executable, "-m", "pytest", "-m", "not vcan", "--durations=30", *extra]  # the slowest, in the CI log
-    print("+", " ".join(cmd), flush=True)
-    rc = subprocess.call(cmd, cwd=REPO)
-    if rc == 5:
-        print("error: pytest collected no tests (exit 5): treating as a failure", file=sys.stderr)
-        rc = 1
+    rc = 0
+    for what, marks, more in (
+        ("the compute tests, two at a time", "compute and not vcan", ["-n", "2", "--dist", "loadfile"]),
+        ("the live tests, one at a time", "not compute and not vcan", []),
+    ):
+        cmd = [sys.executable, "-m", "pytest", "-m", marks, *more, "--durations=20", *extra]  # the slowest, in the CI log
+        print(f"+ {what}: {' '.join(cmd)}", flush=True)
+        prc = subprocess.call(cmd, cwd=REPO)
+        if prc == 5:
+            print(f"error: pytest collected no tests (exit 5) for {what}: treating as a failure", file=sys.stderr)
+            prc = 1
+        rc = rc or prc
     if skip_vcan:
         print("warning: --no-vcan: the SocketCAN tests were NOT run", file=sys.stderr)
         return crc or rc
