@@ -174,7 +174,7 @@ def parser() -> argparse.ArgumentParser:
         help="scenario set: default (free space, contact step, sustained push, sliding, payload), contacts (a side wall, an inclined wall, a tangential push, a forearm contact; docs/accuracy.md), poses (the sustained push at four other hover points) or all",
     )
     b.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", help="override one config value (VALUE is YAML; repeatable)")
-    b = bsub.add_parser("perf", help="latency, jitter, ingest, control rate and memory, each against a baseline measured in the same run")
+    b = bsub.add_parser("perf", help="latency, jitter, ingest, control rate, memory and the dashboards' cost, each against a baseline measured in the same run")
     b.add_argument("--quick", action="store_true", help="short phases, for CI (5–8 min on a 2-core machine; figures noisier)")
     b.add_argument("--json", type=Path, default=None, metavar="FILE", help="write the results as JSON")
     p = sub.add_parser("foxglove", help="live Foxglove WebSocket bridge of the gateway's Zenoh topics (same schemas as recordings)")
