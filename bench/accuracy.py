@@ -112,7 +112,7 @@ def identified_model(cfg: Config, plant: RobotModel, prior: EstimatorModel, seed
         "base_parameters": base.r,
         "plausible": ident.plausible,
     }
-    return EstimatorModel(robot, idm.friction(ident.theta, vs)), info
+    return EstimatorModel(robot, idm.friction(ident.theta)), info
 
 
 # ----------------------------------------------------------------- metrics

@@ -661,6 +661,7 @@ def deployed_latency(
 
 
 DASHBOARDS = ("watch", "foxglove")
+DASHBOARD_RUN_FIGURES = ("overrun_pct", "deadline_to_put_us", "lateness_us", "latency_frame_to_subscriber_us", "invalid_pct")  # of each run, with and without
 
 
 def _cpu_s(pid: int) -> float:
@@ -672,6 +673,17 @@ def _cpu_s(pid: int) -> float:
         return float("nan")
 
 
+def _drain_in_background(stream: Any) -> None:
+    """Read a child's output to its end in a daemon thread: it goes nowhere, and a full pipe
+    would block the child."""
+
+    def drain() -> None:
+        for _ in stream:
+            pass
+
+    threading.Thread(target=drain, daemon=True).start()
+
+
 def attach_dashboard(kind: str, config: Path, endpoint: str, seconds: float) -> dict[str, subprocess.Popen[str]]:
     """Start a dashboard on the daemon at ``endpoint`` with its default (decimated) rate and
     return its processes once it receives: ``watch`` (``proprio watch``, its live view to
@@ -680,10 +692,17 @@ def attach_dashboard(kind: str, config: Path, endpoint: str, seconds: float) -> 
     cli = [sys.executable, "-m", "proprio.cli"]
     common = ["--config", str(config), "--connect", endpoint]
     if kind == "watch":
-        w = subprocess.Popen([*cli, "watch", *common], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, preexec_fn=_die_with_parent)
-        time.sleep(3.0)  # its session up and its first sample drawn
-        if w.poll() is not None:
-            raise RuntimeError(f"proprio watch exited ({w.returncode}): {w.stderr.read() if w.stderr else ''}")
+        w = subprocess.Popen([*cli, "watch", *common], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, preexec_fn=_die_with_parent)
+        assert w.stdout is not None
+        said = []
+        for line in w.stdout:  # until its imports are done and its session opens (a warning may come first)
+            said.append(line)
+            if line.startswith("proprio watch: connecting"):
+                break
+        else:
+            stop_process(w)
+            raise RuntimeError(f"proprio watch exited ({w.poll()}) before connecting: {''.join(said)}")
+        _drain_in_background(w.stdout)
         return {"watch": w}
     if kind != "foxglove":
         raise ValueError(f"unknown dashboard {kind!r} (known: {DASHBOARDS})")
@@ -713,8 +732,7 @@ def attach_dashboard(kind: str, config: Path, endpoint: str, seconds: float) -> 
         line = client.stdout.readline()
         if not line.startswith("subscribed"):
             raise RuntimeError(f"the Foxglove client did not subscribe: {line!r} {client.stderr.read() if client.stderr else ''}")
-        # the bridge's output is not read any more: it goes nowhere (a full pipe would block it)
-        threading.Thread(target=lambda: [None for _ in bridge.stdout or ()], daemon=True).start()
+        _drain_in_background(bridge.stdout)
     except BaseException:
         for q in reversed(list(procs.values())):
             stop_process(q)
@@ -738,8 +756,8 @@ def dashboard_cost(config: Path, cfg: Config, seconds: float, say: Say, pairs: i
         out[kind] = {
             "seconds": seconds,
             "pairs": pairs,
-            "without": {k: a[k] for k in ("overrun_pct", "deadline_to_put_us", "lateness_us", "latency_frame_to_subscriber_us", "invalid_pct")},
-            "with": {k: b[k] for k in ("overrun_pct", "deadline_to_put_us", "lateness_us", "latency_frame_to_subscriber_us", "invalid_pct")},
+            "without": {k: a[k] for k in DASHBOARD_RUN_FIGURES},
+            "with": {k: b[k] for k in DASHBOARD_RUN_FIGURES},
             "dashboard_cpu_pct": b["dashboard_cpu_pct"],
             "dashboard_received": b["dashboard_received"],
         }

@@ -98,6 +98,12 @@ def log_cholesky_of(pi: NDArray[np.float64]) -> NDArray[np.float64]:
     return np.array([np.log(U[3, 3]), np.log(u[0, 0]), np.log(u[1, 1]), np.log(u[2, 2]), u[0, 1], u[1, 2], u[0, 2], u[0, 3], u[1, 3], u[2, 3]])
 
 
+def offset_prior_std(idm: IdentificationModel, theta_prior: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Per joint, the standard deviation of the constant torque's Gaussian prior (N·m): the
+    prior's Coulomb friction, at least :data:`OFFSET_PRIOR_STD_FLOOR_NM`."""
+    return np.maximum(idm.coulomb(theta_prior), OFFSET_PRIOR_STD_FLOOR_NM)
+
+
 def prior_scale(idm: IdentificationModel, theta_prior: NDArray[np.float64]) -> NDArray[np.float64]:
     """The scale of each parameter in a relative distance to the prior: |θ₀|, floored per body at
     1 % of its largest value (so small parameters stay small) and at 1e-3 for the joints'; an
@@ -108,7 +114,7 @@ def prior_scale(idm: IdentificationModel, theta_prior: NDArray[np.float64]) -> N
         s[blk] = np.maximum(s[blk], 0.01 * max(float(s[blk].max()), 1e-6))
     b0 = 10 * idm.nb
     s[b0:] = np.maximum(s[b0:], 1e-3)
-    s[b0 + POSITIVE_JOINT_PARAMETERS * idm.n :] = np.maximum(np.abs(idm.offset(theta_prior)), np.maximum(idm.coulomb(theta_prior), OFFSET_PRIOR_STD_FLOOR_NM))
+    s[b0 + POSITIVE_JOINT_PARAMETERS * idm.n :] = np.maximum(np.abs(idm.offset(theta_prior)), offset_prior_std(idm, theta_prior))
     return s
 
 
@@ -161,7 +167,7 @@ def consistent_full(
     logdet0 = float(sum(np.linalg.slogdet(J)[1] for J in J0))
     a0 = np.where(theta_prior[b0 : b0 + npos] > 0.0, theta_prior[b0 : b0 + npos], PRIOR_JOINT_FLOOR)
     o0 = theta_prior[b0 + npos :].astype(float)
-    so = np.maximum(idm.coulomb(theta_prior), OFFSET_PRIOR_STD_FLOOR_NM)
+    so = offset_prior_std(idm, theta_prior)
 
     def chol(theta: NDArray[np.float64]) -> NDArray[np.float64] | None:
         """Cholesky factors of the bodies' pseudo-inertias, None outside the domain."""

@@ -41,9 +41,10 @@ class IdentificationModel:
         self.data = robot.new_data()
         self.n = robot.nv
         self.nb = len(robot.body_names)  # moving bodies of the (spanning) tree
-        self.inv_vs = 1.0 / np.asarray(smooth_velocity_rad_s, dtype=float)
+        self.smooth_velocity_rad_s = np.asarray(smooth_velocity_rad_s, dtype=float)
+        self.inv_vs = 1.0 / self.smooth_velocity_rad_s
         n, nb = self.n, self.nb
-        self.p = 10 * nb + 4 * n
+        self.p = 10 * nb + len(JOINT_PARAMETER_NAMES) * n
         self.names = [f"{j}.{k}" for j in robot.body_names for k in INERTIAL_NAMES] + [f"{j}.{k}" for k in JOINT_PARAMETER_NAMES for j in robot.joint_names]
         # the actuated joints' armature sits on their tree counterparts (same names)
         self._arm_idx = np.array([robot.body_names.index(j) for j in robot.joint_names])
@@ -66,9 +67,9 @@ class IdentificationModel:
         """τ0 per joint (N·m)."""
         return theta[10 * self.nb + 3 * self.n :]
 
-    def friction(self, theta: NDArray[np.float64], smooth_velocity_rad_s: Sequence[float] | NDArray[np.float64]) -> CoulombViscous:
-        """θ's friction model (Fc, Fv, τ0) with the given smoothing speed v_s (rad/s)."""
-        return CoulombViscous(self.coulomb(theta).copy(), self.viscous(theta).copy(), np.asarray(smooth_velocity_rad_s, dtype=float), self.offset(theta).copy())
+    def friction(self, theta: NDArray[np.float64]) -> CoulombViscous:
+        """θ's friction model (Fc, Fv, τ0), with this model's smoothing speed v_s."""
+        return CoulombViscous(self.coulomb(theta), self.viscous(theta), self.smooth_velocity_rad_s, self.offset(theta))
 
     def regressor(
         self, q: NDArray[np.float64], dq: NDArray[np.float64], ddq: NDArray[np.float64], coulomb: NDArray[np.float64] | None = None

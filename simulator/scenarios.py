@@ -389,8 +389,7 @@ def pose_scenarios(cfg: Config, hold_s: float = 2.0) -> list[Scenario]:
     hover_l, press_l = anchor_points(cfg, cap.press_depth_m)
     hover, press = np.array(hover_l), np.array(press_l)
     _, reach, side = _frames(cfg, hover)
-    n = np.array(cfg.simulator.wall.normal, dtype=float)
-    n /= float(np.linalg.norm(n))
+    n = _unit(np.array(cfg.simulator.wall.normal, dtype=float))
     out = []
     for name, a, b in POSES:
         shift = POSE_SHIFT_M * (a * reach + b * side)
