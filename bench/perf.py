@@ -566,6 +566,8 @@ def deployed_latency(
             sensor,
             "--bitrate",
             f"{bitrate_bps:g}",
+            "--frames-s",  # the window, the start-up's wait for a valid wrench and the lock's settling
+            f"{seconds + 10:g}",
         ]
         + (["--rate", f"{rate_hz:g}"] if rate_hz else [])
         + (["--phase-lock"] if phase_lock else [])

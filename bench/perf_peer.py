@@ -168,14 +168,20 @@ def run_foxglove_client(port: int, seconds: float) -> None:
     print(json.dumps({"messages": received, "channels": len(channels)}), flush=True)
 
 
-def _sensor_frames(cfg: Config, seconds: float) -> list[list[can.Message]]:
-    """The simulated arm's frames, tick by tick, encoded before the run (the replay sends only)."""
+SENSOR_FRAMES_MAX_S = 40.0  # the longest stretch encoded before a run (~12 s of simulation here)
+
+
+def _sensor_frames(cfg: Config, frames_s: float) -> list[list[can.Message]]:
+    """The simulated arm's frames, tick by tick, for ``frames_s`` seconds (at most
+    :data:`SENSOR_FRAMES_MAX_S`; replayed in a loop beyond), encoded before the run (the
+    replay sends only).  Encoding costs about 0.3 ms a tick: a short run asks for a short
+    stretch, not the longest."""
     import can
 
     from proprio.simulator.arm import SimulatedArm
 
     arm = SimulatedArm(cfg)
-    ticks = int(min(seconds + 5.0, 40.0) * cfg.simulator.frame_rate_hz)  # replayed in a loop beyond that
+    ticks = max(1, int(min(frames_s, SENSOR_FRAMES_MAX_S) * cfg.simulator.frame_rate_hz))
     return [[can.Message(arbitration_id=fid, data=data, is_extended_id=False) for fid, data in arm.tick()[0]] for _ in range(ticks)]
 
 
@@ -185,17 +191,17 @@ def wire_time_s(msg: can.Message, bitrate_bps: float) -> float:
     return ((67 if msg.is_extended_id else 47) + 8 * msg.dlc) / bitrate_bps
 
 
-def _sensor_loop(cfg: Config, bus: can.BusABC, seconds: float, sensor_ppm: float, stop: threading.Event, bitrate_bps: float = 0.0) -> FixedRateLoop:
+def _sensor_loop(cfg: Config, bus: can.BusABC, frames_s: float, sensor_ppm: float, stop: threading.Event, bitrate_bps: float = 0.0) -> FixedRateLoop:
     """A loop sending one tick of frames per sensor period; its clock runs ``sensor_ppm`` fast.
     ``bitrate_bps`` > 0: each frame is sent no earlier than its slot on a bus of that bit rate
     (from when the tick's first frame was out, the wire time of the frames before it), as a
     CAN bus serializes a node's frames (a 6-joint tick of 8-byte frames takes ~0.67 ms at
     1 Mbit/s).  Sleeps, not spins (a spinning sensor would take a core from the daemon on
     this 2-core machine): a frame woken late leaves less than a wire time to the next.
-    0: the tick's frames back to back."""
+    0: the tick's frames back to back.  ``frames_s``: the stretch it replays (s)."""
     import can
 
-    recorded = _sensor_frames(cfg, seconds)
+    recorded = _sensor_frames(cfg, frames_s)
     tick0 = recorded[0]  # every tick has the same frames (ids, lengths)
     offsets_s = [sum(wire_time_s(m, bitrate_bps) for m in tick0[:i]) if bitrate_bps > 0 else 0.0 for i in range(len(tick0))]
     k = [0]
@@ -221,8 +227,9 @@ def _sensor_loop(cfg: Config, bus: can.BusABC, seconds: float, sensor_ppm: float
     return loop
 
 
-def run_sensor(config: str, channel: str, seconds: float, sensor_ppm: float, bitrate_bps: float = 0.0) -> None:
-    """The sensor as its own process: frames to the daemon's datagram socket at ``channel``."""
+def run_sensor(config: str, channel: str, seconds: float, sensor_ppm: float, bitrate_bps: float = 0.0, frames_s: float | None = None) -> None:
+    """The sensor as its own process: frames to the daemon's datagram socket at ``channel``
+    for ``seconds``, replaying a stretch of ``frames_s`` (default: ``seconds`` + 5 s)."""
     from proprio.core.config import load_config
     from proprio.drivers.dgram_bus import DatagramBus
 
@@ -231,7 +238,7 @@ def run_sensor(config: str, channel: str, seconds: float, sensor_ppm: float, bit
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     set_thread_timer_slack(1000)  # its sleeps between frames: 1 µs slack, not the kernel's 50
-    loop = _sensor_loop(cfg, bus, seconds, sensor_ppm, stop, bitrate_bps)
+    loop = _sensor_loop(cfg, bus, seconds + 5.0 if frames_s is None else frames_s, sensor_ppm, stop, bitrate_bps)
     print("ready", flush=True)
     timer = threading.Timer(seconds, stop.set)
     timer.daemon = True
@@ -266,13 +273,16 @@ def run_gateway(
     rate_hz: float | None = None,
     own_core: int | None = None,
     realtime: int = 0,
+    frames_s: float | None = None,
 ) -> None:
     """The daemon (no simulator thread) and a replaying sensor: another process on a datagram
     socket, or a thread on the same virtual bus.  The sensor's clock runs ``sensor_ppm`` fast
     against the host's, as a real one drifts: over a run its frames slide through every phase
     of the cycle's grid.  ``rate_hz``: the cycle's rate instead of the config's (the sensor
     keeps its own).  ``own_core``: the daemon alone on that CPU (``gateway.cpu_affinity``),
-    the sensor on the others; ``realtime``: the cycle's ``gateway.realtime_priority``."""
+    the sensor on the others; ``realtime``: the cycle's ``gateway.realtime_priority``;
+    ``frames_s``: the stretch the sensor replays (default: ``seconds`` + 5 s, at most 40 s)."""
+    frames_s = seconds + 5.0 if frames_s is None else frames_s
     import subprocess
     import tempfile
     from dataclasses import replace
@@ -308,7 +318,7 @@ def run_gateway(
         cfg = replace(cfg, can=replace(cfg.can, interface="virtual", channel=channel))
         gw = Gateway(cfg, listen=[listen], embed_sim=False, status_sink=lambda line: None)
         sensor_bus = can.Bus(interface="virtual", channel=channel)
-        sensor_loop = _sensor_loop(cfg, sensor_bus, seconds, sensor_ppm, stop)
+        sensor_loop = _sensor_loop(cfg, sensor_bus, frames_s, sensor_ppm, stop)
 
     def stop_all(*_: object) -> None:
         stop.set()
@@ -335,6 +345,8 @@ def run_gateway(
                 f"{sensor_ppm:g}",
                 "--bitrate",
                 f"{bitrate_bps:g}",
+                "--frames-s",
+                f"{frames_s:g}",
             ],
             stdout=subprocess.PIPE,
             text=True,
@@ -525,6 +537,7 @@ def main() -> None:
     p.add_argument("--rate", type=float, default=None, help="the cycle's rate (Hz) instead of the config's")
     p.add_argument("--own-core", type=int, default=None, help="the daemon alone on this CPU (gateway.cpu_affinity: all its threads), the sensor on the others")
     p.add_argument("--realtime", type=int, default=0, help="the cycle's SCHED_FIFO priority (gateway.realtime_priority; 0: the config's)")
+    p.add_argument("--frames-s", type=float, default=None, help="the stretch of frames the sensor replays in a loop (s; default: --seconds + 5, at most 40)")
     p = sub.add_parser("foxglove-client")
     p.add_argument("--port", type=int, required=True, help="the bridge's WebSocket port on 127.0.0.1")
     p.add_argument("--seconds", type=float, default=60.0)
@@ -534,15 +547,16 @@ def main() -> None:
     p.add_argument("--seconds", type=float, default=10.0)
     p.add_argument("--sensor-ppm", type=float, default=100.0)
     p.add_argument("--bitrate", type=float, default=0.0, help="frames spaced by their wire time at this bit rate (bit/s); 0: back to back")
+    p.add_argument("--frames-s", type=float, default=None, help="the stretch of frames replayed in a loop (s; default: --seconds + 5, at most 40)")
     a = ap.parse_args()
     if a.cmd == "pub":
         run_pub(a.listen, a.key, a.rate, a.seconds)
     elif a.cmd == "gateway":
-        run_gateway(a.config, a.listen, a.seconds, a.phase_lock, a.sensor_ppm, a.sensor, a.busy_wait, a.bitrate, a.rate, a.own_core, a.realtime)
+        run_gateway(a.config, a.listen, a.seconds, a.phase_lock, a.sensor_ppm, a.sensor, a.busy_wait, a.bitrate, a.rate, a.own_core, a.realtime, a.frames_s)
     elif a.cmd == "sub":
         run_sub(a.connect, a.prefix, a.seconds)
     elif a.cmd == "sensor":
-        run_sensor(a.config, a.channel, a.seconds, a.sensor_ppm, a.bitrate)
+        run_sensor(a.config, a.channel, a.seconds, a.sensor_ppm, a.bitrate, a.frames_s)
     elif a.cmd == "foxglove-client":
         run_foxglove_client(a.port, a.seconds)
     else:

@@ -60,8 +60,17 @@ COMPUTE_ONLY_FILES = frozenset(
 )
 
 
+# The only file with ``vcan`` tests: `tools/vcan-test` collects just this one in its guest,
+# where importing every test module under QEMU's emulation took minutes.
+VCAN_FILE = "test_vcan.py"
+
+
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
-    """Mark the tests of :data:`COMPUTE_ONLY_FILES` ``compute`` (not the LOAD_SENSITIVE ones)."""
+    """Mark the tests of :data:`COMPUTE_ONLY_FILES` ``compute`` (not the LOAD_SENSITIVE ones);
+    a ``vcan`` test outside :data:`VCAN_FILE` is a collection error (the guest would miss it)."""
+    strays = [item.nodeid for item in items if item.get_closest_marker("vcan") is not None and item.path.name != VCAN_FILE]
+    if strays:
+        raise pytest.UsageError(f"vcan tests outside tests/{VCAN_FILE} would not run in tools/vcan-test's guest: {strays}")
     for item in items:
         if item.path.name in COMPUTE_ONLY_FILES and item.get_closest_marker("flaky") is None and item.get_closest_marker("vcan") is None:
             item.add_marker(pytest.mark.compute)

@@ -7,7 +7,9 @@
    rates, losses and stop times are bounded run alone on the machine;
 3. ``tools/vcan-test``: the tests that need a real SocketCAN bus, natively where
    vcan0 exists, otherwise in a Linux guest under QEMU (it installs what it needs
-   when it can, and fails loudly when it cannot).
+   when it can, and fails loudly when it cannot).  That install (``--prepare``: about
+   a minute of Debian packages on a fresh machine) runs from the start, beside parts 0
+   and 1, whose tests bound no time.
 
 pytest's exit code 5 ("no tests collected") is a failure in every part.  The exit
 code is non-zero if any part fails.  ``--no-vcan`` skips part 3 for quick local
@@ -18,6 +20,7 @@ from __future__ import annotations
 
 import subprocess
 import sys
+import tempfile
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
@@ -27,6 +30,12 @@ def main(argv: list[str] | None = None) -> int:
     extra = list(sys.argv[1:] if argv is None else argv)
     skip_vcan = "--no-vcan" in extra
     extra = [a for a in extra if a != "--no-vcan"]
+    prep_log = tempfile.TemporaryFile(mode="w+")
+    prep = (
+        None
+        if skip_vcan
+        else subprocess.Popen([sys.executable, str(REPO / "tools" / "vcan-test"), "--prepare"], cwd=REPO, stdout=prep_log, stderr=subprocess.STDOUT)
+    )
     check = [sys.executable, str(REPO / "tools" / "check.py"), "--no-tests"]
     print("+", " ".join(check), flush=True)
     crc = subprocess.call(check, cwd=REPO)
@@ -37,6 +46,8 @@ def main(argv: list[str] | None = None) -> int:
         ("the compute tests, two at a time", "compute and not vcan", ["-n", "2", "--dist", "loadfile"]),
         ("the live tests, one at a time", "not compute and not vcan", []),
     ):
+        if what.startswith("the live") and prep is not None:
+            prep.wait()  # the live tests run alone on the machine
         cmd = [sys.executable, "-m", "pytest", "-m", marks, *more, "--durations=20", *extra]  # the slowest, in the CI log
         print(f"+ {what}: {' '.join(cmd)}", flush=True)
         prc = subprocess.call(cmd, cwd=REPO)
@@ -47,6 +58,11 @@ def main(argv: list[str] | None = None) -> int:
     if skip_vcan:
         print("warning: --no-vcan: the SocketCAN tests were NOT run", file=sys.stderr)
         return crc or rc
+    assert prep is not None
+    prep_log.seek(0)
+    sys.stdout.write(prep_log.read())
+    if prep.returncode != 0:
+        print(f"warning: tools/vcan-test --prepare exited {prep.returncode}; the run below says why", file=sys.stderr)
     vcmd = [sys.executable, str(REPO / "tools" / "vcan-test")]
     print("+", " ".join(vcmd), flush=True)
     vrc = subprocess.call(vcmd, cwd=REPO)
