@@ -24,13 +24,16 @@ DEFAULT_YAML = REPO / "configs" / "grips6.yaml"
 LOAD_SENSITIVE = pytest.mark.flaky(reruns=2, reruns_delay=20)
 
 
-# Test files whose tests only compute: no process of ours beside the test's, no Zenoh session,
-# no wall-clock bound.  `tools/run_tests.py` runs these (marker ``compute``) two at a time with
-# pytest-xdist, then the rest (live processes, rates, stop times) one at a time, alone on the
-# machine.  A test of such a file that bounds real time, or a LOAD_SENSITIVE one, stays serial.
+# Test files whose tests only compute: no process of ours running beside the test's (a CLI
+# command that runs to its exit, as test_bad_input's, is the test's own work), no Zenoh session
+# kept open, no wall-clock bound.  `tools/run_tests.py` runs these (marker ``compute``) two at a
+# time with pytest-xdist, then the rest (live processes, rates, stop times) one at a time, alone
+# on the machine.  A test of such a file that bounds real time, or a LOAD_SENSITIVE one, stays
+# serial; a test elsewhere that only computes carries ``@pytest.mark.compute`` itself.
 COMPUTE_ONLY_FILES = frozenset(
     {
         "test_actuators.py",
+        "test_bad_input.py",
         "test_bench_accuracy.py",
         "test_closed_chain.py",
         "test_closed_estimation.py",

@@ -178,6 +178,7 @@ def test_wait_for_returns_when_every_joint_has_a_new_frame(ingest: FrameIngest, 
 
 
 @pytest.mark.slow
+@pytest.mark.compute  # no process, no clock: with the compute tier, two at a time
 @settings(max_examples=400, deadline=None)
 @given(arb=st.sampled_from([0x111, 0x112, 0x116, 0x000, 0x7FF, 0x1FFFFFFF]), ext=st.booleans(), data=st.binary(max_size=8), remote=st.booleans())
 def test_hostile_frames_never_raise(arb: int, ext: bool, data: bytes, remote: bool) -> None:
