@@ -19,11 +19,12 @@ from proprio.drivers.ingest import FrameIngest, JointFrameSpec
 from proprio.drivers.store import JointSampleStore
 from proprio.estimator.actuators import Actuator, make_actuator
 from proprio.estimator.base import estimator_class
+from proprio.estimator.errors import ModelError
 from proprio.estimator.friction import CoulombViscous
 from proprio.estimator.joint_state import JointStateBuilder
 from proprio.estimator.model import RobotModel
 from proprio.estimator.stage import EstimationStage
-from proprio.estimator.wrench import WrenchMap
+from proprio.estimator.wrench import WrenchFrame, WrenchMap
 
 # the velocity differentiator and later estimators read this many past positions
 HISTORY_LEN = 64
@@ -196,9 +197,12 @@ def build_stage(cfg: Config, robot: RobotModel | None = None, kind: str | None =
     est_cfg = cfg.estimator
     estimator = build_estimator(cfg, robot, kind, friction)
     wm = est_cfg.wrench
-    return EstimationStage(
-        robot, estimator, build_wrench_map(cfg, robot, friction), wm.max_condition, est_cfg.warmup_ms * 1e-3, est_cfg.max_force_n, est_cfg.max_torque_nm
-    )
+    wrench_map = build_wrench_map(cfg, robot, friction)
+    try:
+        frame = WrenchFrame(robot, wrench_map.data, wm.frame)
+    except ModelError as e:
+        raise ConfigError("estimator.wrench.frame", str(e)) from None
+    return EstimationStage(robot, estimator, wrench_map, wm.max_condition, est_cfg.warmup_ms * 1e-3, est_cfg.max_force_n, est_cfg.max_torque_nm, frame)
 
 
 def build_wrench_map(cfg: Config, robot: RobotModel, friction: CoulombViscous | None = None) -> WrenchMap:

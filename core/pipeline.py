@@ -12,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 
 from proprio.core.tare import TareControl
-from proprio.core.wire import JointEncoder, WrenchEncoder
+from proprio.core.wire import FRAME_WORLD_ALIGNED, JointEncoder, WrenchEncoder, wrench_frame_id
 from proprio.drivers.ingest import FrameIngest
 from proprio.estimator.joint_state import JointStateBuilder
 from proprio.estimator.numeric import all_finite
@@ -138,7 +138,7 @@ class Pipeline:
         self._bit = (1 << np.arange(self.n)).astype(np.int64)
         self._zeros = np.zeros(6)
         self._all_seen = False  # every joint has had a frame (the store's counts only grow)
-        self.wrench_enc = WrenchEncoder()
+        self.wrench_enc = WrenchEncoder(wrench_frame_id(stage.frame.target) if stage is not None and stage.frame is not None else FRAME_WORLD_ALIGNED)
         self.joint_enc = JointEncoder(self.n, 3)
         self.tau_enc = JointEncoder(self.n, 1)
         self._tau_zero = np.zeros(self.n)
@@ -241,7 +241,7 @@ class Pipeline:
         flags |= stage.step(b.q_rad, b.dq_rad_s, b.tau_m_nm, dt_s)
         if tare.applying:
             tare.poll_done()
-        self._out(flags, mask, newest, oldest, stage.wrench, stage.condition, True)
+        self._out(flags, mask, newest, oldest, stage.wrench_out, stage.condition, True)
 
     def _gap(self) -> bool:
         """Whether a joint's frames have a gap since the last cycle that the history cannot be

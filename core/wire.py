@@ -13,8 +13,10 @@ implement it.  Every message starts with the same 32-byte header:
     24     8    i64   publish time, ns since the Unix epoch
 
 Wrench (88 bytes): header, then fx fy fz (N), tx ty tz (N·m) as 6 × f64 — the wrench
-applied by the environment to the tool, at the tip frame origin, axes given by the
-frame id (0 = world-aligned) — then f32 Jacobian condition number, f32 data age in
+applied by the environment to the tool, in the frame the frame id names
+(estimator.wrench.frame: 0 = the tip origin in world axes, the default; 1 = the tip
+origin and axes; 2 = the base origin and axes; 3 = the configured URDF frame's origin
+and axes) — then f32 Jacobian condition number, f32 data age in
 ms (publish time minus the oldest joint frame used).
 
 Joint state (40 + 24n bytes): header, f64 cycle dt (s), then q (rad), q̇ (rad/s) and
@@ -52,8 +54,23 @@ VERSION = 1
 HEADER = struct.Struct("<BBHIQqq")
 WRENCH = struct.Struct("<BBHIQqq6dff")
 DT = struct.Struct("<d")
-FRAME_WORLD_ALIGNED = 0
-FRAME_NAMES = {FRAME_WORLD_ALIGNED: "tip (world-aligned axes)"}
+FRAME_WORLD_ALIGNED = 0  # the wrench's frame byte (estimator.wrench.frame): the tip origin, world axes
+FRAME_TIP = 1  # the tip origin and axes
+FRAME_BASE = 2  # the base's origin and axes
+FRAME_URDF = 3  # the origin and axes of the URDF frame that estimator.wrench.frame names
+FRAME_NAMES = {
+    FRAME_WORLD_ALIGNED: "tip (world-aligned axes)",
+    FRAME_TIP: "tip",
+    FRAME_BASE: "base",
+    FRAME_URDF: "URDF frame (estimator.wrench.frame)",
+}
+
+
+def wrench_frame_id(frame: str) -> int:
+    """The frame byte for ``estimator.wrench.frame`` = ``frame``."""
+    return {"world_aligned": FRAME_WORLD_ALIGNED, "tip": FRAME_TIP, "base": FRAME_BASE}.get(frame, FRAME_URDF)
+
+
 assert HEADER.size == 32 and WRENCH.size == 88
 
 CMD_HEADER = struct.Struct("<BBHIQqq")

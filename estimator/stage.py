@@ -13,13 +13,20 @@ from proprio.estimator.base import Estimator
 from proprio.estimator.model import RobotModel
 from proprio.estimator.numeric import all_finite
 from proprio.estimator.quality import ILL_CONDITIONED_BIT, NUMERIC_FAULT_BIT, TARED_BIT, WARMING_UP_BIT
-from proprio.estimator.wrench import WrenchMap
+from proprio.estimator.wrench import WrenchFrame, WrenchMap
 
 
 class EstimationStage:
     """:param warmup_s: outputs carry WARMING_UP until the estimator has run this long.
     :param max_force_n, max_torque_nm: an estimated tip force (torque) whose norm exceeds this is
-        a diverged estimate, not a measurement: flagged NUMERIC_FAULT and the estimator reset."""
+        a diverged estimate, not a measurement: flagged NUMERIC_FAULT and the estimator reset.
+    :param frame: the frame the published wrench is expressed in (``estimator.wrench.frame``);
+        None: the tip origin in world axes.
+
+    :attr wrench: the (tared) wrench at the tip origin in world axes, what the benchmarks and
+        teleop use; :attr wrench_out: the same in ``frame``, what is published (the same array
+        when ``frame`` is world-aligned).  The tare and the divergence bounds are taken on
+        :attr:`wrench`."""
 
     def __init__(
         self,
@@ -30,6 +37,7 @@ class EstimationStage:
         warmup_s: float,
         max_force_n: float = float("inf"),
         max_torque_nm: float = float("inf"),
+        frame: WrenchFrame | None = None,
     ) -> None:
         self.robot = robot
         self.estimator = estimator
@@ -39,6 +47,8 @@ class EstimationStage:
         n = robot.nv
         self.tau_ext_nm = np.zeros(n)
         self.wrench = np.zeros(6)
+        self.frame = None if frame is None or frame.identity else frame
+        self.wrench_out = self.wrench if self.frame is None else np.zeros(6)
         self.tare_wrench = np.zeros(6)
         self.tared = False
         self.run_time_s = 0.0
@@ -94,6 +104,7 @@ class EstimationStage:
             self.numeric_faults += 1
             self.tau_ext_nm[:] = 0.0
             self.wrench[:] = 0.0
+            self.wrench_out[:] = 0.0
             if np.isfinite(q_rad).all() and np.isfinite(dq_rad_s).all():
                 self.reset(q_rad, dq_rad_s)
             else:
@@ -107,6 +118,8 @@ class EstimationStage:
             if self._tare_left == 0:
                 self.tare_wrench += self._tare_sum / self._tare_n
                 self.tared = True
+        if self.frame is not None:
+            self.frame.express(q_rad, self.wrench, self.wrench_out)
         if self.wrench_map.condition > self.max_condition:
             flags |= ILL_CONDITIONED_BIT
         self.run_time_s += dt_s

@@ -15,6 +15,9 @@ the expected torque error of joint i (e.g. its unmodelled stiction).  With 6
 joints, errors of the wrist joints (short lever arms to the tip) are averaged
 down instead of being amplified into large forces, as the full 6-D map must.
 The published torques are then 0.  ``mode="wrench"`` is the full 6-D map.
+
+:class:`WrenchFrame` re-expresses that wrench in the frame a user chose
+(``estimator.wrench.frame``): the tip's own axes, the base, or any URDF frame.
 """
 
 from __future__ import annotations
@@ -22,10 +25,17 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pinocchio as pin
 from numpy.typing import NDArray
 
 from proprio.estimator import kernels
+from proprio.estimator.errors import ModelError
 from proprio.estimator.model import RobotModel
+
+WORLD_ALIGNED = "world_aligned"
+TIP = "tip"
+BASE = "base"
+FRAME_KINDS = (WORLD_ALIGNED, TIP, BASE)  # or the name of any URDF frame (link or joint)
 
 
 class WrenchMap:
@@ -151,3 +161,67 @@ def _sym3_eig_extremes(a00: float, a01: float, a02: float, a11: float, a12: floa
     r = -1.0 if r < -1.0 else (1.0 if r > 1.0 else r)
     phi = math.acos(r) / 3.0
     return q + 2.0 * p * math.cos(phi), q + 2.0 * p * math.cos(phi + 2.0 * math.pi / 3.0)
+
+
+class WrenchFrame:
+    """The tip wrench (at the tip origin, world axes: :class:`WrenchMap`'s) expressed in the
+    frame ``target`` names: ``"world_aligned"`` (unchanged), ``"tip"`` (the tip origin, the
+    tip's own axes, as a wrist F/T sensor reports), ``"base"`` (the model's root: its origin
+    and axes, the moment taken about the base) or a URDF frame's name (its origin and axes).
+
+    With F's origin p_F and rotation R_F (world ← F): f_F = R_Fᵀ f and m_F = R_Fᵀ (m + (p_tip −
+    p_F) × f), the same wrench as a force acting along the same line.  ``data`` is the wrench
+    map's Pinocchio data after its :meth:`WrenchMap.update` at the same q (its joint and tip
+    placements are that q's); a frame off the tip's chain has its joints' placements computed
+    here.  Forces in N, moments in N·m.
+
+    :raises ModelError: ``target`` is neither a kind nor a frame of the model."""
+
+    def __init__(self, robot: RobotModel, data: pin.Data, target: str) -> None:
+        self.robot = robot
+        self.data = data
+        self.target = target
+        self.identity = target == WORLD_ALIGNED
+        model = robot.model
+        if target in (WORLD_ALIGNED, TIP):
+            self.frame_id = robot.tip_frame_id
+        elif target == BASE:
+            self.frame_id = 0  # the universe frame: the fixed base's root
+        elif model.existFrame(target):
+            self.frame_id = int(model.getFrameId(target))
+        else:
+            raise ModelError(f"{target!r} is none of {', '.join(FRAME_KINDS)} and no frame of the URDF")
+        tip_joint = model.frames[robot.tip_frame_id].parentJoint
+        frame_joint = model.frames[self.frame_id].parentJoint
+        # Pinocchio's frame Jacobian places the joints that carry the tip; another branch's are stale
+        self._needs_kinematics = frame_joint not in set(model.supports[tip_joint])
+        self._tree_q = np.zeros(model.nq)
+
+    def express(self, q_rad: NDArray[np.float64], wrench: NDArray[np.float64], out: NDArray[np.float64]) -> None:
+        """``out`` ← ``wrench`` (fx fy fz tx ty tz, tip origin, world axes) in the target frame
+        at joint positions ``q_rad`` (rad, the actuated coordinates)."""
+        if self.identity:
+            out[:] = wrench
+            return
+        model, data = self.robot.model, self.data
+        tip = data.oMf[self.robot.tip_frame_id]
+        if self.target == TIP:
+            rot = tip.rotation
+            out[:3] = rot.T @ wrench[:3]
+            out[3:] = rot.T @ wrench[3:]
+            return
+        fx, fy, fz, mx, my, mz = wrench.tolist()
+        rx, ry, rz = tip.translation.tolist()
+        if self.target == BASE:  # the universe frame: origin 0, world axes
+            out[:] = (fx, fy, fz, mx + ry * fz - rz * fy, my + rz * fx - rx * fz, mz + rx * fy - ry * fx)
+            return
+        if self._needs_kinematics:
+            G = self.robot.G
+            self._tree_q[:] = q_rad if G is None else G @ q_rad
+            pin.forwardKinematics(model, data, self._tree_q)
+        frame = pin.updateFramePlacement(model, data, self.frame_id)
+        px, py, pz = frame.translation.tolist()
+        rx, ry, rz = rx - px, ry - py, rz - pz  # from F's origin to the tip
+        rot_t = frame.rotation.T
+        out[:3] = rot_t @ wrench[:3]
+        out[3:] = rot_t @ (mx + ry * fz - rz * fy, my + rz * fx - rx * fz, mz + rx * fy - ry * fx)

@@ -31,6 +31,7 @@ from proprio.core.errors import ConfigError
 from proprio.core.loop import CycleStats, FixedRateLoop, WallClock, set_process_affinity, set_thread_timer_slack
 from proprio.core.status import Rates, flags_text, status_line, to_json
 from proprio.core.tare import TareControl
+from proprio.core.wire import wrench_frame_id
 from proprio.core.zenoh_io import Keys, open_session, realtime_publisher
 from proprio.drivers import kernel as ingest_kernel
 from proprio.drivers.bus import interface_is_up, open_bus
@@ -514,6 +515,7 @@ class Gateway:
         self.cfg = cfg2
         self._config_json = config_json  # P/config answers the effective config
         self.pipeline.stage = stage
+        self.pipeline.wrench_enc.frame_id = wrench_frame_id(cfg2.estimator.wrench.frame)  # the new stage's frame, from its first wrench
         self.pipeline.needs_reset = True  # restart with warm-up on the new gains
         self.tare.stage = stage
         self.tare.average_cycles = max(1, int(round(cfg2.estimator.tare_ms * 1e-3 * cfg2.gateway.rate_hz)))

@@ -23,7 +23,7 @@ from proprio.core.config.schema import Config
 from proprio.core.errors import ConfigError, WireFormatError
 from proprio.core.status import to_json
 from proprio.core.tare import TareControl
-from proprio.core.wire import JointEncoder, WrenchEncoder, decode_joint
+from proprio.core.wire import JointEncoder, WrenchEncoder, decode_joint, wrench_frame_id
 from proprio.core.zenoh_io import Keys, authentication, is_loopback, make_config, realtime_publisher
 from proprio.estimator import kernels
 from proprio.estimator.quality import Flags, finalize
@@ -43,7 +43,7 @@ class EstimatorProcess:
         self.stage = build.build_stage(cfg)
         self.n = len(cfg.joints)
         self.listen, self.connect = listen, connect
-        self.wrench_enc = WrenchEncoder()
+        self.wrench_enc = WrenchEncoder(wrench_frame_id(cfg.estimator.wrench.frame))
         self.tau_enc = JointEncoder(self.n, 1)
         self.received = 0
         self.malformed = 0
@@ -108,7 +108,7 @@ class EstimatorProcess:
         flags |= self.stage.step(q, dq, tau_m, js.dt_s)
         if self.tare.applying:
             self.tare.poll_done()
-        self._publish(finalize(flags), js, self.stage.wrench, self.stage.condition)
+        self._publish(finalize(flags), js, self.stage.wrench_out, self.stage.condition)
 
     def _publish(self, flags: int, js: Any, wrench: Any, condition: float) -> None:
         pub_ns = time.time_ns()

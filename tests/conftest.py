@@ -58,6 +58,7 @@ COMPUTE_ONLY_FILES = frozenset(
         "test_teleop.py",
         "test_teleop_mapping.py",
         "test_wire.py",
+        "test_wrench_frame.py",
         "test_wrench_map.py",
     }
 )

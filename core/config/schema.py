@@ -199,6 +199,10 @@ class WrenchMapConfig:
     joint_torque_std_nm: tuple[float, ...] = documented(
         (), "force mode: expected torque error per joint (weights 1/std²); empty = each joint's Coulomb friction (min 0.1)"
     )
+    frame: str = documented(
+        "world_aligned",
+        "the frame the published wrench is expressed in (its id in the wire's frame byte): `world_aligned` (0: the tip origin, world axes), `tip` (1: the tip origin and axes, as a wrist F/T sensor), `base` (2: the base origin and axes, the moment about the base), or a URDF link or joint name (3: its origin and axes)",
+    )
 
 
 @dataclass(frozen=True)
