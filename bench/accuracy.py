@@ -39,6 +39,8 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from proprio.bench.contact import score_contacts
+from proprio.bench.contact import summary as contact_summary
 from proprio.core.build import build_plant_robot
 from proprio.core.config import load_config
 from proprio.core.config.schema import Config
@@ -328,11 +330,14 @@ def _score(
     models: dict[str, EstimatorModel],
     slots: dict[str, dict[str, dict[str, Any]]],
     traces: dict[Any, Any] | None,
+    contacts: list[dict[str, Any]] | None = None,
+    seed: int | None = None,
 ) -> None:
     """Every estimator over one recording under each of ``conds`` (the estimator's model
     ``models[condition]``): the scenario's metrics into ``slots[condition][estimator][scenario]``.  The floor is the model error against the recording
     plant's own model (``arm.robot``) and friction truth; ``*tared`` conditions zero the estimate
-    (and the floor) at the hover pose before contact."""
+    (and the floor) at the hover pose before contact.  ``contacts``: each run's contact
+    detection (:func:`proprio.bench.contact.score_contacts`), labelled, appended."""
     k_tare = int(round(sc.tare_s / rec.dt_s))  # the tare is complete here
     tare_cycles = max(1, int(round(cfg.estimator.tare_ms * 1e-3 / rec.dt_s)))
     saturated_pct = 100.0 * float(rec.saturated.mean()) if rec.saturated is not None else 0.0
@@ -356,6 +361,8 @@ def _score(
             else:
                 metrics = scenario_metrics(sc, run, floor_f, rec.dt_s)
             slots[cond][est][sc.name] = {**metrics, "saturated_pct": saturated_pct}
+            if contacts is not None and (cs := score_contacts(sc, cfg, rec, run, stage)) is not None:
+                contacts.append({"condition": cond, "estimator": est, "scenario": sc.name, "seed": seed, **cs})
             if traces is not None:
                 traces[(cond, est)] = run.wrench_est[:, :3].copy()
                 if cond in FIELD_CONDITIONS:
@@ -436,6 +443,7 @@ def run_benchmark(
                 "worst": {},
             }
     traces: dict[str, dict[Any, Any]] = {}  # per scenario: 't', 'true', and (condition, estimator) → force
+    contacts: list[dict[str, Any]] = []  # each run's contact detection (bench/contact.py)
     t_start = time.monotonic()
     plant0 = build_plant_robot(base)  # the plant's rigid-body model, as make_arm's arms have it (``arm.robot``)
     ident_model = None
@@ -496,6 +504,8 @@ def run_benchmark(
                     {c: field_ident[s] if c == "field_identified" else exact_nominal for c in field_conds},
                     {c: {e: result["conditions"][c]["seeds"][i_seed]["estimators"][e]["scenarios"] for e in estimators} for c in field_conds},
                     traces[sc.name] if i_seed == 0 else None,
+                    contacts,
+                    s,
                 )
         if not nominal_conds:
             log(f"  {sc.name}: {sc.duration_s:.1f} s simulated ×{len(seed_list)} (field), {time.monotonic() - t_start:.0f} s elapsed")
@@ -523,6 +533,8 @@ def run_benchmark(
             models,
             {c: {e: result["conditions"][c]["estimators"][e]["scenarios"] for e in estimators} for c in nominal_conds},
             traces[sc.name],
+            contacts,
+            seed,
         )
         log(f"  {sc.name}: {sc.duration_s:.1f} s simulated, {time.monotonic() - t_start:.0f} s elapsed")
     for cond in nominal_conds:
@@ -546,6 +558,15 @@ def run_benchmark(
         for est in estimators:
             entry = result["conditions"][cond]["estimators"][est]
             entry["worst"] = worst_over_scenarios(entry["scenarios"])
+    default = base.estimator.kind if base.estimator.kind in estimators else estimators[0]
+    mine = [c for c in contacts if c["estimator"] == default]
+    result["contact_detection"] = {
+        "estimator": default,  # the shipped default's figures, over every condition, scenario and seed that ran
+        **contact_summary(mine),
+        "by_condition": {cond: contact_summary([c for c in mine if c["condition"] == cond]) for cond in conditions},
+        "by_estimator": {est: contact_summary([c for c in contacts if c["estimator"] == est]) for est in estimators},
+        "runs": contacts,
+    }
     result["wall_time_s"] = time.monotonic() - t_start
     if plots is not None:
         result["plots"] = write_plots(traces, plots, estimators, conditions)
@@ -625,6 +646,13 @@ def markdown(result: dict[str, Any]) -> str:
         )
     if worst_col:
         lines.append("worst: the largest steady-state error and RMS over the tool-force scenarios (joint-space ones left out)")
+    cd = result.get("contact_detection")
+    if cd:
+        iso = cd["isolation_correct_pct"]
+        lines.append(
+            f"\ncontact detection ({cd['estimator']}, every condition and seed): delay {_fmt(cd['delay_ms'])} ms mean, {_fmt(cd['delay_ms_worst'])} worst over {cd['contacts']} contacts ({cd['missed']} missed); "
+            f"false positives {cd['false_positives']}; body contacts isolated on the right link {_fmt(iso, '.0f')} % of {cd['body_contacts']}"
+        )
     return "\n".join(lines) + "\n"
 
 

@@ -19,6 +19,7 @@ from proprio.drivers.ingest import FrameIngest, JointFrameSpec
 from proprio.drivers.store import JointSampleStore
 from proprio.estimator.actuators import Actuator, make_actuator
 from proprio.estimator.base import estimator_class
+from proprio.estimator.contact import ContactDetector, ContactIsolator
 from proprio.estimator.errors import ModelError
 from proprio.estimator.friction import CoulombViscous
 from proprio.estimator.joint_state import JointStateBuilder
@@ -205,6 +206,50 @@ def build_stage(cfg: Config, robot: RobotModel | None = None, kind: str | None =
     return EstimationStage(robot, estimator, wrench_map, wm.max_condition, est_cfg.warmup_ms * 1e-3, est_cfg.max_force_n, est_cfg.max_torque_nm, frame)
 
 
+def build_contact_detector(cfg: Config, stage: EstimationStage, friction: CoulombViscous | None = None) -> ContactDetector | None:
+    """``estimator.contact``'s detector for ``stage``'s robot and wrench map (None when off).
+
+    Default levels: the contact and collision factors times what each joint's friction can
+    hide at rest (its Coulomb level), and for the tip axes the largest value each axis reads
+    when every joint's friction band is mapped through the wrench map at the start pose
+    (the bands' worst-case signs), so that friction alone cannot reach a default level."""
+    ct = cfg.estimator.contact
+    if not ct.enabled:
+        return None
+    fr = friction or build_friction(cfg)
+    fc = np.asarray(fr.fc, dtype=float)
+    ratio = ct.collision_friction_factor / ct.contact_friction_factor
+    j_contact = np.array(ct.joint_contact_nm, dtype=float) if ct.joint_contact_nm else np.maximum(ct.contact_friction_factor * fc, 0.5)
+    if ct.joint_collision_nm:
+        j_collision = np.array(ct.joint_collision_nm, dtype=float)
+    else:
+        j_collision = np.maximum(ct.collision_friction_factor * fc, 1.0) if not ct.joint_contact_nm else ratio * j_contact
+    band = _axis_friction_band(cfg, stage, fc)
+    seen = band > 1e-9  # an axis the map leaves at 0 never triggers
+    a_contact = np.array(ct.axis_contact, dtype=float) if ct.axis_contact else np.where(seen, ct.contact_friction_factor * band, np.inf)
+    if ct.axis_collision:
+        a_collision = np.array(ct.axis_collision, dtype=float)
+    else:
+        a_collision = np.where(seen, ct.collision_friction_factor * band, np.inf) if not ct.axis_contact else ratio * a_contact
+    isolator = ContactIsolator(stage.robot, np.maximum(fc, 0.1)) if ct.isolate else None
+    debounce = max(1, int(round(ct.debounce_ms * 1e-3 * cfg.gateway.rate_hz)))
+    return ContactDetector(tuple(cfg.joint_names), j_contact, j_collision, a_contact, a_collision, ct.release_ratio, debounce, isolator)
+
+
+def _axis_friction_band(cfg: Config, stage: EstimationStage, fc: np.ndarray) -> np.ndarray:
+    """Per tip axis: Σ_i |w_axis(e_i·fc_i)|, the wrench map's reading of each joint's friction
+    level at the start pose, summed with the worst signs."""
+    wm = build_wrench_map(cfg, stage.robot)
+    q = np.array(cfg.simulator.initial_q_rad, dtype=float) if cfg.simulator.initial_q_rad else np.zeros(len(cfg.joints))
+    band = np.zeros(6)
+    for i, level in enumerate(fc):
+        tau = np.zeros(len(cfg.joints))
+        tau[i] = level
+        if wm.update(q, tau):
+            band += np.abs(wm.wrench)
+    return band
+
+
 def build_wrench_map(cfg: Config, robot: RobotModel, friction: CoulombViscous | None = None) -> WrenchMap:
     wm = cfg.estimator.wrench
     fr = friction or build_friction(cfg)
@@ -215,7 +260,7 @@ def build_wrench_map(cfg: Config, robot: RobotModel, friction: CoulombViscous | 
 def build_pipeline(cfg: Config, ingest: FrameIngest, builder: JointStateBuilder, stage: EstimationStage | None, tare: TareControl) -> Pipeline:
     """The per-cycle pipeline of the daemon and of replay (the same, so replay is bit for bit):
     staleness, error hold, and the gap check on the velocity filter's window."""
-    return Pipeline(
+    pipe = Pipeline(
         ingest,
         builder,
         stage,
@@ -225,3 +270,6 @@ def build_pipeline(cfg: Config, ingest: FrameIngest, builder: JointStateBuilder,
         refill_frames=cfg.estimator.velocity_filter.window,
         sensor_period_s=cfg.can.sensor_period_ms * 1e-3,
     )
+    if stage is not None:
+        pipe.contact = build_contact_detector(cfg, stage)
+    return pipe

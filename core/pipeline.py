@@ -14,6 +14,7 @@ import numpy as np
 from proprio.core.tare import TareControl
 from proprio.core.wire import FRAME_WORLD_ALIGNED, JointEncoder, WrenchEncoder, wrench_frame_id
 from proprio.drivers.ingest import FrameIngest
+from proprio.estimator.contact import ContactDetector
 from proprio.estimator.joint_state import JointStateBuilder
 from proprio.estimator.numeric import all_finite
 from proprio.estimator.quality import (
@@ -157,6 +158,9 @@ class Pipeline:
         self.last_condition = float("inf")
         self.counts = SampleCounts()
         self._started = False  # the estimator has run once (a reset after that is a restart)
+        # estimator.contact (core.build sets it): its events are the last step's only, cleared at
+        # each step's start; the daemon publishes and records them after the wrench is out
+        self.contact: ContactDetector | None = None
 
     def step(self, now_s: float, dt_s: float, late: bool, bus_fault: bool) -> None:
         """Compute this cycle's outputs from the store (frames already handled by the ingest).
@@ -165,6 +169,9 @@ class Pipeline:
         :param dt_s: time since the previous cycle (s), the estimator's integration step.
         :param late: the previous cycle overran.  :param bus_fault: the bus is faulty or closed."""
         self.dt_s = dt_s
+        contact = self.contact
+        if contact is not None and contact.events:
+            contact.events.clear()
         store = self.ingest.store
         flags = LATE_BIT if late else 0
         ingest = self.ingest
@@ -230,6 +237,8 @@ class Pipeline:
             return
         if self.needs_reset:
             stage.reset(b.q_rad, b.dq_rad_s)
+            if contact is not None:
+                contact.release_all(newest)
             self.needs_reset = False
             if self._started:
                 self.counts.estimator_restarts += 1
@@ -241,6 +250,8 @@ class Pipeline:
         flags |= stage.step(b.q_rad, b.dq_rad_s, b.tau_m_nm, dt_s)
         if tare.applying:
             tare.poll_done()
+        if contact is not None and finalize(flags) & VALID_BIT:
+            contact.update(newest, b.q_rad, stage.tau_ext_nm, stage.wrench)
         self._out(flags, mask, newest, oldest, stage.wrench_out, stage.condition, True)
 
     def _gap(self) -> bool:

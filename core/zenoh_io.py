@@ -14,6 +14,7 @@ Keys under the configured prefix P (e.g. ``proprio/grips6``):
     P/tau_ext       τ̂ext, binary                          publisher, 1 per cycle
     P/status        status JSON                            publisher (status period) + queryable
     P/config        effective config JSON                  queryable (read-only)
+    P/contact       a contact/collision level change, JSON publisher, on each change (estimator.contact)
     P/tare          zero the estimate now (JSON reply)     queryable; P/tare/clear removes the offset;
                                                            only with gateway.zenoh.allow_tare (needs authentication)
     P/alive         liveliness token of the daemon
@@ -66,6 +67,10 @@ class Keys:
     @property
     def config(self) -> str:
         return f"{self.prefix}/config"
+
+    @property
+    def contact(self) -> str:
+        return f"{self.prefix}/contact"
 
     @property
     def tare(self) -> str:

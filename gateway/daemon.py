@@ -37,6 +37,7 @@ from proprio.drivers import kernel as ingest_kernel
 from proprio.drivers.bus import interface_is_up, open_bus
 from proprio.drivers.framelog import FrameLog
 from proprio.estimator import kernels
+from proprio.estimator.contact import AXIS_NAMES, LEVEL_NAMES
 from proprio.estimator.quality import Flags
 from proprio.gateway.command import CommandPath
 from proprio.gateway.phase_lock import PhaseLock
@@ -137,6 +138,7 @@ class Gateway:
         self.bus_reopens = 0
         self.bus_down_events = 0
         self.published = 0
+        self.contact_events = 0  # published on P/contact since the start
         self._started_at = time.monotonic()
 
         self.session: Any = None
@@ -149,7 +151,7 @@ class Gateway:
         # live reload (SIGHUP): the monitor builds the new stage, the cycle swaps it in
         self.reload_config = reload_config
         self._reload_requested = False
-        self._pending: tuple[Any, Config, str] | None = None
+        self._pending: tuple[Any, Config, str, Any] | None = None
         self.reloads = 0
         self.last_reload: dict[str, Any] = {}
         self.notifier = notifier if notifier is not None else SystemdNotifier()
@@ -188,6 +190,7 @@ class Gateway:
         # joint state is latency-critical only when the estimator process consumes it
         self.pub_joint = realtime_publisher(s, k.joint_state, express=not self.in_process)
         self.pub_status = s.declare_publisher(k.status)
+        self.pub_contact = s.declare_publisher(k.contact) if self.in_process else None  # rare: one message per level change
         self._config_json = json.dumps(to_plain(cfg))
         if self.record_dir:
             self._start_recorder(self.record_dir)
@@ -375,7 +378,20 @@ class Gateway:
             if log is not None:
                 log.clear()  # copied into the recorder's buffer
             rec.flush()
+        contact = p.contact
+        if contact is not None and contact.events:  # a level changed this cycle: rare, after everything else
+            self._contact_out(contact.events, pub_ns)
         self.published += 1
+
+    def _contact_out(self, events: list[Any], pub_ns: int) -> None:
+        """Publish each contact event on P/contact and record it (JSON: docs/wire-format.md)."""
+        for ev in events:
+            msg = json.dumps({**ev.to_plain(), "publish_time_ns": pub_ns})
+            self.contact_events += 1
+            if self.pub_contact is not None:
+                self.pub_contact.put(msg)
+            if self.recorder is not None:
+                self.recorder.contact(msg, pub_ns)
 
     def _input_ready(self, deadline_ns: int) -> bool:
         """Called ``phase_lock.wait_us`` before each deadline (phase lock on): take the frames
@@ -487,7 +503,7 @@ class Gateway:
 
                 cfg2 = replace(self.cfg, estimator=new.estimator)
                 stage = build.build_stage(cfg2, self.robot)
-                self._pending = (stage, cfg2, json.dumps(to_plain(cfg2)))
+                self._pending = (stage, cfg2, json.dumps(to_plain(cfg2)), build.build_contact_detector(cfg2, stage))
                 rep["applied"] = live
         except ConfigError as e:
             rep["error"] = str(e)
@@ -506,7 +522,7 @@ class Gateway:
         pending, self._pending = self._pending, None
         if pending is None:
             return
-        stage, cfg2, config_json = pending
+        stage, cfg2, config_json, contact = pending
         old = self.stage
         if old is not None:
             stage.tare_wrench[:] = old.tare_wrench
@@ -515,6 +531,7 @@ class Gateway:
         self.cfg = cfg2
         self._config_json = config_json  # P/config answers the effective config
         self.pipeline.stage = stage
+        self.pipeline.contact = contact  # new levels from the restart on (the estimator restarts below)
         self.pipeline.wrench_enc.frame_id = wrench_frame_id(cfg2.estimator.wrench.frame)  # the new stage's frame, from its first wrench
         self.pipeline.needs_reset = True  # restart with warm-up on the new gains
         self.tare.stage = stage
@@ -614,6 +631,19 @@ class Gateway:
                 "flags": p.flags,
                 "flags_text": flags_text(p.flags),
             }
+            ct = p.contact
+            st["contact"] = (
+                {"enabled": False}
+                if ct is None
+                else {
+                    "enabled": True,
+                    "level": LEVEL_NAMES[ct.max_level()],
+                    "joints": {n: LEVEL_NAMES[int(v)] for n, v in zip(self.joint_names, ct.joint_level.tolist())},
+                    "axes": {n: LEVEL_NAMES[int(v)] for n, v in zip(AXIS_NAMES, ct.axis_level.tolist())},
+                    "events": self.contact_events,
+                    "last_isolation": None if ct.last_isolation is None else ct.last_isolation.to_plain(),
+                }
+            )
         st["command"] = self.command.status() if self.command is not None else {"enabled": False}
         if self.sim is not None:
             st["simulator"] = self.sim.status()

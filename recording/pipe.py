@@ -19,7 +19,7 @@ child is killed too, the file is readable up to its last flushed chunk.
 
 Record layout (little-endian): u8 kind, u32 body length, body.  Payload kinds carry
 the wire-format bytes as published; CYCLE carries the cycle's inputs followed by
-its frames; STATUS carries u64 time ns + the status JSON.
+its frames; STATUS and CONTACT carry u64 time ns + the status (contact event) JSON.
 """
 
 from __future__ import annotations
@@ -43,7 +43,7 @@ import can
 from proprio.drivers.framelog import FRAME_RECORD, FrameLog
 from proprio.recording.schemas import CAN_FRAMES, frame_fields_json
 from proprio.recording.session import SessionInfo
-from proprio.recording.writer import K_CYCLE, K_JOINT, K_SETPOINT, K_STATUS, K_TAU, K_TRUTH, K_WRENCH, Recorder
+from proprio.recording.writer import K_CONTACT, K_CYCLE, K_JOINT, K_SETPOINT, K_STATUS, K_TAU, K_TRUTH, K_WRENCH, Recorder
 
 REC = struct.Struct("<BI")
 CYCLE = struct.Struct("<qddBBBqiq")  # cycle, now_s, dt_s, late, bus_fault, tare, publish_ns, frames (-1: not recorded), dropped
@@ -267,6 +267,9 @@ class PipeRecorder:
     def status(self, status_json: str, time_ns: int) -> None:
         self._emit(K_STATUS, STATUS_T.pack(time_ns), status_json.encode())
 
+    def contact(self, event_json: str, time_ns: int) -> None:
+        self._emit(K_CONTACT, STATUS_T.pack(time_ns), event_json.encode())
+
     def cycle(
         self, cycle: int, now_s: float, dt_s: float, late: bool, bus_fault: bool, tare: int, publish_ns: int, frames: list[can.Message] | FrameLog | None
     ) -> None:
@@ -391,9 +394,9 @@ def writer_main() -> int:
                     data, t_ns = _frames_json(cyc, body, CYCLE.size, nf)
                     rec.write_json(CAN_FRAMES, data, t_ns, t_ns, cyc & 0xFFFFFFFF)
                 rec.write((K_CYCLE, cyc, now_s, dt_s, bool(late), bool(bus_fault), tare, pub_ns, nf, dropped))
-            elif kind == K_STATUS:
+            elif kind in (K_STATUS, K_CONTACT):
                 (t_ns,) = STATUS_T.unpack_from(body, 0)
-                rec.write((K_STATUS, body[STATUS_T.size :].decode(), t_ns))
+                rec.write((kind, body[STATUS_T.size :].decode(), t_ns))
             now = time.monotonic()
             rec.maintain(now)
             if now - last >= 1.0:

@@ -72,6 +72,7 @@ def record_command(
             session.declare_subscriber(keys.tau_ext, on(r.tau_ext)),
             session.declare_subscriber(keys.sub("truth/wrench"), on(r.truth)),
             session.declare_subscriber(keys.status, lambda s: r.status(s.payload.to_string(), time.time_ns())),
+            session.declare_subscriber(keys.contact, lambda s: r.contact(s.payload.to_string(), time.time_ns())),
         ]
         say(f"recording {key_prefix}/* from {connect} to {rec.current_file}; Ctrl-C to stop")
         stop.wait(duration_s)

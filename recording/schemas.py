@@ -18,6 +18,7 @@ Topics:
     /can/frames    proprio.CanFrames      every received CAN frame, batched by the cycle that drained them
     /cycle         proprio.Cycle          per-cycle inputs that replay needs to reproduce the cycle exactly
     /status        proprio.Status         the daemon's status JSON (once per status period)
+    /contact       proprio.ContactEvent   each contact/collision level change (estimator.contact), as on P/contact
 """
 
 from __future__ import annotations
@@ -41,6 +42,7 @@ CAN_FRAMES = "/can/frames"
 CYCLE = "/cycle"
 STATUS = "/status"
 SETPOINT = "/command/setpoint"
+CONTACT = "/contact"
 
 _TIME = {
     "type": "object",
@@ -185,6 +187,28 @@ SCHEMAS: dict[str, tuple[str, dict[str, Any]]] = {
     STATUS: (
         "proprio.Status",
         {"type": "object", "title": "proprio.Status", "description": "the daemon's status (see docs/wire-format.md, P/status)", "additionalProperties": True},
+    ),
+    CONTACT: (
+        "proprio.ContactEvent",
+        {
+            "type": "object",
+            "title": "proprio.ContactEvent",
+            "description": "a contact or collision level change of a joint or a tip axis (see docs/wire-format.md, P/contact)",
+            "properties": {
+                "time_s": {"type": "number", "description": "the sample's time (s since the Unix epoch: the newest joint frame used)"},
+                "source": {"enum": ["joint", "axis"]},
+                "index": {"type": "integer", "description": "the joint's index in config order, or the axis's (0-5: fx fy fz tx ty tz)"},
+                "name": {"type": "string"},
+                "level": {"enum": ["none", "contact", "collision"]},
+                "previous": {"enum": ["none", "contact", "collision"]},
+                "value": {"type": "number", "description": "the signal at the change: τ̂ext (N·m), a force (N) or a torque (N·m)"},
+                "link": {"type": "string", "description": "the isolated link (a joint's first contact)"},
+                "point_m": {"type": "array", "items": {"type": "number"}, "description": "the contact point, world (m)"},
+                "force_n": {"type": "array", "items": {"type": "number"}, "description": "the fitted contact force, world (N)"},
+                "publish_time_ns": {"type": "integer"},
+            },
+            "required": ["time_s", "source", "index", "name", "level", "previous", "value"],
+        },
     ),
 }
 SCHEMAS[TRUTH] = SCHEMAS[WRENCH]

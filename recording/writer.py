@@ -33,7 +33,7 @@ from proprio.recording.session import DBC_ATTACHMENT, METADATA_NAME, URDF_ATTACH
 
 log = logging.getLogger(__name__)
 
-K_FRAME, K_WRENCH, K_TRUTH, K_JOINT, K_TAU, K_CYCLE, K_STATUS, K_SETPOINT = range(8)
+K_FRAME, K_WRENCH, K_TRUTH, K_JOINT, K_TAU, K_CYCLE, K_STATUS, K_SETPOINT, K_CONTACT = range(9)
 _KIND_TOPIC = {
     K_FRAME: schemas.CAN_FRAMES,
     K_WRENCH: schemas.WRENCH,
@@ -43,6 +43,7 @@ _KIND_TOPIC = {
     K_CYCLE: schemas.CYCLE,
     K_STATUS: schemas.STATUS,
     K_SETPOINT: schemas.SETPOINT,
+    K_CONTACT: schemas.CONTACT,
 }
 _HEAD = struct.Struct("<8xQqq")  # seq, sample ns, publish ns of a wire-format header
 _COMPRESSION = {"zstd": CompressionType.ZSTD, "lz4": CompressionType.LZ4, "none": CompressionType.NONE}
@@ -148,6 +149,9 @@ class Recorder:
 
     def status(self, status_json: str, time_ns: int) -> None:
         self.offer((K_STATUS, status_json, time_ns))
+
+    def contact(self, event_json: str, time_ns: int) -> None:
+        self.offer((K_CONTACT, event_json, time_ns))
 
     # ------------------------------------------------------------ lifecycle
     def start(self) -> None:
@@ -262,8 +266,8 @@ class Recorder:
                 "recorder_dropped": dropped,
             }
             return schemas.CYCLE, schemas.encode(m), pub_ns, pub_ns, cyc & 0xFFFFFFFF
-        if kind == K_STATUS:
-            return schemas.STATUS, item[1].encode(), item[2], item[2], 0
+        if kind in (K_STATUS, K_CONTACT):
+            return _KIND_TOPIC[kind], item[1].encode(), item[2], item[2], 0
         payload = item[1]
         seq, _sample_ns, pub_ns = _HEAD.unpack_from(payload, 0)
         if kind in (K_WRENCH, K_TRUTH):

@@ -247,10 +247,12 @@ def _wall(cfg: Config, point_m: NDArray[np.float64], normal: NDArray[np.float64]
     return w
 
 
-def _forearm(robot: Any, q: NDArray[np.float64]) -> tuple[str, NDArray[np.float64], NDArray[np.float64]]:
+def _forearm(robot: Any, q: NDArray[np.float64], upper_arm: bool = False) -> tuple[str, NDArray[np.float64], NDArray[np.float64]]:
     """The forearm contact point at ``q``: the middle of the longest link between two joints of the
-    tip's chain from its third joint on (grips6: the forearm j3→j4; pallet4: the forearm j3_elbow→j_wrist).
-    Returns (the link's frame name, the point in that frame (m), the point in the world (m))."""
+    tip's chain from its third joint on (grips6: the forearm j3→j4; pallet4: the forearm j3_elbow→j_wrist);
+    ``upper_arm``: the middle of the link from the chain's second joint to its third (grips6's and
+    pallet4's upper arm).  Returns (the link's frame name, the point in that frame (m), the point
+    in the world (m))."""
     import pinocchio as pin
 
     m = robot.model
@@ -264,7 +266,11 @@ def _forearm(robot: Any, q: NDArray[np.float64]) -> tuple[str, NDArray[np.float6
     chain.reverse()  # root → tip
     if len(chain) < 4:
         raise ConfigError("robot.urdf", f"forearm_contact needs at least 4 joints on the tip's chain, {len(chain)} here")
-    best = max(range(2, len(chain) - 1), key=lambda k: float(np.linalg.norm(data.oMi[chain[k + 1]].translation - data.oMi[chain[k]].translation)))
+    best = (
+        1
+        if upper_arm
+        else max(range(2, len(chain) - 1), key=lambda k: float(np.linalg.norm(data.oMi[chain[k + 1]].translation - data.oMi[chain[k]].translation)))
+    )
     ja, jb = chain[best], chain[best + 1]
     mid = 0.5 * (data.oMi[ja].translation + data.oMi[jb].translation)
     name = next(
@@ -288,7 +294,8 @@ def contact_scenarios(cfg: Config, hold_s: float = 2.0) -> list[Scenario]:
       (about half the normal one) to the true force;
     - ``forearm_contact``: the tool free at the hover point, a force along gravity on the middle of
       the forearm (:func:`_forearm`) ramped in at 2.5 s and held.  The tool wrench is not defined
-      there (the truth at the tool is zero); the benchmark compares joint torques.
+      there (the truth at the tool is zero); the benchmark compares joint torques;
+    - ``upper_arm_contact``: the same on the middle of the upper arm.
 
     Each press goes ``PRESS_DEPTH_M`` through its surface, or less where that asks more than
     ``PUSH_SHARE`` of what the arm can push along it at the hover pose; the forearm force is the
@@ -321,17 +328,22 @@ def contact_scenarios(cfg: Config, hold_s: float = 2.0) -> list[Scenario]:
     n0 = _unit(np.array(cfg.simulator.wall.normal, dtype=float))
     drag = -reach - float(np.dot(-reach, n0)) * n0  # towards the base, along the config's wall
     drag_to = (press + TANGENTIAL_DRAG_M * _unit(drag)).tolist()
-    frame, offset, point = _forearm(robot, q)
-    data = robot.new_data()
-    robot.forward_kinematics(data, q)
-    fid = robot.model.getFrameId(frame)
-    j_frame = robot.frame_jacobian(data, q, fid)
-    r = point - data.oMf[fid].translation
-    j_point = j_frame[:3] - np.array([[0.0, -r[2], r[1]], [r[2], 0.0, -r[0]], [-r[1], r[0], 0.0]]) @ j_frame[3:]
-    f_dir = -up
-    f_mag = min(kc * PRESS_DEPTH_M, PUSH_SHARE * _along(effort, g, j_point.T @ f_dir))
-    fx, fy, fz = (float(x) for x in f_mag * f_dir)
-    body = BodyForce(frame, (float(offset[0]), float(offset[1]), float(offset[2])), (fx, fy, fz), on_s=2.5)
+
+    def body_push(upper_arm: bool) -> tuple[str, float, BodyForce]:
+        frame, offset, point = _forearm(robot, q, upper_arm)
+        data = robot.new_data()
+        robot.forward_kinematics(data, q)
+        fid = robot.model.getFrameId(frame)
+        j_frame = robot.frame_jacobian(data, q, fid)
+        r = point - data.oMf[fid].translation
+        j_point = j_frame[:3] - np.array([[0.0, -r[2], r[1]], [r[2], 0.0, -r[0]], [-r[1], r[0], 0.0]]) @ j_frame[3:]
+        f_dir = -up
+        f_mag = min(kc * PRESS_DEPTH_M, PUSH_SHARE * _along(effort, g, j_point.T @ f_dir))
+        fx, fy, fz = (float(x) for x in f_mag * f_dir)
+        return frame, f_mag, BodyForce(frame, (float(offset[0]), float(offset[1]), float(offset[2])), (fx, fy, fz), on_s=2.5)
+
+    frame, f_mag, body = body_push(False)
+    upper_frame, upper_mag, upper_body = body_push(True)
     return [
         wall_push("push_side_wall", "press into a vertical wall to the side (normal across the reach) and hold", side),
         wall_push(
@@ -355,6 +367,15 @@ def contact_scenarios(cfg: Config, hold_s: float = 2.0) -> list[Scenario]:
             (3.5, 3.5 + h),
             step_time_s=2.5,
             body_force=body,
+        ),
+        Scenario(
+            "upper_arm_contact",
+            f"a {upper_mag:.0f} N force down on the middle of {upper_frame} at 2.5 s, the tool free (compared in joint space)",
+            [(1.5, hover_l)],
+            2.5 + 1.0 + h,
+            (3.5, 3.5 + h),
+            step_time_s=2.5,
+            body_force=upper_body,
         ),
     ]
 

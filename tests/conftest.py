@@ -39,6 +39,7 @@ COMPUTE_ONLY_FILES = frozenset(
         "test_closed_estimation.py",
         "test_codec_property.py",
         "test_config.py",
+        "test_contact.py",
         "test_contact_directions.py",
         "test_dbc.py",
         "test_estimators.py",

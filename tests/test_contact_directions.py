@@ -23,7 +23,8 @@ from proprio.simulator.offline import Recording, record
 from proprio.simulator.plants import make_arm
 from proprio.simulator.scenarios import POSE_SHIFT_M, SCENARIO_SETS, Scenario, contact_scenarios, pose_scenarios, scenario_set
 
-NEW = ("push_side_wall", "push_inclined_wall", "push_tangential", "forearm_contact")
+NEW = ("push_side_wall", "push_inclined_wall", "push_tangential", "forearm_contact", "upper_arm_contact")
+BODY = ("forearm_contact", "upper_arm_contact")
 DEFAULT = ("free_space", "contact_step", "sustained_push", "sliding", "payload")
 HOLD_S = 0.5  # short holds: the steady window is still 0.5 s after the press has settled
 
@@ -177,9 +178,14 @@ def test_quick_contacts_run_gives_finite_figures() -> None:
     fa = e["scenarios"]["forearm_contact"]
     assert fa["compared_in"] == "joint torques" and fa["peak_true_torque_nm"] > 50.0
     assert fa["tool_force_estimate_n"] > 10.0  # the map turns the forearm's torques into a phantom tool force
+    assert e["scenarios"]["upper_arm_contact"]["compared_in"] == "joint torques" and e["scenarios"]["upper_arm_contact"]["peak_true_torque_nm"] > 50.0
+    cd = res["contact_detection"]  # the shipped detector over these: every contact found, none before its onset
+    assert cd["estimator"] == "momentum" and cd["contacts"] == len(NEW) and cd["missed"] == 0 and cd["false_positives"] == 0, cd
+    assert cd["body_contacts"] == 2 and cd["isolation_correct_pct"] == 100.0, cd
+    assert cd["delay_ms_worst"] <= 1e3 / 60.0 + 5.0, cd  # slow presses and ramps: the observer's lag 1/K (17 ms) and the debounce
     assert e["scenarios"]["push_side_wall"]["peak_true_force_n"] > 50.0
     w = e["worst"]
-    tool = [n for n in NEW if n != "forearm_contact"]
+    tool = [n for n in NEW if n not in BODY]
     assert w["steady_state_scenario"] in tool
     assert w["steady_state_error_pct"] == max(e["scenarios"][n]["steady_state_error_pct"] for n in tool)
 

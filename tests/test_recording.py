@@ -166,6 +166,11 @@ def test_run_record_stops_cleanly_and_the_mcap_reader_decodes_every_channel(reco
         assert plain == __import__("json").loads(__import__("json").dumps(to_plain(load_config(cfg_path))))
         names = {a.name for a in reader.iter_attachments()}
         assert names == {"robot.urdf", "signals.dbc"}
+        # the push (150 N) crossed the default contact levels: its events, as on P/contact
+        assert schemas.CONTACT in topics, sorted(topics)
+        events = [__import__("json").loads(m.data) for _, _, m in reader.iter_messages(topics=[schemas.CONTACT])]
+        assert any(e["level"] in ("contact", "collision") and e["previous"] == "none" for e in events), events
+        assert all(set(e) >= {"time_s", "source", "index", "name", "level", "previous", "value", "publish_time_ns"} for e in events), events
 
 
 @pytest.mark.slow

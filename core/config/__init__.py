@@ -274,6 +274,19 @@ def _cross_check(cfg: Config) -> None:
     std = cfg.estimator.wrench.joint_torque_std_nm
     if std and (len(std) != n_joints or min(std) <= 0.0):
         raise ConfigError("estimator.wrench.joint_torque_std_nm", f"expected {n_joints} positive values (one per joint), got {list(std)}")
+    ct = cfg.estimator.contact
+    for key, values in (("joint_contact_nm", ct.joint_contact_nm), ("joint_collision_nm", ct.joint_collision_nm)):
+        if values and (len(values) != n_joints or min(values) <= 0.0):
+            raise ConfigError(f"estimator.contact.{key}", f"expected {n_joints} positive values (one per joint), got {list(values)}")
+    for key, values in (("axis_contact", ct.axis_contact), ("axis_collision", ct.axis_collision)):
+        if values and (len(values) != 6 or min(values) <= 0.0):
+            raise ConfigError(f"estimator.contact.{key}", f"expected 6 positive values (fx fy fz in N, tx ty tz in N·m), got {list(values)}")
+    for lo, hi in (("joint_contact_nm", "joint_collision_nm"), ("axis_contact", "axis_collision")):
+        a_, b_ = getattr(ct, lo), getattr(ct, hi)
+        if a_ and b_ and any(x >= y for x, y in zip(a_, b_)):
+            raise ConfigError(f"estimator.contact.{hi}", f"each collision level must be above its contact level ({lo}: {list(a_)}), got {list(b_)}")
+    if ct.collision_friction_factor <= ct.contact_friction_factor:
+        raise ConfigError("estimator.contact.collision_friction_factor", f"must be above contact_friction_factor ({ct.contact_friction_factor:g})")
     o = cfg.estimator.direct
     if o.polyorder >= o.window:
         raise ConfigError("estimator.direct.polyorder", f"must be smaller than estimator.direct.window ({o.window})")

@@ -206,6 +206,33 @@ class WrenchMapConfig:
 
 
 @dataclass(frozen=True)
+class ContactConfig:
+    """Contact and collision events from τ̂ext and the tip wrench (estimator/contact.py)."""
+
+    enabled: bool = documented(True, "detect contact and collision per joint and per tip axis; each change is published on `P/contact` and recorded")
+    joint_contact_nm: tuple[float, ...] = documented(
+        (), "per joint: the |τ̂ext| (N·m) from which the joint is in contact; empty = `contact_friction_factor` × each joint's Coulomb friction (at least 0.5)"
+    )
+    joint_collision_nm: tuple[float, ...] = documented(
+        (), "per joint: the collision level (N·m, above contact); empty = `collision_friction_factor` × each joint's Coulomb friction (at least 1)"
+    )
+    contact_friction_factor: float = num(
+        3.0, gt=0.0, doc="default contact levels in units of the friction a joint can hide at rest: what the model cannot see must not read as a contact"
+    )
+    collision_friction_factor: float = num(8.0, gt=0.0, doc="default collision levels, the same units (above `contact_friction_factor`)")
+    axis_contact: tuple[float, ...] = documented(
+        (),
+        "per tip axis fx fy fz (N), tx ty tz (N·m), in the wrench map's frame (tip origin, world axes): the contact level; empty = `contact_friction_factor` × the largest value each axis reads from the joints' friction bands at the start pose (an axis the map does not estimate, e.g. torques in `force` mode, never triggers)",
+    )
+    axis_collision: tuple[float, ...] = documented((), "per tip axis: the collision level; empty = `collision_friction_factor` × the same")
+    release_ratio: float = num(0.7, gt=0.0, lt=1.0, doc="a level ends when its signal falls below this share of its threshold (hysteresis)")
+    debounce_ms: float = num(2.0, ge=0.0, le=100.0, doc="a level starts when its signal has stayed at or above its threshold this long (at least one cycle)")
+    isolate: bool = documented(
+        True, "on a joint's first contact, name the touched link and the contact point (least squares on τ̂ext; a few ms, on that cycle only)"
+    )
+
+
+@dataclass(frozen=True)
 class EstimatorConfig:
     kind: EstimatorKind = documented("momentum", "which estimator runs in the cycle")
     momentum: MomentumParams = MomentumParams()
@@ -214,6 +241,7 @@ class EstimatorConfig:
     sliding: ObserverParams = ObserverParams()
     velocity_filter: VelocityFilterConfig = VelocityFilterConfig()
     wrench: WrenchMapConfig = WrenchMapConfig()
+    contact: ContactConfig = ContactConfig()
     warmup_ms: float = num(100.0, ge=0.0, doc="outputs are flagged invalid until the estimator has run this long")
     tare_ms: float = num(100.0, ge=0.0, le=10000.0, doc="a tare averages the estimate over this long before zeroing it")
     max_force_n: float = num(20000.0, gt=0.0, doc="an estimated tip force above this is a diverged estimate: flagged numeric_fault, estimator reset")

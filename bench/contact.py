@@ -1,0 +1,109 @@
+"""Contact detection in the accuracy benchmark: delay, false positives, isolation.
+
+The daemon's detector (``estimator.contact``, :func:`proprio.core.build.build_contact_detector`)
+runs over each scenario's estimate as the cycle would feed it (valid samples only).  Against
+the plant's truth:
+
+- **onset**: the first sample where the true external torque of a joint (or the true tool
+  wrench on an axis) reaches that joint's (axis's) contact level, i.e. where a perfect
+  estimate would start counting the debounce;
+- **delay**: the first contact event at or after the onset, minus the onset (ms): the
+  estimator's lag, the debounce and what the estimate's error adds or takes; 0 when the
+  estimate already held a level at the onset (``at_level_before_onset``: it read a true
+  load still below the levels as above them);
+- **false positives**: contact events while the plant has no external load at all (free
+  motion; the payload scenario before its grasp); an event under a true load that is still
+  below every level is counted apart (``early_events``: a real contact read larger);
+- **isolation**: for a contact away from the tool (``Scenario.body_force``), whether the link
+  last isolated (each joint entering contact isolates again, so the last saw the most) is
+  the link the force is on.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from proprio.core.build import build_contact_detector
+from proprio.core.config.schema import Config
+from proprio.estimator.contact import CONTACT
+from proprio.estimator.stage import EstimationStage
+from proprio.simulator.offline import ClosedRun, Recording
+from proprio.simulator.scenarios import Scenario
+
+LEAD_TOLERANCE_S = 0.005  # an event this much before the true onset is the estimate's noise at the edge, not a false alarm
+
+
+def score_contacts(sc: Scenario, cfg: Config, rec: Recording, run: ClosedRun, stage: EstimationStage) -> dict[str, Any] | None:
+    """The detector over one run: ``onset_s`` (None: the truth never reaches a level),
+    ``loaded`` (the plant had any external load), ``delay_ms`` (None: no onset, or not
+    detected), ``detected``, ``false_positives`` (contact events while the plant had no
+    external load at all), ``early_events`` (events under a true load still below every
+    level: a real contact, read larger than it is), and for a body contact ``true_link``,
+    ``isolated_link`` and ``link_correct``.  None when ``estimator.contact`` is off."""
+    det = build_contact_detector(cfg, stage)
+    if det is None:
+        return None
+    j_thr = det.joints.thresholds[CONTACT]
+    a_thr = det.axes.thresholds[CONTACT]
+    reached = (np.abs(rec.tau_ext_true) >= j_thr).any(axis=1) | (np.abs(rec.wrench_true) >= a_thr).any(axis=1)
+    unloaded: NDArray[np.bool_] = np.asarray(~((np.abs(rec.tau_ext_true) > 1e-9).any(axis=1) | (np.abs(rec.wrench_true) > 1e-9).any(axis=1)), dtype=bool)
+    onset_k = int(np.argmax(reached)) if reached.any() else None
+    onset_s = float(rec.t_s[onset_k]) if onset_k is not None else None
+    rising: list[tuple[int, float]] = []
+    isolation = None
+    active_at_onset = False  # the estimate was already at a level when the truth reached one
+    valid = run.valid
+    for k in range(len(rec.t_s)):
+        if not valid[k]:
+            continue
+        if det.update(float(rec.t_s[k]), rec.q_rad[k], run.tau_ext_est[k], run.wrench_est[k]):
+            for ev in det.events:
+                if ev.level >= CONTACT and ev.previous == 0:
+                    rising.append((k, ev.time_s))
+                if ev.link is not None and not unloaded[k]:
+                    isolation = ev.link  # the last: each joint entering contact refines it
+            det.events.clear()
+        if k == onset_k:
+            active_at_onset = det.max_level() >= CONTACT
+    false_positives = sum(1 for k, _ in rising if bool(unloaded[k]))
+    loaded_events = [(k, t) for k, t in rising if not unloaded[k]]
+    after = [t for _, t in loaded_events if onset_s is not None and t >= onset_s - LEAD_TOLERANCE_S]
+    out: dict[str, Any] = {
+        "onset_s": onset_s,
+        "loaded": bool((~unloaded).any()),
+        "detected": active_at_onset or bool(after),
+        "delay_ms": 0.0 if active_at_onset else (1e3 * (after[0] - onset_s) if after and onset_s is not None else None),
+        "at_level_before_onset": active_at_onset,
+        "false_positives": false_positives,
+        "early_events": sum(1 for _, t in loaded_events if onset_s is None or t < onset_s - LEAD_TOLERANCE_S),
+    }
+    if sc.body_force is not None:
+        out.update({"true_link": sc.body_force.frame, "isolated_link": isolation, "link_correct": isolation == sc.body_force.frame})
+    return out
+
+
+def summary(per_scenario: list[dict[str, Any]]) -> dict[str, Any]:
+    """The benchmark's top-level ``contact_detection`` from scenario scores (every seed and
+    condition that ran): the mean and worst delay over the true contacts that reach a level,
+    those missed, the true contacts that stay below every level (``below_level``: friction
+    hides them; not counted as missed), the false positives (in free motion) summed, and the
+    share of body contacts above the levels isolated on the right link."""
+    scores = [s for s in per_scenario if s is not None]
+    delays = [s["delay_ms"] for s in scores if s["delay_ms"] is not None]
+    contacts = [s for s in scores if s["onset_s"] is not None]
+    bodies = [s for s in contacts if "link_correct" in s]
+    return {
+        "delay_ms": float(np.mean(delays)) if delays else None,
+        "delay_ms_worst": float(max(delays)) if delays else None,
+        "contacts": len(contacts),
+        "missed": sum(1 for s in contacts if not s["detected"]),
+        "below_level": sum(1 for s in scores if s["loaded"] and s["onset_s"] is None),
+        "false_positives": int(sum(s["false_positives"] for s in scores)),
+        "early_events": int(sum(s["early_events"] for s in scores)),
+        "body_contacts": len(bodies),
+        "isolation_correct_pct": 100.0 * sum(1 for s in bodies if s["link_correct"]) / len(bodies) if bodies else None,
+        "lead_tolerance_ms": 1e3 * LEAD_TOLERANCE_S,
+    }
