@@ -16,7 +16,9 @@ the plant's truth:
   below every level is counted apart (``early_events``: a real contact read larger);
 - **isolation**: for a contact away from the tool (``Scenario.body_force``), whether the link
   last isolated (each joint entering contact isolates again, so the last saw the most) is
-  the link the force is on.
+  the link the force is on; a contact whose own joint never feels it beyond the friction
+  band is ``isolation_ambiguous`` and left out of the share (no torque can tell it from
+  a contact on the link before).
 """
 
 from __future__ import annotations
@@ -28,7 +30,7 @@ from numpy.typing import NDArray
 
 from proprio.core.build import build_contact_detector
 from proprio.core.config.schema import Config
-from proprio.estimator.contact import CONTACT
+from proprio.estimator.contact import CONTACT, SIGNIFICANT_SHARE, ContactDetector
 from proprio.estimator.stage import EstimationStage
 from proprio.simulator.offline import ClosedRun, Recording
 from proprio.simulator.scenarios import Scenario
@@ -82,7 +84,23 @@ def score_contacts(sc: Scenario, cfg: Config, rec: Recording, run: ClosedRun, st
     }
     if sc.body_force is not None:
         out.update({"true_link": sc.body_force.frame, "isolated_link": isolation, "link_correct": isolation == sc.body_force.frame})
+        out["isolation_ambiguous"] = _own_joint_unloaded(sc.body_force.frame, cfg, stage, rec.tau_ext_true, det)
     return out
+
+
+def _own_joint_unloaded(link: str, cfg: Config, stage: EstimationStage, tau_true: NDArray[np.float64], det: ContactDetector) -> bool:
+    """Whether the joint that moves ``link`` never feels the true force above the isolator's
+    significance (:data:`~proprio.estimator.contact.SIGNIFICANT_SHARE` of its contact level):
+    then the same torques come from a force on the link before it, and no estimate can tell
+    the two apart (UR5's forearm pushed down near its elbow's axis)."""
+    model = stage.robot.model
+    if not model.existFrame(link):
+        return False
+    joint = model.names[model.frames[model.getFrameId(link)].parentJoint]
+    if joint not in cfg.joint_names:
+        return False  # a closed chain's passive body: judged on the actuated joints only
+    i = cfg.joint_names.index(joint)
+    return bool(np.abs(tau_true[:, i]).max() < SIGNIFICANT_SHARE * det.joints.thresholds[CONTACT][i])
 
 
 def summary(per_scenario: list[dict[str, Any]]) -> dict[str, Any]:
@@ -94,7 +112,7 @@ def summary(per_scenario: list[dict[str, Any]]) -> dict[str, Any]:
     scores = [s for s in per_scenario if s is not None]
     delays = [s["delay_ms"] for s in scores if s["delay_ms"] is not None]
     contacts = [s for s in scores if s["onset_s"] is not None]
-    bodies = [s for s in contacts if "link_correct" in s]
+    bodies = [s for s in contacts if "link_correct" in s and not s.get("isolation_ambiguous")]
     return {
         "delay_ms": float(np.mean(delays)) if delays else None,
         "delay_ms_worst": float(max(delays)) if delays else None,
@@ -104,6 +122,7 @@ def summary(per_scenario: list[dict[str, Any]]) -> dict[str, Any]:
         "false_positives": int(sum(s["false_positives"] for s in scores)),
         "early_events": int(sum(s["early_events"] for s in scores)),
         "body_contacts": len(bodies),
+        "body_contacts_ambiguous": sum(1 for s in contacts if s.get("isolation_ambiguous")),
         "isolation_correct_pct": 100.0 * sum(1 for s in bodies if s["link_correct"]) / len(bodies) if bodies else None,
         "lead_tolerance_ms": 1e3 * LEAD_TOLERANCE_S,
     }

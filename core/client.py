@@ -67,11 +67,13 @@ class GatewayClient:
         self.tau_ext: collections.deque[JointSample] = collections.deque(maxlen=history)
         self.joint_states: collections.deque[JointSample] = collections.deque(maxlen=history)
         self.status_updates: collections.deque[dict[str, Any]] = collections.deque(maxlen=100)
+        self.contacts: collections.deque[dict[str, Any]] = collections.deque(maxlen=1000)  # P/contact events, decoded
         self.malformed = 0
         self._event = threading.Event()
         self._subs = [
             self.session.declare_subscriber(self.keys.wrench, self._on_wrench),
             self.session.declare_subscriber(self.keys.status, self._on_status),
+            self.session.declare_subscriber(self.keys.contact, lambda sample: self._on_json(sample, self.contacts)),
         ]
         if tau:
             self._subs.append(self.session.declare_subscriber(self.keys.tau_ext, self._on_tau))
@@ -142,13 +144,16 @@ class GatewayClient:
             into.append(j)
 
     def _on_status(self, sample: Any) -> None:
+        self._on_json(sample, self.status_updates)
+
+    def _on_json(self, sample: Any, into: collections.deque[dict[str, Any]]) -> None:
         try:
-            st = json.loads(sample.payload.to_string())
+            msg = json.loads(sample.payload.to_string())
         except (ValueError, UnicodeDecodeError):
             self.malformed += 1
             return
         with self._lock:
-            self.status_updates.append(st)
+            into.append(msg)
 
     # ------------------------------------------------------------------ API
     def latest(self) -> WrenchSample | None:

@@ -33,6 +33,7 @@ from proprio.estimator.model import RobotModel
 NONE, CONTACT, COLLISION = 0, 1, 2
 LEVEL_NAMES = ("none", "contact", "collision")
 AXIS_NAMES = ("fx", "fy", "fz", "tx", "ty", "tz")
+SIGNIFICANT_SHARE = 0.5  # of a joint's contact level: from there its torque must be explained by the isolated link
 
 
 @dataclass(frozen=True)
@@ -258,7 +259,10 @@ class ContactDetector:
         self.joints = _Levels(np.asarray(joint_contact_nm, float), np.asarray(joint_collision_nm, float), release_ratio, debounce_cycles)
         self.axes = _Levels(np.asarray(axis_contact, float), np.asarray(axis_collision, float), release_ratio, debounce_cycles)
         self.isolator = isolator
-        self._contact = self.joints.thresholds[CONTACT]
+        # a joint's torque counts as the contact's from half its contact level (by default 1.5 × its
+        # Coulomb friction, about the breakaway): a loaded joint still below its level must
+        # still be explained, or a forearm contact reads as the upper arm's
+        self._significant = SIGNIFICANT_SHARE * self.joints.thresholds[CONTACT]
         self.events: list[ContactEvent] = []  # appended by update; the consumer takes and clears them
         self.last_isolation: ContactEvent | None = None
 
@@ -284,7 +288,7 @@ class ContactDetector:
             ev = ContactEvent(time_s, "joint", i, self.joint_names[i], new, old, float(tau_ext_nm[i]))
             # each joint that enters contact says more about where the force is: isolate again
             if new >= CONTACT and old == NONE and self.isolator is not None and not isolated:
-                found = self.isolator.isolate(q_rad, tau_ext_nm, self._contact)
+                found = self.isolator.isolate(q_rad, tau_ext_nm, self._significant)
                 isolated = True
                 if found is not None:
                     link, p, f = found

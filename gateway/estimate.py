@@ -9,6 +9,7 @@ Works the same on live data, on replayed data, or on another machine.
 
 from __future__ import annotations
 
+import json
 import logging
 import threading
 import time
@@ -41,6 +42,7 @@ class EstimatorProcess:
         self.zenoh_config = zenoh_config
         self.keys = Keys(cfg.gateway.zenoh.key_prefix)
         self.stage = build.build_stage(cfg)
+        self.contact = build.build_contact_detector(cfg, self.stage)  # its events on P/contact, as the daemon's
         self.n = len(cfg.joints)
         self.listen, self.connect = listen, connect
         self.wrench_enc = WrenchEncoder(wrench_frame_id(cfg.estimator.wrench.frame))
@@ -73,6 +75,7 @@ class EstimatorProcess:
         self.pub_wrench = realtime_publisher(self.session, self.keys.wrench)
         self.pub_tau = realtime_publisher(self.session, self.keys.tau_ext, express=False)
         self.pub_status = self.session.declare_publisher(self.keys.estimator_status)
+        self.pub_contact = self.session.declare_publisher(self.keys.contact)
         self.sub = self.session.declare_subscriber(self.keys.joint_state, self._on_joint_state)
         self.q_tare = self.tare.declare(self.session, self.keys.tare) if tare else []
 
@@ -103,12 +106,26 @@ class EstimatorProcess:
         if self._needs_reset:
             self.stage.reset(q, dq)
             self._needs_reset = False
+            if self.contact is not None and self.contact.release_all(js.sample_time_ns * 1e-9):
+                self._contact_out()
         if self.tare.request:
             self.tare.apply()
         flags |= self.stage.step(q, dq, tau_m, js.dt_s)
         if self.tare.applying:
             self.tare.poll_done()
-        self._publish(finalize(flags), js, self.stage.wrench_out, self.stage.condition)
+        flags = finalize(flags)
+        self._publish(flags, js, self.stage.wrench_out, self.stage.condition)
+        contact = self.contact
+        if contact is not None and flags & Flags.VALID and contact.update(js.sample_time_ns * 1e-9, q, self.stage.tau_ext_nm, self.stage.wrench):
+            self._contact_out()
+
+    def _contact_out(self) -> None:
+        """Publish the detector's events on P/contact (the daemon's JSON) and clear them."""
+        assert self.contact is not None
+        pub_ns = time.time_ns()
+        for ev in self.contact.events:
+            self.pub_contact.put(json.dumps({**ev.to_plain(), "publish_time_ns": pub_ns}))
+        self.contact.events.clear()
 
     def _publish(self, flags: int, js: Any, wrench: Any, condition: float) -> None:
         pub_ns = time.time_ns()

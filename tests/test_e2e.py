@@ -188,6 +188,7 @@ def test_split_wiring_estimator_process(spawn: Callable[..., Proc], smooth_confi
     wait_for(lambda: (w := client.latest()) is not None and w.valid, START_TIMEOUT_S, "a valid wrench from the estimator process", est)
     client.clear()
     wait_for(lambda: push_and_free(client, 400, 0, 3100), 30.0, "samples in contact", est, poll_s=0.25)
+    assert any(e["level"] != "none" and e["previous"] == "none" for e in client.contacts), list(client.contacts)  # P/contact, from the estimator process
     wrenches, truths = client.snapshot()
     seqs = np.array([s.seq for _, s in wrenches])
     assert len(wrenches) > 3000 and np.all(np.diff(seqs) >= 1)
