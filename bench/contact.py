@@ -35,6 +35,7 @@ from proprio.estimator.stage import EstimationStage
 from proprio.simulator.offline import ClosedRun, Recording
 from proprio.simulator.scenarios import Scenario
 
+SETTLE_S = 0.2  # after a load ends, this long is its tail (12 × the default observer's 1/K)
 LEAD_TOLERANCE_S = 0.005  # an event this much before the true onset is the estimate's noise at the edge, not a false alarm
 
 
@@ -55,6 +56,7 @@ def score_contacts(sc: Scenario, cfg: Config, rec: Recording, run: ClosedRun, st
     onset_k = int(np.argmax(reached)) if reached.any() else None
     onset_s = float(rec.t_s[onset_k]) if onset_k is not None else None
     rising: list[tuple[int, float]] = []
+    fp_signals: dict[str, int] = {}  # the false positives by joint or axis name
     isolation = None
     active_at_onset = False  # the estimate was already at a level when the truth reached one
     valid = run.valid
@@ -65,12 +67,25 @@ def score_contacts(sc: Scenario, cfg: Config, rec: Recording, run: ClosedRun, st
             for ev in det.events:
                 if ev.level >= CONTACT and ev.previous == 0:
                     rising.append((k, ev.time_s))
+                    if unloaded[k]:
+                        fp_signals[ev.name] = fp_signals.get(ev.name, 0) + 1
                 if ev.link is not None and not unloaded[k]:
                     isolation = ev.link  # the last: each joint entering contact refines it
             det.events.clear()
         if k == onset_k:
             active_at_onset = det.max_level() >= CONTACT
     false_positives = sum(1 for k, _ in rising if bool(unloaded[k]))
+    # free motion: unloaded, and not within SETTLE_S of a load (the estimate decays with the
+    # observer's lag after a contact ends: that is the contact's tail, not free motion's error)
+    loaded_t = rec.t_s[~unloaded]
+    since_load = rec.t_s - loaded_t[np.maximum(np.searchsorted(loaded_t, rec.t_s, side="right") - 1, 0)] if loaded_t.size else np.full(rec.t_s.size, np.inf)
+    settled = ~np.isfinite(since_load) | (since_load > SETTLE_S) | (rec.t_s < (loaded_t[0] if loaded_t.size else np.inf))
+    free = unloaded & valid & settled
+    # the largest |estimate| / level in free motion: levels this many times higher would have
+    # raised no false alarm there (above 1: the false positives above)
+    peak_share = (
+        float(max((np.abs(run.tau_ext_est[free]) / j_thr).max(initial=0.0), (np.abs(run.wrench_est[free]) / a_thr).max(initial=0.0))) if free.any() else None
+    )
     loaded_events = [(k, t) for k, t in rising if not unloaded[k]]
     after = [t for _, t in loaded_events if onset_s is not None and t >= onset_s - LEAD_TOLERANCE_S]
     out: dict[str, Any] = {
@@ -81,6 +96,8 @@ def score_contacts(sc: Scenario, cfg: Config, rec: Recording, run: ClosedRun, st
         "at_level_before_onset": active_at_onset,
         "false_positives": false_positives,
         "early_events": sum(1 for _, t in loaded_events if onset_s is None or t < onset_s - LEAD_TOLERANCE_S),
+        "false_positive_signals": fp_signals,
+        "free_motion_peak_share": peak_share,
     }
     if sc.body_force is not None:
         out.update({"true_link": sc.body_force.frame, "isolated_link": isolation, "link_correct": isolation == sc.body_force.frame})
@@ -121,6 +138,7 @@ def summary(per_scenario: list[dict[str, Any]]) -> dict[str, Any]:
         "below_level": sum(1 for s in scores if s["loaded"] and s["onset_s"] is None),
         "false_positives": int(sum(s["false_positives"] for s in scores)),
         "early_events": int(sum(s["early_events"] for s in scores)),
+        "free_motion_peak_share": max((s["free_motion_peak_share"] for s in scores if s["free_motion_peak_share"] is not None), default=None),
         "body_contacts": len(bodies),
         "body_contacts_ambiguous": sum(1 for s in contacts if s.get("isolation_ambiguous")),
         "isolation_correct_pct": 100.0 * sum(1 for s in bodies if s["link_correct"]) / len(bodies) if bodies else None,

@@ -159,7 +159,8 @@ class Pipeline:
         self.counts = SampleCounts()
         self._started = False  # the estimator has run once (a reset after that is a restart)
         # estimator.contact (core.build sets it): its events are the last step's only, cleared at
-        # each step's start; the daemon publishes and records them after the wrench is out
+        # each step's start; the daemon runs detect_contact after the wrench is out, then
+        # publishes and records them
         self.contact: ContactDetector | None = None
 
     def step(self, now_s: float, dt_s: float, late: bool, bus_fault: bool) -> None:
@@ -250,8 +251,7 @@ class Pipeline:
         flags |= stage.step(b.q_rad, b.dq_rad_s, b.tau_m_nm, dt_s)
         if tare.applying:
             tare.poll_done()
-        if contact is not None and finalize(flags) & VALID_BIT:
-            contact.update(newest, b.q_rad, stage.tau_ext_nm, stage.wrench)
+
         self._out(flags, mask, newest, oldest, stage.wrench_out, stage.condition, True)
 
     def _gap(self) -> bool:
@@ -313,6 +313,15 @@ class Pipeline:
         self.wrench = wrench
         self.condition = condition
         self.publish_joint = publish_joint
+
+    def detect_contact(self) -> int:
+        """The contact detector on the last step's estimate, if it was valid; returns how many
+        events it added to ``contact.events``.  Apart from :meth:`step` so that the daemon runs it
+        after the wrench is out: a joint entering contact isolates the link (1–2 ms)."""
+        contact, stage = self.contact, self.stage
+        if contact is None or stage is None or not self.flags & VALID_BIT:
+            return 0
+        return contact.update(self.newest_s, self.builder.q_rad, stage.tau_ext_nm, stage.wrench)
 
     def pack(self, publish_ns: int) -> tuple[bytes | None, bytes | None, bytes | None]:
         """(joint state, wrench, τ̂ext) messages of the last step in the wire format; None where not produced."""

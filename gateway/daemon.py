@@ -348,6 +348,7 @@ class Gateway:
             self.pub_wrench.put(wrench)  # type: ignore[union-attr]
             self.stats.record_response(time.monotonic_ns())  # the loop's clock (WallClock)
         joint, tau = p.pack_rest(pub_ns)
+        p.detect_contact()  # after the wrench's put: isolating a new contact takes 1-2 ms
         rec = self.recorder
         if publishing:
             self.pub_tau.put(tau)  # type: ignore[union-attr]
