@@ -329,7 +329,7 @@ def contact_scenarios(cfg: Config, hold_s: float = 2.0) -> list[Scenario]:
     drag = -reach - float(np.dot(-reach, n0)) * n0  # towards the base, along the config's wall
     drag_to = (press + TANGENTIAL_DRAG_M * _unit(drag)).tolist()
 
-    def body_push(upper_arm: bool) -> tuple[str, float, BodyForce]:
+    def body_push(name: str, upper_arm: bool) -> Scenario:
         frame, offset, point = _forearm(robot, q, upper_arm)
         data = robot.new_data()
         robot.forward_kinematics(data, q)
@@ -340,10 +340,16 @@ def contact_scenarios(cfg: Config, hold_s: float = 2.0) -> list[Scenario]:
         f_dir = -up
         f_mag = min(kc * PRESS_DEPTH_M, PUSH_SHARE * _along(effort, g, j_point.T @ f_dir))
         fx, fy, fz = (float(x) for x in f_mag * f_dir)
-        return frame, f_mag, BodyForce(frame, (float(offset[0]), float(offset[1]), float(offset[2])), (fx, fy, fz), on_s=2.5)
+        return Scenario(
+            name,
+            f"a {f_mag:.0f} N force down on the middle of {frame} at 2.5 s, the tool free (compared in joint space)",
+            [(1.5, hover_l)],
+            2.5 + 1.0 + h,
+            (3.5, 3.5 + h),
+            step_time_s=2.5,
+            body_force=BodyForce(frame, (float(offset[0]), float(offset[1]), float(offset[2])), (fx, fy, fz), on_s=2.5),
+        )
 
-    frame, f_mag, body = body_push(False)
-    upper_frame, upper_mag, upper_body = body_push(True)
     return [
         wall_push("push_side_wall", "press into a vertical wall to the side (normal across the reach) and hold", side),
         wall_push(
@@ -359,24 +365,8 @@ def contact_scenarios(cfg: Config, hold_s: float = 2.0) -> list[Scenario]:
             (3.5 + 0.25 * (1.0 + h), 3.5 + 0.75 * (1.0 + h)),
             wall=_wall(cfg, np.array(cfg.simulator.wall.point_m, dtype=float), n0, friction_coefficient=TANGENTIAL_FRICTION),
         ),
-        Scenario(
-            "forearm_contact",
-            f"a {f_mag:.0f} N force down on the middle of {frame} at 2.5 s, the tool free (compared in joint space)",
-            [(1.5, hover_l)],
-            2.5 + 1.0 + h,
-            (3.5, 3.5 + h),
-            step_time_s=2.5,
-            body_force=body,
-        ),
-        Scenario(
-            "upper_arm_contact",
-            f"a {upper_mag:.0f} N force down on the middle of {upper_frame} at 2.5 s, the tool free (compared in joint space)",
-            [(1.5, hover_l)],
-            2.5 + 1.0 + h,
-            (3.5, 3.5 + h),
-            step_time_s=2.5,
-            body_force=upper_body,
-        ),
+        body_push("forearm_contact", False),
+        body_push("upper_arm_contact", True),
     ]
 
 
