@@ -23,6 +23,7 @@ the plant's truth:
 
 from __future__ import annotations
 
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
@@ -46,9 +47,11 @@ def score_contacts(sc: Scenario, cfg: Config, rec: Recording, run: ClosedRun, st
     external load at all), ``early_events`` (events under a true load still below every
     level: a real contact, read larger than it is), and for a body contact ``true_link``,
     ``isolated_link`` and ``link_correct``.  None when ``estimator.contact`` is off."""
-    det = build_contact_detector(cfg, stage)
-    if det is None:
+    if not cfg.estimator.contact.enabled:
         return None
+    ct = replace(cfg.estimator.contact, isolate=True)  # offline, the isolation is measured whatever the daemon's default
+    det = build_contact_detector(replace(cfg, estimator=replace(cfg.estimator, contact=ct)), stage)
+    assert det is not None
     j_thr = det.joints.thresholds[CONTACT]
     a_thr = det.axes.thresholds[CONTACT]
     reached = (np.abs(rec.tau_ext_true) >= j_thr).any(axis=1) | (np.abs(rec.wrench_true) >= a_thr).any(axis=1)

@@ -228,7 +228,8 @@ class ContactConfig:
     release_ratio: float = num(0.7, gt=0.0, lt=1.0, doc="a level ends when its signal falls below this share of its threshold (hysteresis)")
     debounce_ms: float = num(2.0, ge=0.0, le=100.0, doc="a level starts when its signal has stayed at or above its threshold this long (at least one cycle)")
     isolate: bool = documented(
-        True, "on a joint's first contact, name the touched link and the contact point (least squares on τ̂ext; a few ms, on that cycle only)"
+        False,
+        "on each joint's entry into contact, name the touched link and the contact point (least squares on τ̂ext; 1.5-2 ms, after that cycle's wrench); off by default: in the daemon it made the RSS grow (tools/soak: about 4 MB/s on grips6's scripted run), not understood yet; `proprio bench accuracy` runs it offline",
     )
 
 
