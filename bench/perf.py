@@ -1214,7 +1214,9 @@ def main(quick: bool, json_path: Path | None, say: Say = print) -> int:
     say(
         f"2.–3., 6. the daemon at {g.gateway.rate_hz:g} Hz ({run_s:g} s), a subscriber in this process; the daemon without its embedded simulator; then the baselines:"
     )
-    d1 = daemon_run(configs["grips6"], g, run_s, 1.0 if quick else 5.0, say)
+    # RSS every 0.5 s in --quick: its slope needs 3 samples in the run's second half, and at 1 s a
+    # loaded host's 5 s window kept only 2 (the slope read NaN)
+    d1 = daemon_run(configs["grips6"], g, run_s, 0.5 if quick else 5.0, say)
     # jitter: the daemon as deployed against the bare loop, the median of alternating pairs
     pair_s = base_s if quick else JITTER_PAIR_S
     pairs = jitter_pairs(configs["grips6"], g, 1 if quick else JITTER_PAIRS, pair_s, say)
