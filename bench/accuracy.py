@@ -47,7 +47,7 @@ from proprio.core.config.schema import Config
 from proprio.core.errors import ConfigError
 from proprio.estimator.base import ESTIMATOR_NAMES
 from proprio.estimator.model import RobotModel
-from proprio.simulator.conditions import EstimatorModel, condition_models, floor_wrench, make_stage
+from proprio.simulator.conditions import EstimatorModel, condition_models, floor_joint_torque, floor_wrench, make_stage, tared_floor_offset_nm
 from proprio.simulator.offline import ClosedRun, Recording, record, replay
 from proprio.simulator.plants import Arm, make_arm
 from proprio.simulator.scenarios import SCENARIO_SETS, Scenario
@@ -77,6 +77,22 @@ FIELD_PRESET: dict[str, float] = {
     "can_jitter_ms": 1.0,
     "frame_loss": 0.001,
 }
+
+
+def field_uncertainty(preset: dict[str, float]) -> dict[str, float]:
+    """What a site with the field preset's errors would declare in ``estimator.uncertainty``: the
+    preset's own sizes (its model, friction and sensor errors; the kinematic, encoder and bus
+    errors are not among the uncertainty's terms). One gain share for every joint: the larger
+    of the pressure transmitters' and the drives' torque constants'."""
+    return {
+        "estimator.uncertainty.gravity_share": preset["inertia_rel"],
+        "estimator.uncertainty.friction_share": preset["friction_rel"],
+        "estimator.uncertainty.pressure_offset_share": preset["pressure_offset_rel"],
+        "estimator.uncertainty.current_offset_share": preset["current_offset_rel"],
+        "estimator.uncertainty.torque_gain_share": max(preset["pressure_gain_rel"], preset["torque_constant_rel"]),
+    }
+
+
 WORST_METRICS = ("rms_error_pct_of_peak", "steady_state_error_pct", "floor_pct", "free_space_bias_n", "delay_ms")
 WARMUP_S = 0.5  # samples before this are not scored (the observers start from rest)
 PLANTS = {
@@ -208,6 +224,7 @@ def scenario_metrics(sc: Scenario, run: ClosedRun, floor_f: NDArray[np.float64],
         "lag_ms": c["lag_ms"],
         "cpu_us_per_step": run.cpu_ns_per_step * 1e-3,
         "valid_fraction": float(run.valid[scored].mean()),
+        **uncertainty_metrics(run, scored),
     }
     free = scored & (c["mag_true"] == 0.0)
     if free.any():
@@ -224,36 +241,39 @@ def scenario_metrics(sc: Scenario, run: ClosedRun, floor_f: NDArray[np.float64],
     return out
 
 
+def uncertainty_metrics(run: ClosedRun, scored: NDArray[np.bool_]) -> dict[str, float | None]:
+    """How honest the published σ is, on the tool force's three axes over the scored valid samples
+    where σ is known: ``coverage_2sigma_pct``, the share of axis samples whose true error lies
+    within ±2σ (a calibrated Gaussian σ: 95.4 %), and ``sharpness``, mean 2σ over the RMS error
+    (1 would be a band as wide as the typical error; large: a band too wide to use)."""
+    none: dict[str, float | None] = {"coverage_2sigma_pct": None, "sharpness": None}
+    if run.wrench_std is None:
+        return none
+    use = scored & run.valid
+    err = np.abs(run.wrench_est[use, :3] - run.wrench_true[use, :3])
+    two_sigma = 2.0 * run.wrench_std[use, :3]
+    known = np.isfinite(two_sigma)
+    if not known.any():
+        return none
+    e, b = err[known], two_sigma[known]
+    rms = float(np.sqrt(np.mean(e**2)))
+    return {"coverage_2sigma_pct": 100.0 * float(np.mean(e <= b)), "sharpness": float(np.mean(b)) / rms if rms > 0.0 else None}
+
+
 JOINT_SPACE = "joint torques"  # a scenario's ``compared_in`` when its contact is not at the tool
 
 
-def floor_joint_torque(rec: Recording, plant: RobotModel, m: EstimatorModel) -> NDArray[np.float64]:
-    """(N, n) the external joint-torque error (N·m) that the model difference alone implies, at each
-    sample: (RNEA_est − RNEA_plant)(q, q̇, 0) + τf_est(q̇) − τf_plant (``floor_wrench`` before its map)."""
-    dp, de = plant.new_data(), m.robot.new_data()
-    zero = np.zeros(plant.nv)
-    tau_f = np.zeros(plant.nv)
-    out = np.zeros_like(rec.q_true)
-    for k in range(len(rec.t_s)):
-        q, dq = rec.q_true[k], rec.dq_true[k]
-        out[k] = m.robot.rnea(de, q, dq, zero) - plant.rnea(dp, q, dq, zero) + m.friction.torque_nm(dq, tau_f) - rec.tau_friction_true[k]
-    return out
-
-
-def joint_space_metrics(sc: Scenario, run: ClosedRun, floor_tau: NDArray[np.float64], dt_s: float, tare: slice | None = None) -> dict[str, Any]:
+def joint_space_metrics(sc: Scenario, run: ClosedRun, floor_tau: NDArray[np.float64], dt_s: float) -> dict[str, Any]:
     """A contact away from the tool (``sc.body_force``): the estimated external joint torques τ̂ext
     against the true ones (Jᵀ_point·f), in the same keys as :func:`scenario_metrics` with the
     percentages of the true joint-torque norm; the N-valued keys are None (the tool wrench is not
-    defined).  ``tare``: the samples whose mean τ̂ext (and floor) is subtracted (a joint-space tare).
+    defined).  A tared run's τ̂ext is tared by the stage; pass its floor tared the same way.
     Adds ``tool_force_estimate_n``: the norm of the mean tool force the map reports in the steady
     window (a phantom force, the truth at the tool being zero)."""
     t = run.t_s
     scored = t >= WARMUP_S
     tau_true = run.tau_ext_true
     tau_est = run.tau_ext_est
-    if tare is not None:
-        tau_est = tau_est - tau_est[tare].mean(axis=0)
-        floor_tau = floor_tau - floor_tau[tare].mean(axis=0)
     c = _against_truth(sc, t, scored, tau_est, tau_true, floor_tau, dt_s)
     out: dict[str, Any] = {
         "compared_in": JOINT_SPACE,
@@ -272,6 +292,7 @@ def joint_space_metrics(sc: Scenario, run: ClosedRun, floor_tau: NDArray[np.floa
         "cpu_us_per_step": run.cpu_ns_per_step * 1e-3,
         "valid_fraction": float(run.valid[scored].mean()),
         "tool_force_estimate_n": None,
+        **uncertainty_metrics(run, scored),
     }
     w = c["window"]
     if w is None:
@@ -304,7 +325,7 @@ def aggregate(per_scenario: dict[str, dict[str, Any]]) -> dict[str, Any]:
     from the force step; CPU averaged."""
 
     def mean(key: str, names: list[str]) -> float | None:
-        vals = [per_scenario[n][key] for n in names if n in per_scenario and per_scenario[n][key] is not None]
+        vals = [per_scenario[n][key] for n in names if n in per_scenario and per_scenario[n].get(key) is not None]
         return float(np.mean(vals)) if vals else None
 
     contact = [n for n in per_scenario if n != "free_space" and per_scenario[n].get("compared_in") != JOINT_SPACE]
@@ -316,6 +337,9 @@ def aggregate(per_scenario: dict[str, dict[str, Any]]) -> dict[str, Any]:
         "free_space_bias_n": per_scenario.get("free_space", {}).get("free_space_bias_n"),
         "delay_ms": per_scenario.get("contact_step", {}).get("delay_ms"),
         "cpu_us_per_step": mean("cpu_us_per_step", list(per_scenario)),
+        # the published σ on the tool force, every scenario (joint-space ones too: their tool force is a phantom)
+        "coverage_2sigma_pct": mean("coverage_2sigma_pct", list(per_scenario)),
+        "sharpness": mean("sharpness", list(per_scenario)),
     }
 
 
@@ -347,17 +371,17 @@ def _score(
     for cond in conds:
         m = models[cond]
         tared = cond in ("tared", "field_tared")
-        floor_f = floor_wrench(cfg, rec, arm.robot, m)
-        if tared:  # the tare removes the floor as it was over the tare's averaging window
-            floor_f = floor_f - floor_f[max(0, k_tare - tare_cycles) : k_tare].mean(axis=0)
-        floor_tau = floor_joint_torque(rec, arm.robot, m) if sc.body_force is not None else None
+        floor_tau = floor_joint_torque(rec, arm.robot, m)
+        if tared:  # the floor less what the same tare would take from it over its window
+            win = slice(max(0, k_tare - tare_cycles), k_tare)
+            floor_tau -= tared_floor_offset_nm(cfg, floor_tau[win], rec.dq_rad_s[win], m)
+        floor_f = floor_wrench(cfg, rec, arm.robot, m, floor_tau=floor_tau)
         for est in estimators:
             stage = make_stage(cfg, est, m)
             on_step = (lambda k, s, n=tare_cycles, at=k_tare - tare_cycles: s.tare(n) if k == at else None) if tared else None
             run = replay(stage, rec, on_step)
-            if floor_tau is not None:  # a contact away from the tool: joint space (tared: the same window, on τ̂ext)
-                tare = slice(max(0, k_tare - tare_cycles), k_tare) if tared else None
-                metrics = joint_space_metrics(sc, run, floor_tau, rec.dt_s, tare)
+            if sc.body_force is not None:  # a contact away from the tool: joint space
+                metrics = joint_space_metrics(sc, run, floor_tau, rec.dt_s)
             else:
                 metrics = scenario_metrics(sc, run, floor_f, rec.dt_s)
             slots[cond][est][sc.name] = {**metrics, "saturated_pct": saturated_pct}
@@ -435,6 +459,7 @@ def run_benchmark(
             "preset": FIELD_PRESET,
             "seeds": seed_list,
             "floor": "model part only: the plant's own rigid-body model (its altered URDF) and friction against the nominal model; sensor, actuator-geometry and bus errors are not in it",
+            "declared_uncertainty": field_uncertainty(FIELD_PRESET),
         }
         for c in field_conds:
             result["conditions"][c] = {
@@ -481,6 +506,8 @@ def run_benchmark(
         traces[sc.name] = {}
         if field_conds:
             exact_nominal = condition_models(cfg, plant0, seed)["exact"]  # what the estimator keeps under field errors
+            # the estimator's config, declaring the field's errors in its uncertainty
+            est_field_cfg = load_config(config_path, {**overrides, **sc.overrides(), "simulator.seed": seed, **field_uncertainty(FIELD_PRESET)})
             for i_seed, s in enumerate(seed_list):
                 fcfg = load_config(config_path, {**overrides, **sc.overrides(), "simulator.seed": s, "simulator.field_errors": FIELD_PRESET})
                 farm = make_arm(fcfg)
@@ -496,7 +523,7 @@ def run_benchmark(
                     }
                 _score(
                     sc,
-                    cfg,
+                    est_field_cfg,
                     frec,
                     farm,
                     field_conds,

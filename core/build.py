@@ -9,12 +9,13 @@ from typing import Any
 
 import numpy as np
 import pinocchio as pin
+from numpy.typing import NDArray
 
 from proprio.core.config.schema import Config, JointConfig
 from proprio.core.errors import ConfigError
 from proprio.core.pipeline import Pipeline
 from proprio.core.tare import TareControl
-from proprio.drivers.dbc import MessageCodec, SignalError, load_dbc
+from proprio.drivers.dbc import MessageCodec, SignalError, load_dbc, signal_range
 from proprio.drivers.ingest import FrameIngest, JointFrameSpec
 from proprio.drivers.store import JointSampleStore
 from proprio.estimator.actuators import Actuator, make_actuator
@@ -25,6 +26,7 @@ from proprio.estimator.friction import CoulombViscous
 from proprio.estimator.joint_state import JointStateBuilder
 from proprio.estimator.model import RobotModel
 from proprio.estimator.stage import EstimationStage
+from proprio.estimator.uncertainty import WrenchUncertainty
 from proprio.estimator.wrench import WrenchFrame, WrenchMap
 
 # the velocity differentiator and later estimators read this many past positions
@@ -192,6 +194,9 @@ def build_estimator(cfg: Config, robot: RobotModel, kind: str | None = None, fri
     raise ValueError(f"estimator {kind!r} is registered but not wired in gateway.build")  # pragma: no cover
 
 
+TARE_SLIDING_SPEED_FACTOR = 3.0  # a joint slides (for the tare and the uncertainty) above this many smoothing velocities (tanh(3) = 0.995)
+
+
 def build_stage(cfg: Config, robot: RobotModel | None = None, kind: str | None = None, friction: CoulombViscous | None = None) -> EstimationStage:
     robot = robot or build_robot(cfg)
     friction = friction or build_friction(cfg)
@@ -203,7 +208,77 @@ def build_stage(cfg: Config, robot: RobotModel | None = None, kind: str | None =
         frame = WrenchFrame(robot, wrench_map.data, wm.frame)
     except ModelError as e:
         raise ConfigError("estimator.wrench.frame", str(e)) from None
-    return EstimationStage(robot, estimator, wrench_map, wm.max_condition, est_cfg.warmup_ms * 1e-3, est_cfg.max_force_n, est_cfg.max_torque_nm, frame)
+    return EstimationStage(
+        robot,
+        estimator,
+        wrench_map,
+        wm.max_condition,
+        est_cfg.warmup_ms * 1e-3,
+        est_cfg.max_force_n,
+        est_cfg.max_torque_nm,
+        frame,
+        *tare_bands(cfg, friction),
+        uncertainty=build_uncertainty(cfg, robot, wrench_map, frame, friction),
+    )
+
+
+def build_uncertainty(cfg: Config, robot: RobotModel, wrench_map: WrenchMap, frame: WrenchFrame, friction: CoulombViscous) -> WrenchUncertainty | None:
+    """``estimator.uncertainty``'s per-axis σ for this stage (None when off)."""
+    u = cfg.estimator.uncertainty
+    if not u.enabled:
+        return None
+    n = robot.nv
+    for key, vals in (("model_torque_std_nm", u.model_torque_std_nm), ("joint_torque_std_nm", u.joint_torque_std_nm)):
+        if vals and len(vals) != n:
+            raise ConfigError(f"estimator.uncertainty.{key}", f"has {len(vals)} values, the arm has {n} joints")
+        if any(not np.isfinite(v) or v < 0.0 for v in vals):
+            raise ConfigError(f"estimator.uncertainty.{key}", "values must be finite and ≥ 0 (N·m)")
+    rate = cfg.gateway.rate_hz
+    return WrenchUncertainty(
+        robot,
+        wrench_map,
+        frame,
+        friction.fc,
+        friction.fv,
+        TARE_SLIDING_SPEED_FACTOR / friction.inv_vs,
+        u.breakaway_ratio,
+        u.friction_share,
+        u.gravity_share,
+        np.array(u.model_torque_std_nm, dtype=float) if u.model_torque_std_nm else None,
+        np.array(u.joint_torque_std_nm, dtype=float) if u.joint_torque_std_nm else None,
+        noise_mean_s=0.02,
+        noise_var_s=u.noise_window_ms * 1e-3,
+        refresh_cycles=max(1, int(round(u.refresh_ms * 1e-3 * rate))),
+        actuators=build_actuators(cfg) if u.pressure_offset_share > 0.0 or u.current_offset_share > 0.0 else None,
+        signal_offset_bound=_signal_offset_bounds(cfg) if u.pressure_offset_share > 0.0 or u.current_offset_share > 0.0 else None,
+        torque_gain_share=u.torque_gain_share,
+    )
+
+
+def _signal_offset_bounds(cfg: Config) -> NDArray[np.float64]:
+    """(n, 3) the ± bound of each joint's p_a, p_b (Pa) and current (A) zero: the configured share
+    of each signal's DBC range (0 where the joint has no such signal or the DBC gives no range)."""
+    u = cfg.estimator.uncertainty
+    db = load_dbc(cfg.can.dbc)
+    out = np.zeros((len(cfg.joints), 3))
+    for i, j in enumerate(cfg.joints):
+        for k, (name, share) in enumerate(
+            ((j.signals.pressure_a, u.pressure_offset_share), (j.signals.pressure_b, u.pressure_offset_share), (j.signals.current, u.current_offset_share))
+        ):
+            if not name or share <= 0.0:
+                continue
+            r = signal_range(db.get_message_by_name(j.frame).get_signal_by_name(name))
+            if r is not None:
+                out[i, k] = share * (r[1] - r[0])
+    return out
+
+
+def tare_bands(cfg: Config, friction: CoulombViscous) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """The tare's (stuck band (N·m), sliding band (N·m), sliding speed (rad/s)) per joint, from
+    ``estimator.tare_*_friction_factor`` and the friction model (:mod:`estimator.tare`)."""
+    fc = np.abs(np.asarray(friction.fc, dtype=float))
+    est_cfg = cfg.estimator
+    return est_cfg.tare_stuck_friction_factor * fc, est_cfg.tare_sliding_friction_factor * fc, TARE_SLIDING_SPEED_FACTOR / friction.inv_vs
 
 
 def build_contact_detector(cfg: Config, stage: EstimationStage, friction: CoulombViscous | None = None) -> ContactDetector | None:
@@ -269,6 +344,7 @@ def build_pipeline(cfg: Config, ingest: FrameIngest, builder: JointStateBuilder,
         cfg.can.error_hold_ms * 1e-3,
         refill_frames=cfg.estimator.velocity_filter.window,
         sensor_period_s=cfg.can.sensor_period_ms * 1e-3,
+        wrench_layout=cfg.gateway.zenoh.wrench_layout,
     )
     if stage is not None:
         pipe.contact = build_contact_detector(cfg, stage)

@@ -110,6 +110,7 @@ class Pipeline:
         error_hold_s: float = 0.0,
         refill_frames: int = 0,
         sensor_period_s: float = 0.0,
+        wrench_layout: int = 2,
     ) -> None:
         """:param refill_frames: after a gap in a joint's frames, the estimate stays invalid
             (``warming_up``) until every joint has this many new frames (the velocity filter's
@@ -139,7 +140,10 @@ class Pipeline:
         self._bit = (1 << np.arange(self.n)).astype(np.int64)
         self._zeros = np.zeros(6)
         self._all_seen = False  # every joint has had a frame (the store's counts only grow)
-        self.wrench_enc = WrenchEncoder(wrench_frame_id(stage.frame.target) if stage is not None and stage.frame is not None else FRAME_WORLD_ALIGNED)
+        self.wrench_enc = WrenchEncoder(
+            wrench_frame_id(stage.frame.target) if stage is not None and stage.frame is not None else FRAME_WORLD_ALIGNED, wrench_layout
+        )
+        self._std_unknown = np.full(6, np.inf)  # σ of a sample that is not an estimate
         self.joint_enc = JointEncoder(self.n, 3)
         self.tau_enc = JointEncoder(self.n, 1)
         self._tau_zero = np.zeros(self.n)
@@ -151,10 +155,12 @@ class Pipeline:
         self.newest_s = 0.0
         self.oldest_s = 0.0
         self.wrench: np.ndarray | None = None
+        self.wrench_std: np.ndarray = self._std_unknown
         self.condition = float("inf")
         self.publish_joint = False
         self.tare_applied = 0
         self.last_wrench = np.zeros(6)
+        self.last_wrench_std = np.full(6, np.inf)
         self.last_condition = float("inf")
         self.counts = SampleCounts()
         self._started = False  # the estimator has run once (a reset after that is a restart)
@@ -252,7 +258,7 @@ class Pipeline:
         if tare.applying:
             tare.poll_done()
 
-        self._out(flags, mask, newest, oldest, stage.wrench_out, stage.condition, True)
+        self._out(flags, mask, newest, oldest, stage.wrench_out, stage.condition, True, stage.wrench_std_out)
 
     def _gap(self) -> bool:
         """Whether a joint's frames have a gap since the last cycle that the history cannot be
@@ -304,13 +310,25 @@ class Pipeline:
             self.frames_filled += missing
         return ok
 
-    def _out(self, flags: int, mask: int, newest_s: float, oldest_s: float, wrench: np.ndarray | None, condition: float, publish_joint: bool) -> None:
+    def _out(
+        self,
+        flags: int,
+        mask: int,
+        newest_s: float,
+        oldest_s: float,
+        wrench: np.ndarray | None,
+        condition: float,
+        publish_joint: bool,
+        wrench_std: np.ndarray | None = None,
+    ) -> None:
+        """The step's outputs; ``wrench_std``: σ per axis of an estimate (None: +inf, not one)."""
         self.flags = flags = finalize(flags)
         self.counts.count(flags)
         self.mask = mask
         self.newest_s = newest_s
         self.oldest_s = oldest_s
         self.wrench = wrench
+        self.wrench_std = wrench_std if wrench_std is not None and flags & VALID_BIT else self._std_unknown
         self.condition = condition
         self.publish_joint = publish_joint
 
@@ -336,8 +354,9 @@ class Pipeline:
         if wrench is None:
             return None
         age_ms = (publish_ns * 1e-9 - self.oldest_s) * 1e3
-        w = bytes(self.wrench_enc.pack(self.flags, self.mask, int(self.newest_s * 1e9), publish_ns, wrench, self.condition, age_ms))
+        w = bytes(self.wrench_enc.pack(self.flags, self.mask, int(self.newest_s * 1e9), publish_ns, wrench, self.condition, age_ms, self.wrench_std))
         self.last_wrench[:] = wrench
+        self.last_wrench_std[:] = self.wrench_std
         self.last_condition = self.condition
         return w
 

@@ -1,10 +1,13 @@
 """Tare over Zenoh: zero the estimate at the current pose, as one zeroes a force sensor.
 
-Queryables ``P/tare`` (zero now: the estimate averaged over ``estimator.tare_ms``
-becomes the offset) and ``P/tare/clear`` (remove the offset).  The request is
+Queryables ``P/tare`` (zero now: of each joint's τ̂ext averaged over ``estimator.tare_ms``,
+what its friction band cannot explain becomes the offset, see :mod:`estimator.tare`) and
+``P/tare/clear`` (remove the offset).  The request is
 handed to the cycle through a plain attribute (the cycle applies it between two
 steps, so the estimator is never touched from Zenoh's thread); the reply waits
-until the tare is complete and reports the offset, as JSON.
+until the tare is complete and reports, as JSON, the offset and per joint what the tare saw
+(mean residual, friction band, stuck or sliding, removed), with a note when friction explained
+everything and nothing was removed.
 
 Tare is a network write into the gateway (the other is the command path, gateway.command),
 so it is off by default: the daemon
@@ -27,8 +30,9 @@ CLEAR = 2
 
 
 class TareControl:
-    def __init__(self, stage: EstimationStage | None, average_cycles: int, reply_timeout_s: float = 3.0) -> None:
+    def __init__(self, stage: EstimationStage | None, average_cycles: int, reply_timeout_s: float = 3.0, joint_names: tuple[str, ...] = ()) -> None:
         self.stage = stage
+        self.joint_names = tuple(joint_names)
         self.average_cycles = max(1, int(average_cycles))
         self.reply_timeout_s = reply_timeout_s
         self.request = 0  # TARE or CLEAR: written by Zenoh's thread, taken by the cycle
@@ -77,7 +81,32 @@ class TareControl:
             body: dict[str, Any] = {"ok": ok, "tared": st.tared, "tare_wrench": [float(x) for x in st.tare_wrench]}
             if not ok:
                 body["error"] = "the cycle did not apply the request in time (no valid data?)"
+            elif action == TARE and st.last_tare is not None:
+                body.update(self.describe(st.last_tare))
             query.reply(key, json.dumps(body))
+
+    def describe(self, last: dict[str, Any]) -> dict[str, Any]:
+        """The reply's per-joint account of a tare, and a note when it removed nothing."""
+        n = len(last["removed_nm"])
+        names = self.joint_names if len(self.joint_names) == n else tuple(f"joint{i}" for i in range(n))
+        joints = {
+            name: {
+                "mean_residual_nm": last["mean_residual_nm"][i],
+                "friction_band_nm": last["band_nm"][i],
+                "state": "sliding" if last["sliding"][i] else "stuck",
+                "removed_nm": last["removed_nm"][i],
+            }
+            for i, name in enumerate(names)
+        }
+        out: dict[str, Any] = {"tare_joint_nm": [float(x) for x in self.stage.tare_joint_nm] if self.stage is not None else [], "joints": joints}
+        if not any(abs(x) > 0.0 for x in last["removed_nm"]):
+            stuck = [name for name, j in joints.items() if j["state"] == "stuck"]
+            out["note"] = (
+                "nothing removed: every joint's residual lies within the friction it can hold"
+                + (f" (stuck: {', '.join(stuck)})" if stuck else "")
+                + "; the offset may be friction, which the next motion changes. Tare while moving the arm slowly to narrow the band"
+            )
+        return out
 
     def declare(self, session: Any, tare_key: str) -> list[Any]:
         clear_key = tare_key + "/clear"

@@ -1,10 +1,10 @@
-"""The Zenoh wire format, version 1: compact little-endian binary layouts.
+"""The Zenoh wire format: compact little-endian binary layouts (version 1; the wrench also 2).
 
 Documented in docs/wire-format.md so a C++ haptic client can
 implement it.  Every message starts with the same 32-byte header:
 
     offset size type  field
-    0      1    u8    version (= 1)
+    0      1    u8    version (= 1; the wrench: 1 or 2)
     1      1    u8    kind-specific byte: wrench → frame id; joint messages → number of joints n
     2      2    u16   flags (estimator.quality.Flags; bit 0 = VALID)
     4      4    u32   joint fault mask (bit i: joint i stale, never seen or sensor fault)
@@ -18,6 +18,11 @@ applied by the environment to the tool, in the frame the frame id names
 origin and axes; 2 = the base origin and axes; 3 = the configured URDF frame's origin
 and axes) — then f32 Jacobian condition number, f32 data age in
 ms (publish time minus the oldest joint frame used).
+
+Wrench version 2 (112 bytes, ``gateway.zenoh.wrench_layout: 2``, the default): version 1's
+88 bytes with version byte 2, then at 88 six f32: the standard uncertainty σ of fx fy fz (N),
+tx ty tz (N·m) in the same frame (estimator/uncertainty.py); +inf: not estimated, or an
+invalid sample.  A version-1 reader rejects it (size and version byte), it cannot misread it.
 
 Joint state (40 + 24n bytes): header, f64 cycle dt (s), then q (rad), q̇ (rad/s) and
 measured τm (N·m), each n × f64.
@@ -51,8 +56,10 @@ per-cycle topics by default (``--rate-hz``; 0: every sample).  A dashboard needs
 hertz, not every 1 kHz cycle; recorders keep every sample."""
 
 VERSION = 1
+WRENCH_VERSIONS = (1, 2)  # the wrench layouts this module writes and reads
 HEADER = struct.Struct("<BBHIQqq")
 WRENCH = struct.Struct("<BBHIQqq6dff")
+WRENCH_V2 = struct.Struct("<BBHIQqq6dff6f")
 DT = struct.Struct("<d")
 FRAME_WORLD_ALIGNED = 0  # the wrench's frame byte (estimator.wrench.frame): the tip origin, world axes
 FRAME_TIP = 1  # the tip origin and axes
@@ -71,7 +78,8 @@ def wrench_frame_id(frame: str) -> int:
     return {"world_aligned": FRAME_WORLD_ALIGNED, "tip": FRAME_TIP, "base": FRAME_BASE}.get(frame, FRAME_URDF)
 
 
-assert HEADER.size == 32 and WRENCH.size == 88
+assert HEADER.size == 32 and WRENCH.size == 88 and WRENCH_V2.size == 112
+F32_MAX = 3.4028234663852886e38
 
 CMD_HEADER = struct.Struct("<BBHIQqq")
 CMD_POSE = 1
@@ -95,6 +103,9 @@ class WrenchSample:
     torque_nm: tuple[float, float, float]
     condition: float
     data_age_ms: float
+    version: int = 1
+    force_std_n: tuple[float, float, float] | None = None  # σ per axis (layout 2; None in 1; +inf: unknown)
+    torque_std_nm: tuple[float, float, float] | None = None
 
     @property
     def valid(self) -> bool:
@@ -115,18 +126,70 @@ class JointSample:
 
 
 class WrenchEncoder:
-    """Packs into one preallocated buffer (no allocation but the final ``bytes``)."""
+    """Packs into one preallocated buffer (no allocation but the final ``bytes``).
 
-    def __init__(self, frame_id: int = FRAME_WORLD_ALIGNED) -> None:
-        self.buf = bytearray(WRENCH.size)
+    :param version: the wrench layout, 1 (88 bytes) or 2 (112 bytes, with σ per axis)."""
+
+    def __init__(self, frame_id: int = FRAME_WORLD_ALIGNED, version: int = 2) -> None:
+        if version not in WRENCH_VERSIONS:
+            raise ValueError(f"wrench layout version {version} is not one of {WRENCH_VERSIONS}")
+        self.version = version
+        self.buf = bytearray(WRENCH_V2.size if version == 2 else WRENCH.size)
         self.frame_id = frame_id
         self.seq = 0
 
-    def pack(self, flags: int, mask: int, sample_ns: int, publish_ns: int, w: NDArray[np.float64], condition: float, age_ms: float) -> bytearray:
+    def pack(
+        self,
+        flags: int,
+        mask: int,
+        sample_ns: int,
+        publish_ns: int,
+        w: NDArray[np.float64],
+        condition: float,
+        age_ms: float,
+        std: NDArray[np.float64] | None = None,
+    ) -> bytearray:
+        """``std``: σ per axis (layout 2; None or a non-finite value: +inf, unknown)."""
         cond = condition if condition < 3.0e38 else 3.0e38
-        WRENCH.pack_into(self.buf, 0, VERSION, self.frame_id, flags, mask, self.seq, sample_ns, publish_ns, w[0], w[1], w[2], w[3], w[4], w[5], cond, age_ms)
+        if self.version == 1:
+            WRENCH.pack_into(self.buf, 0, 1, self.frame_id, flags, mask, self.seq, sample_ns, publish_ns, w[0], w[1], w[2], w[3], w[4], w[5], cond, age_ms)
+        else:
+            s0 = s1 = s2 = s3 = s4 = s5 = float("inf")
+            if std is not None:
+                s0, s1, s2, s3, s4, s5 = std.tolist()
+            WRENCH_V2.pack_into(
+                self.buf,
+                0,
+                2,
+                self.frame_id,
+                flags,
+                mask,
+                self.seq,
+                sample_ns,
+                publish_ns,
+                w[0],
+                w[1],
+                w[2],
+                w[3],
+                w[4],
+                w[5],
+                cond,
+                age_ms,
+                _sigma(s0),
+                _sigma(s1),
+                _sigma(s2),
+                _sigma(s3),
+                _sigma(s4),
+                _sigma(s5),
+            )
         self.seq += 1
         return self.buf
+
+
+def _sigma(x: float) -> float:
+    """σ for an f32 field: anything not in [0, f32 max] (NaN, inf, a negative) is +inf, unknown
+    (f32 packing raises on a finite value beyond its range)."""
+    return x if 0.0 <= x <= F32_MAX else float("inf")
 
 
 class JointEncoder:
@@ -149,11 +212,20 @@ class JointEncoder:
 
 
 def decode_wrench(payload: bytes | bytearray | memoryview) -> WrenchSample:
-    if len(payload) != WRENCH.size:
-        raise WireFormatError(f"wrench payload must be {WRENCH.size} bytes, got {len(payload)}")
-    v = WRENCH.unpack(payload)
-    if v[0] != VERSION:
-        raise WireFormatError(f"unsupported wrench layout version {v[0]} (this client reads {VERSION})")
+    """A wrench message of layout 1 (88 bytes) or 2 (112 bytes, with σ per axis)."""
+    size = len(payload)
+    if size == WRENCH.size:
+        v = WRENCH.unpack(payload)
+        if v[0] != 1:
+            raise WireFormatError(f"unsupported wrench layout version {v[0]} in an {size}-byte message (this client reads {WRENCH_VERSIONS})")
+        std: tuple[float, ...] | None = None
+    elif size == WRENCH_V2.size:
+        v = WRENCH_V2.unpack(payload)
+        if v[0] != 2:
+            raise WireFormatError(f"unsupported wrench layout version {v[0]} in a {size}-byte message (this client reads {WRENCH_VERSIONS})")
+        std = v[15:21]
+    else:
+        raise WireFormatError(f"wrench payload must be {WRENCH.size} (layout 1) or {WRENCH_V2.size} (layout 2) bytes, got {size}")
     return WrenchSample(
         seq=v[4],
         sample_time_ns=v[5],
@@ -165,6 +237,9 @@ def decode_wrench(payload: bytes | bytearray | memoryview) -> WrenchSample:
         torque_nm=(v[10], v[11], v[12]),
         condition=v[13],
         data_age_ms=v[14],
+        version=v[0],
+        force_std_n=None if std is None else (std[0], std[1], std[2]),
+        torque_std_nm=None if std is None else (std[3], std[4], std[5]),
     )
 
 

@@ -345,3 +345,17 @@ class FrameEncoder:
 
 def load_dbc(path: Path | str) -> Any:
     return cantools.database.load_file(str(path), strict=True)
+
+
+def signal_range(sig: Any) -> tuple[float, float] | None:
+    """The physical range of a DBC signal: its [minimum|maximum] where the DBC gives one, else
+    the raw range × scale + offset; None for a float signal without one."""
+    lo, hi = sig.minimum, sig.maximum
+    if lo is not None and hi is not None and hi > lo:
+        return float(lo), float(hi)
+    if sig.is_float:
+        return None
+    n = int(sig.length)
+    rlo, rhi = (-(1 << (n - 1)), (1 << (n - 1)) - 1) if sig.is_signed else (0, (1 << n) - 1)
+    a, b = rlo * float(sig.scale) + float(sig.offset), rhi * float(sig.scale) + float(sig.offset)
+    return min(a, b), max(a, b)

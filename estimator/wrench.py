@@ -80,6 +80,26 @@ class WrenchMap:
     def update(self, q_rad: NDArray[np.float64], tau_ext_nm: NDArray[np.float64]) -> bool:
         """Fill ``wrench`` and ``condition``; False if the SVD failed or the result is not finite."""
         jac = self.robot.frame_jacobian(self.data, q_rad, self.tip)
+        return self._map(jac, tau_ext_nm)
+
+    def operator(self, q_rad: NDArray[np.float64], out: NDArray[np.float64]) -> bool:
+        """The map's linear operator W at ``q_rad`` into ``out`` (6 × n): wrench = W τ̂ext (in
+        ``force`` mode the torque rows are 0).  Column j is this map applied to the unit torque
+        on joint j, by the same arithmetic as :meth:`update` (so the two cannot disagree);
+        ``wrench`` is left as it was.  False if the map fails at this q."""
+        jac = self.robot.frame_jacobian(self.data, q_rad, self.tip)
+        kept = self.wrench.copy()
+        unit = np.zeros(out.shape[1])
+        ok = True
+        for j in range(out.shape[1]):
+            unit[j] = 1.0
+            ok = self._map(jac, unit) and ok
+            out[:, j] = self.wrench
+            unit[j] = 0.0
+        self.wrench[:] = kept
+        return ok
+
+    def _map(self, jac: NDArray[np.float64], tau_ext_nm: NDArray[np.float64]) -> bool:
         if self.mode == "force":
             kernel = self._kernel
             if kernel is not None:

@@ -14,6 +14,7 @@ from __future__ import annotations
 import gc
 import json
 import logging
+import math
 import os
 import sys
 import threading
@@ -124,7 +125,7 @@ class Gateway:
             # soon as every joint's new frame is in (the frames land around margin_us before it)
             self.loop.ready = self._input_ready
             self.loop.ready_window_ns = int(pl.wait_us * 1e3)
-        self.tare = TareControl(self.stage, int(round(cfg.estimator.tare_ms * 1e-3 * cfg.gateway.rate_hz)))
+        self.tare = TareControl(self.stage, int(round(cfg.estimator.tare_ms * 1e-3 * cfg.gateway.rate_hz)), joint_names=tuple(cfg.joint_names))
         self.pipeline = build.build_pipeline(cfg, self.ingest, self.builder, self.stage, self.tare)
         self.record_dir = cfg.recording.directory if record_dir is None else record_dir
         self.recorder: PipeRecorder | None = None
@@ -526,6 +527,7 @@ class Gateway:
         stage, cfg2, config_json, contact = pending
         old = self.stage
         if old is not None:
+            stage.tare_joint_nm[:] = old.tare_joint_nm
             stage.tare_wrench[:] = old.tare_wrench
             stage.tared = old.tared
         self.stage = stage
@@ -622,12 +624,15 @@ class Gateway:
                     "divergences": self.stage.divergences,
                     "tared": self.stage.tared,
                     "tare_wrench": self.stage.tare_wrench.tolist(),
+                    "tare_joint_nm": self.stage.tare_joint_nm.tolist(),
                     "tare_requests": self.tare.count,
                 }
             )
             st["wrench"] = {
                 "force_n": p.last_wrench[:3].tolist(),
                 "torque_nm": p.last_wrench[3:].tolist(),
+                "force_std_n": [x if math.isfinite(x) else None for x in p.last_wrench_std[:3].tolist()],  # 1σ; null: unknown
+                "torque_std_nm": [x if math.isfinite(x) else None for x in p.last_wrench_std[3:].tolist()],
                 "condition": p.last_condition,
                 "flags": p.flags,
                 "flags_text": flags_text(p.flags),

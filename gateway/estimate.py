@@ -45,7 +45,8 @@ class EstimatorProcess:
         self.contact = build.build_contact_detector(cfg, self.stage)  # its events on P/contact, as the daemon's
         self.n = len(cfg.joints)
         self.listen, self.connect = listen, connect
-        self.wrench_enc = WrenchEncoder(wrench_frame_id(cfg.estimator.wrench.frame))
+        self.wrench_enc = WrenchEncoder(wrench_frame_id(cfg.estimator.wrench.frame), cfg.gateway.zenoh.wrench_layout)
+        self._std_unknown = np.full(6, np.inf)
         self.tau_enc = JointEncoder(self.n, 1)
         self.received = 0
         self.malformed = 0
@@ -55,7 +56,7 @@ class EstimatorProcess:
         self._lock = threading.Lock()
         self._zeros = np.zeros(6)
         self.stop_event = threading.Event()
-        self.tare = TareControl(self.stage, int(round(cfg.estimator.tare_ms * 1e-3 * cfg.gateway.rate_hz)))
+        self.tare = TareControl(self.stage, int(round(cfg.estimator.tare_ms * 1e-3 * cfg.gateway.rate_hz)), joint_names=tuple(cfg.joint_names))
 
     def start(self) -> None:
         kernels.announce()  # once per process: a missing or stale compiled module, loudly
@@ -130,7 +131,8 @@ class EstimatorProcess:
     def _publish(self, flags: int, js: Any, wrench: Any, condition: float) -> None:
         pub_ns = time.time_ns()
         age_ms = (pub_ns - js.sample_time_ns) * 1e-6
-        self.pub_wrench.put(bytes(self.wrench_enc.pack(flags, js.joint_fault_mask, js.sample_time_ns, pub_ns, wrench, condition, age_ms)))
+        std = self.stage.wrench_std_out if flags & Flags.VALID else self._std_unknown
+        self.pub_wrench.put(bytes(self.wrench_enc.pack(flags, js.joint_fault_mask, js.sample_time_ns, pub_ns, wrench, condition, age_ms, std)))
         tau = self.stage.tau_ext_nm if flags & Flags.VALID else np.zeros(self.n)
         self.pub_tau.put(bytes(self.tau_enc.pack(flags, js.joint_fault_mask, js.sample_time_ns, pub_ns, js.dt_s, tau)))
 

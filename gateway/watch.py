@@ -80,14 +80,17 @@ def render(client: GatewayClient, status: dict[str, Any] | None, names: Sequence
     t = Table(title="proprio: tip wrench (environment on tool, world axes)", expand=False)
     t.add_column("axis")
     t.add_column("value", justify="right")
+    t.add_column("±2σ", justify="right")
     t.add_column("history (last 2 s, decimated)")
     hist = [s for _, s in recent(wrenches, client.rate_hz)]
     if w is None:
-        t.add_row("-", "no data yet", "")
+        t.add_row("-", "no data yet", "", "")
     else:
+        std = (w.force_std_n + w.torque_std_nm) if w.force_std_n is not None and w.torque_std_nm is not None else None
         for i, (name, unit) in enumerate([("fx", "N"), ("fy", "N"), ("fz", "N"), ("tx", "N·m"), ("ty", "N·m"), ("tz", "N·m")]):
             val = (w.force_n + w.torque_nm)[i]
-            t.add_row(name, f"{val:9.2f} {unit}", sparkline([(h.force_n + h.torque_nm)[i] for h in hist]))
+            band = "-" if std is None or not math.isfinite(std[i]) else f"{2.0 * std[i]:8.2f}"
+            t.add_row(name, f"{val:9.2f} {unit}", band, sparkline([(h.force_n + h.torque_nm)[i] for h in hist]))
     lines = []
     if w is not None:
         ok = w.valid

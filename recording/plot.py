@@ -76,6 +76,7 @@ class _Series:
     log_ns: list[int] = field(default_factory=list)
     valid: list[bool] = field(default_factory=list)
     values: list[Any] = field(default_factory=list)  # wrench: 6-tuple; joint topics: effort list
+    std: list[tuple[float, ...]] = field(default_factory=list)  # wrench: σ per axis (NaN: unknown)
     names: list[str] = field(default_factory=list)
     reasons: set[str] = field(default_factory=set)  # flags_text of the invalid samples
 
@@ -121,6 +122,7 @@ def _read(paths: Sequence[str | Path]) -> _Recording:
             if m.topic in (schemas.WRENCH, schemas.TRUTH):
                 f, t = d["wrench"]["force"], d["wrench"]["torque"]
                 _add(s, m.log_time_ns, d, (f["x"], f["y"], f["z"], t["x"], t["y"], t["z"]))
+                s.std.append(_sigma6(d.get("uncertainty")))
             else:
                 eff = d.get("effort", [])
                 if not s.names:
@@ -133,6 +135,18 @@ def _read(paths: Sequence[str | Path]) -> _Recording:
         if rf.truncated or not rf.complete:
             truncated.append(path)
     return _Recording(files, series, session, truncated)
+
+
+def _sigma6(u: Any) -> tuple[float, ...]:
+    """A wrench message's σ per axis (fx fy fz tx ty tz), NaN where unknown (null, absent: an
+    older recording, layout 1)."""
+    out = []
+    for part in ("force", "torque"):
+        vec = u.get(part) if isinstance(u, dict) else None
+        for k in "xyz":
+            v = vec.get(k) if isinstance(vec, dict) else None
+            out.append(float(v) if isinstance(v, (int, float)) else float("nan"))
+    return tuple(out)
 
 
 # ---------------------------------------------------------------------------- helpers
@@ -293,8 +307,17 @@ def _wrench_figure(rec: _Recording, base: str, t0: int, title: str) -> Any:
         k = _step(len(t))
         td, wd = t[::k], w[::k]
         lw = 0.8 if is_estimate else 1.2
+        band = None
+        if is_estimate and len(s.std) == len(t):
+            sd = np.asarray(s.std, dtype=np.float64)[::k]
+            if np.isfinite(sd).any():
+                band = 2.0 * sd  # ±2σ, where known (and where the estimate is valid: wd is NaN elsewhere)
         for i, c in enumerate(_AXIS_COLOURS):
             ax_f.plot(td, wd[:, i], style, color=c, lw=lw, label=f"F{'xyz'[i]} {label}")
+            if band is not None:
+                ax_f.fill_between(td, wd[:, i] - band[:, i], wd[:, i] + band[:, i], color=c, alpha=0.15, lw=0, label="±2σ" if i == 0 else None)
+                if ax_t is not None and torque_est:
+                    ax_t.fill_between(td, wd[:, 3 + i] - band[:, 3 + i], wd[:, 3 + i] + band[:, 3 + i], color=c, alpha=0.15, lw=0)
             if ax_t is not None and (torque_est or not is_estimate):
                 ax_t.plot(td, wd[:, 3 + i], style, color=c, lw=lw, label=f"τ{'xyz'[i]} {label}")
         ax_f.plot(td, np.linalg.norm(wd[:, :3], axis=1), style, color=_NORM_COLOUR, lw=lw, label=f"|F| {label}")

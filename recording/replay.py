@@ -214,7 +214,7 @@ class ReplayEngine:
         self.builder = build.build_joint_state_builder(cfg)
         self.robot = build.build_robot(cfg)
         self.stage = build.build_stage(cfg, self.robot)
-        self.tare = TareControl(self.stage, int(round(cfg.estimator.tare_ms * 1e-3 * cfg.gateway.rate_hz)))
+        self.tare = TareControl(self.stage, int(round(cfg.estimator.tare_ms * 1e-3 * cfg.gateway.rate_hz)), joint_names=tuple(cfg.joint_names))
         self.pipeline = build.build_pipeline(cfg, self.ingest, self.builder, self.stage, self.tare)
 
     def step(self, c: CycleInput) -> tuple[bytes | None, bytes | None, bytes | None]:

@@ -58,6 +58,8 @@ _HEADER = {
     "required": ["stamp", "frame_id"],
 }
 _VEC3 = {"type": "object", "properties": {"x": {"type": "number"}, "y": {"type": "number"}, "z": {"type": "number"}}, "required": ["x", "y", "z"]}
+_NUM_OR_NULL = {"type": ["number", "null"]}
+_VEC3_OR_NULL = {"type": "object", "properties": {"x": _NUM_OR_NULL, "y": _NUM_OR_NULL, "z": _NUM_OR_NULL}, "required": ["x", "y", "z"]}
 _QUALITY = {
     "seq": {"type": "integer", "description": "publisher sequence number (+1 per message)"},
     "valid": {"type": "boolean", "description": "false: do not use the value (see flags_text)"},
@@ -81,6 +83,11 @@ SCHEMAS: dict[str, tuple[str, dict[str, Any]]] = {
                 **_QUALITY,
                 "condition": {"type": "number", "description": "condition number of the wrench map"},
                 "data_age_ms": {"type": "number", "description": "publish time minus the oldest joint frame used (ms)"},
+                "uncertainty": {
+                    "type": "object",
+                    "description": "standard uncertainty σ per axis (1σ; force N, torque N·m; wire layout 2), null where unknown (an invalid sample, layout 1, not estimated)",
+                    "properties": {"force": _VEC3_OR_NULL, "torque": _VEC3_OR_NULL},
+                },
             },
             "required": ["header", "wrench", "seq", "valid", "flags"],
         },
@@ -240,7 +247,15 @@ def wrench_message(payload: bytes) -> dict[str, Any]:
         **_quality(w.seq, w.flags, w.joint_fault_mask, w.publish_time_ns),
         "condition": w.condition,
         "data_age_ms": w.data_age_ms,
+        "uncertainty": {"force": _sigma3(w.force_std_n), "torque": _sigma3(w.torque_std_nm)},
     }
+
+
+def _sigma3(std: tuple[float, float, float] | None) -> dict[str, float | None]:
+    """σ of three axes as JSON: a finite value, or null (unknown; JSON has no infinity)."""
+    if std is None:
+        return {"x": None, "y": None, "z": None}
+    return {k: (v if math.isfinite(v) else None) for k, v in zip("xyz", std)}
 
 
 def joint_state_message(payload: bytes, names: Sequence[str]) -> dict[str, Any]:
@@ -306,6 +321,7 @@ def frame_from_json(m: dict[str, Any]) -> can.Message:
 # thousands of times a second.  Floats use repr, the shortest round-trip form that
 # json uses too; a non-finite value raises ValueError (the gateway never publishes one).
 _WIRE_WRENCH = struct.Struct("<BBHIQqq6dff")
+_WIRE_WRENCH_V2 = struct.Struct("<BBHIQqq6dff6f")
 _WIRE_HEADER = struct.Struct("<BBHIQqq")
 _DT = struct.Struct("<d")
 
@@ -334,11 +350,19 @@ def _quality_json(seq: int, flags: int, mask: int, pub_ns: int) -> str:
 
 
 def wrench_json(payload: bytes) -> bytes:
-    """``encode(wrench_message(payload))``, formatted directly."""
-    if len(payload) != _WIRE_WRENCH.size:
-        raise ValueError(f"wrench payload must be {_WIRE_WRENCH.size} bytes")
-    ver, fid, flags, mask, seq, sample_ns, pub_ns, fx, fy, fz, tx, ty, tz, cond, age = _WIRE_WRENCH.unpack(payload)
-    if ver != 1:
+    """``encode(wrench_message(payload))``, formatted directly (wrench layouts 1 and 2)."""
+    size = len(payload)
+    if size == _WIRE_WRENCH.size:
+        ver, fid, flags, mask, seq, sample_ns, pub_ns, fx, fy, fz, tx, ty, tz, cond, age = _WIRE_WRENCH.unpack(payload)
+        want, unc = 1, _UNKNOWN_SIGMA_JSON
+    elif size == _WIRE_WRENCH_V2.size:
+        ver, fid, flags, mask, seq, sample_ns, pub_ns, fx, fy, fz, tx, ty, tz, cond, age, *sd = _WIRE_WRENCH_V2.unpack(payload)
+        want = 2
+        j = [repr(v) if math.isfinite(v) else "null" for v in sd]
+        unc = f'{{"force":{{"x":{j[0]},"y":{j[1]},"z":{j[2]}}},"torque":{{"x":{j[3]},"y":{j[4]},"z":{j[5]}}}}}'
+    else:
+        raise ValueError(f"wrench payload must be {_WIRE_WRENCH.size} or {_WIRE_WRENCH_V2.size} bytes")
+    if ver != want:
         raise ValueError(f"unsupported wrench layout version {ver}")
     _check_finite((fx, fy, fz, tx, ty, tz, cond, age))
     ss, sn = divmod(sample_ns, 1_000_000_000)
@@ -346,8 +370,11 @@ def wrench_json(payload: bytes) -> bytes:
     return (
         f'{{"header":{{"stamp":{{"sec":{ss},"nsec":{sn}}},"frame_id":{frame}}},'
         f'"wrench":{{"force":{{"x":{fx!r},"y":{fy!r},"z":{fz!r}}},"torque":{{"x":{tx!r},"y":{ty!r},"z":{tz!r}}}}},'
-        f'{_quality_json(seq, flags, mask, pub_ns)},"condition":{cond!r},"data_age_ms":{age!r}}}'
+        f'{_quality_json(seq, flags, mask, pub_ns)},"condition":{cond!r},"data_age_ms":{age!r},"uncertainty":{unc}}}'
     ).encode()
+
+
+_UNKNOWN_SIGMA_JSON = '{"force":{"x":null,"y":null,"z":null},"torque":{"x":null,"y":null,"z":null}}'
 
 
 _FRAME_JSON = {k: json.dumps(v) for k, v in FRAME_NAMES.items()}

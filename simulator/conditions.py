@@ -5,7 +5,8 @@
   friction is Coulomb + viscous already: its own coefficients);
 - ``perturbed``: every link's mass and inertia off by 15 % and every joint's
   friction coefficients off by 30 %, each with a seeded random sign;
-- ``tared``: perturbed (the tare is applied by the run, not the model).
+- ``tared``: perturbed (the tare is applied by the run, not the model; its floor is the
+  floor minus what the same tare takes from the floor, :func:`tared_floor_offset_nm`).
 
 The floor: at each sample the simulator knows both models and the plant's actual
 friction torque, so the tip error that the model difference alone implies is
@@ -26,6 +27,7 @@ from proprio.core.config.schema import Config
 from proprio.estimator.friction import CoulombViscous
 from proprio.estimator.model import RobotModel
 from proprio.estimator.stage import EstimationStage
+from proprio.estimator.tare import friction_bands_nm, sliding_joints, tare_offset_nm
 from proprio.simulator.offline import Recording
 
 INERTIA_ERROR = 0.15  # relative error of every link's mass and inertia in ``perturbed``
@@ -86,8 +88,9 @@ def make_stage(cfg: Config, kind: str, m: EstimatorModel) -> EstimationStage:
     return build.build_stage(cfg, robot=m.robot, kind=kind, friction=m.friction)
 
 
-def floor_wrench(cfg: Config, rec: Recording, plant: RobotModel, m: EstimatorModel) -> NDArray[np.float64]:
-    """(N, 3) tip force error implied by the model difference alone, at each sample.
+def floor_joint_torque(rec: Recording, plant: RobotModel, m: EstimatorModel) -> NDArray[np.float64]:
+    """(N, n) the external joint-torque error (N·m) that the model difference alone implies, at each
+    sample: (RNEA_est − RNEA_plant)(q, q̇, 0) + τf_est(q̇) − τf_plant.
 
     ``plant`` is the plant's rigid-body model as Pinocchio sees it; for the MuJoCo plant that
     is a Pinocchio model of the same URDF and armature (``MujocoArm.robot``): the floor is the
@@ -95,14 +98,34 @@ def floor_wrench(cfg: Config, rec: Recording, plant: RobotModel, m: EstimatorMod
     be Pinocchio's, while the friction torque is the plant's own truth (MuJoCo's
     frictionloss and damping forces for the MuJoCo plant)."""
     dp, de = plant.new_data(), m.robot.new_data()
-    wm = build.build_wrench_map(cfg, m.robot, m.friction)
     zero = np.zeros(plant.nv)
     tau_f = np.zeros(plant.nv)
-    out = np.zeros((len(rec.t_s), 3))
+    out = np.zeros_like(rec.q_true)
     for k in range(len(rec.t_s)):
         q, dq = rec.q_true[k], rec.dq_true[k]
-        d_tau = m.robot.rnea(de, q, dq, zero) - plant.rnea(dp, q, dq, zero)
-        d_tau += m.friction.torque_nm(dq, tau_f) - rec.tau_friction_true[k]
-        wm.update(q, d_tau)
+        out[k] = m.robot.rnea(de, q, dq, zero) - plant.rnea(dp, q, dq, zero) + m.friction.torque_nm(dq, tau_f) - rec.tau_friction_true[k]
+    return out
+
+
+def tared_floor_offset_nm(
+    cfg: Config, floor_tau_window_nm: NDArray[np.float64], dq_window_rad_s: NDArray[np.float64], m: EstimatorModel
+) -> NDArray[np.float64]:
+    """The joint offset (N·m) the estimator's tare (:mod:`estimator.tare`) would take from the
+    floor over the tare's window ((N, n) floor torques and joint speeds in it): the floor's mean
+    beyond each joint's friction band, stuck or sliding as the speeds say."""
+    stuck, sliding_band, speed = build.tare_bands(cfg, m.friction)
+    sliding = sliding_joints(dq_window_rad_s, speed)
+    return tare_offset_nm(floor_tau_window_nm.mean(axis=0), friction_bands_nm(sliding, stuck, sliding_band))
+
+
+def floor_wrench(cfg: Config, rec: Recording, plant: RobotModel, m: EstimatorModel, floor_tau: NDArray[np.float64] | None = None) -> NDArray[np.float64]:
+    """(N, 3) tip force error implied by the model difference alone, at each sample: the wrench
+    map of :func:`floor_joint_torque` (or of ``floor_tau`` when given, e.g. a tared one)."""
+    if floor_tau is None:
+        floor_tau = floor_joint_torque(rec, plant, m)
+    wm = build.build_wrench_map(cfg, m.robot, m.friction)
+    out = np.zeros((len(rec.t_s), 3))
+    for k in range(len(rec.t_s)):
+        wm.update(rec.q_true[k], floor_tau[k])
         out[k] = wm.wrench[:3]
     return out

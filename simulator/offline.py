@@ -60,6 +60,7 @@ class ClosedRun:
     in_contact: NDArray[np.bool_]
     dq_rad_s: NDArray[np.float64]
     cpu_ns_per_step: float = 0.0
+    wrench_std: NDArray[np.float64] | None = None  # (N, 6) the stage's σ per axis (+inf: unknown)
 
     @property
     def valid(self) -> NDArray[np.bool_]:
@@ -206,6 +207,7 @@ def replay(stage: EstimationStage, rec: Recording, on_step: Callable[[int, Estim
     out = ClosedRun(
         rec.t_s, rec.wrench_true, np.zeros((steps, 6)), rec.tau_ext_true, np.zeros((steps, n)), np.zeros(steps, dtype=np.int64), rec.in_contact, rec.dq_rad_s
     )
+    out.wrench_std = np.zeros((steps, 6))
     stage.reset(rec.q_rad[0], rec.dq_rad_s[0])
     dt = rec.dt_s
     cpu_ns = 0
@@ -218,6 +220,7 @@ def replay(stage: EstimationStage, rec: Recording, on_step: Callable[[int, Estim
         out.flags[k] = finalize(flags)
         out.wrench_est[k] = stage.wrench
         out.tau_ext_est[k] = stage.tau_ext_nm
+        out.wrench_std[k] = stage.wrench_std
     out.cpu_ns_per_step = cpu_ns / max(steps, 1)
     return out
 

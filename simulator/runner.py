@@ -78,7 +78,7 @@ class SimRunner:
         self.arm = make_arm(cfg)
         self.bus = bus
         self.truth_pub = truth_publisher
-        self.encoder = WrenchEncoder()
+        self.encoder = WrenchEncoder(version=1)  # the truth: no uncertainty to carry
         self.stats = CycleStats()
         self.frames_sent = 0
         self.send_errors = 0

@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 
 from proprio.core import build
-from proprio.simulator.conditions import floor_wrench
+from proprio.simulator.conditions import floor_joint_torque, floor_wrench, tared_floor_offset_nm
 from proprio.teleop.loop import TeleopOptions, TeleopRun, TeleopSim
 from proprio.teleop.metrics import run_metrics
 from proprio.teleop.schemes import SCHEMES
@@ -25,16 +25,19 @@ DEFAULT_DURATION_S = 10.0  # the operator's script ends at 8 s (retract), then r
 def hold_floor_pct(sim: TeleopSim, run: TeleopRun) -> float | None:
     """The model-error floor (``proprio.simulator.conditions.floor_wrench``: what the estimator's model
     difference from the plant alone implies at the tip) over the hold, in % of the true
-    hold force; minus its value over the tare window when the estimate was tared."""
+    hold force; less what the tare took from it when the estimate was tared."""
     ph = run.phases
     hold = (run.t_s >= 0.5 * (ph.press_s + ph.hold_s)) & (run.t_s < ph.hold_s)
     if not hold.any() or run.estimator_model is None:
         return None
-    floor_f = floor_wrench(sim.cfg, run, _plant(sim), run.estimator_model)  # type: ignore[arg-type]  # duck-typed recording
-    f = floor_f[hold].mean(axis=0)
-    if run.tare_index is not None:
+    model = run.estimator_model
+    floor_tau = floor_joint_torque(run, _plant(sim), model)  # type: ignore[arg-type]  # duck-typed recording
+    if run.tare_index is not None:  # less what the estimator's tare would take from the floor
         tare_cycles = max(1, int(round(sim.cfg.estimator.tare_ms * 1e-3 / run.dt_s)))
-        f = f - floor_f[run.tare_index : run.tare_index + tare_cycles].mean(axis=0)
+        win = slice(run.tare_index, run.tare_index + tare_cycles)
+        floor_tau -= tared_floor_offset_nm(sim.cfg, floor_tau[win], run.dq_true[win], model)
+    floor_f = floor_wrench(sim.cfg, run, _plant(sim), model, floor_tau=floor_tau)  # type: ignore[arg-type]
+    f = floor_f[hold].mean(axis=0)
     ref = float(np.linalg.norm(run.f_env_true_n[hold].mean(axis=0)))
     return 100.0 * float(np.linalg.norm(f)) / ref if ref > 1.0 else None
 

@@ -136,6 +136,19 @@ def test_run_publishes_at_rate_tracks_truth_and_stops_on_sigterm(
     assert free.sum() > 200
     assert np.median(np.linalg.norm(f_est[free], axis=1)) < 5.0
 
+    # layout 2 by default: a valid sample carries a finite σ on the force axes, an invalid one
+    # +inf (unknown); in the push most errors lie within ±2σ (the benchmark measures coverage)
+    assert all(s.version == 2 and s.force_std_n is not None for _, s in wrenches)
+    sig = np.array([s.force_std_n for _, s in wrenches])
+    ok = np.array([s.valid for _, s in wrenches])
+    assert np.all(np.isfinite(sig[ok]) & (sig[ok] > 0.0)) and np.all(np.isinf(sig[~ok]))
+    t_true = np.array([s.sample_time_ns for _, s in truths])
+    idx = np.searchsorted(t_true, [s.sample_time_ns for _, s in wrenches], side="right") - 1
+    f_true_all = np.array([s.force_n for _, s in truths])[np.maximum(idx, 0)]
+    in_push = ok & (idx >= 0) & (np.linalg.norm(f_true_all, axis=1) > 100.0)
+    err = np.abs(np.array([s.force_n for _, s in wrenches])[in_push] - f_true_all[in_push])
+    assert np.mean(err <= 2.0 * sig[in_push]) > 0.8, np.mean(err <= 2.0 * sig[in_push])
+
     # every published wrench is data-stamped: age small, sample time before publish time
     ages = np.array([s.data_age_ms for _, s in wrenches])
     assert np.median(ages) < 5.0

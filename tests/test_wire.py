@@ -1,4 +1,5 @@
-"""Wire format v1: exact sizes and offsets (as the README documents), round trips, rejections."""
+"""Wire format: exact sizes and offsets (as docs/wire-format.md documents), round trips, rejections;
+the wrench in layouts 1 and 2."""
 
 from __future__ import annotations
 
@@ -10,11 +11,11 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from proprio.core.errors import WireFormatError
-from proprio.core.wire import WRENCH, JointEncoder, WrenchEncoder, decode_joint, decode_wrench
+from proprio.core.wire import WRENCH, WRENCH_V2, JointEncoder, WrenchEncoder, decode_joint, decode_wrench
 
 
 def test_wrench_layout_matches_the_documented_offsets() -> None:
-    enc = WrenchEncoder()
+    enc = WrenchEncoder(version=1)
     w = np.array([1.5, -2.0, 3.25, 0.1, -0.2, 0.3])
     buf = bytes(enc.pack(0x0001, 0b100, 111, 222, w, 12.5, 0.75))
     assert len(buf) == 88
@@ -33,6 +34,48 @@ def test_wrench_layout_matches_the_documented_offsets() -> None:
     s2 = decode_wrench(enc.pack(0, 0, 1, 2, w, float("inf"), 0.0))
     assert s2.seq == 1 and not s2.valid
     assert s2.condition == pytest.approx(3.0e38)  # inf condition is clamped into f32 range
+    assert s.version == 1 and s.force_std_n is None and s.torque_std_nm is None
+
+
+def test_wrench_layout_2_adds_sigma_at_88() -> None:
+    """Layout 2: the first 88 bytes as layout 1's but the version byte, then six f32 σ."""
+    enc = WrenchEncoder(frame_id=1)
+    assert enc.version == 2  # the default
+    w = np.array([1.5, -2.0, 3.25, 0.1, -0.2, 0.3])
+    std = np.array([0.5, 0.25, 2.0, 0.0, 1e-3, 7.0])
+    buf = bytes(enc.pack(0x0001, 0b100, 111, 222, w, 12.5, 0.75, std))
+    assert len(buf) == 112 == WRENCH_V2.size
+    assert buf[0] == 2 and buf[1] == 1
+    v1 = bytes(WrenchEncoder(frame_id=1, version=1).pack(0x0001, 0b100, 111, 222, w, 12.5, 0.75))
+    assert buf[1:88] == v1[1:88]  # the same fields at the same offsets
+    assert struct.unpack_from("<6f", buf, 88) == tuple(float(np.float32(x)) for x in std)
+    s = decode_wrench(buf)
+    assert s.version == 2 and s.force_n == (1.5, -2.0, 3.25) and s.frame_id == 1
+    assert s.force_std_n == pytest.approx((0.5, 0.25, 2.0)) and s.torque_std_nm == pytest.approx((0.0, 1e-3, 7.0))
+
+
+@pytest.mark.parametrize("bad", [float("nan"), float("inf"), -1.0, 1e300])
+def test_a_sigma_that_is_not_a_finite_f32_goes_out_as_unknown(bad: float) -> None:
+    """NaN is never published: anything outside [0, f32 max] is +inf, 'unknown'; None too."""
+    enc = WrenchEncoder()
+    std = np.array([bad, 1.0, 1.0, 1.0, 1.0, 1.0])
+    s = decode_wrench(bytes(enc.pack(1, 0, 0, 0, np.zeros(6), 1.0, 0.0, std)))
+    assert s.force_std_n is not None and s.force_std_n[0] == float("inf") and s.force_std_n[1] == 1.0
+    s = decode_wrench(bytes(enc.pack(1, 0, 0, 0, np.zeros(6), 1.0, 0.0, None)))
+    assert s.force_std_n == (float("inf"),) * 3 and s.torque_std_nm == (float("inf"),) * 3
+
+
+def test_a_layout_1_reader_rejects_layout_2_loudly() -> None:
+    """What a client that knows only layout 1 does with a 2 (the documented check: size 88 and
+    version byte 1): it raises, it cannot take σ for anything else."""
+
+    def v1_only(payload: bytes) -> tuple[float, ...]:
+        if len(payload) != 88 or payload[0] != 1:
+            raise WireFormatError("not layout 1")
+        return WRENCH.unpack(payload)
+
+    with pytest.raises(WireFormatError):
+        v1_only(bytes(WrenchEncoder().pack(1, 0, 0, 0, np.zeros(6), 1.0, 0.0, np.ones(6))))
 
 
 def test_joint_state_round_trip() -> None:
@@ -47,16 +90,17 @@ def test_joint_state_round_trip() -> None:
         assert np.array_equal(a, b)
 
 
-@pytest.mark.parametrize("payload", [b"", b"\x01" * 87, b"\x01" * 89])
+@pytest.mark.parametrize("payload", [b"", b"\x01" * 87, b"\x01" * 89, b"\x02" * 111, b"\x02" * 113])
 def test_wrench_wrong_size_rejected(payload: bytes) -> None:
-    with pytest.raises(WireFormatError, match="88 bytes"):
+    with pytest.raises(WireFormatError, match="88 .*112"):
         decode_wrench(payload)
 
 
-def test_wrench_wrong_version_rejected() -> None:
-    buf = bytearray(WRENCH.size)
-    buf[0] = 2
-    with pytest.raises(WireFormatError, match="version 2"):
+@pytest.mark.parametrize("size, version", [(88, 2), (88, 3), (112, 1), (112, 0)])
+def test_wrench_version_must_match_its_size(size: int, version: int) -> None:
+    buf = bytearray(size)
+    buf[0] = version
+    with pytest.raises(WireFormatError, match=f"version {version}"):
         decode_wrench(bytes(buf))
 
 

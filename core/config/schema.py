@@ -234,6 +234,47 @@ class ContactConfig:
 
 
 @dataclass(frozen=True)
+class UncertaintyConfig:
+    """The per-axis standard uncertainty published with every wrench (estimator/uncertainty.py): what the site knows of its model's and sensors' errors, mapped to the tip."""
+
+    enabled: bool = documented(True, "estimate σ per axis on every sample (wire layout 2 carries it); off: σ is published as +inf (unknown)")
+    friction_share: float = num(
+        0.3,
+        ge=0.0,
+        le=10.0,
+        doc="the joints' friction coefficients are known to ± this share (a sliding joint's friction error; it widens a stuck joint's band too)",
+    )
+    breakaway_ratio: float = num(
+        1.5, ge=0.0, le=10.0, doc="a stuck joint can hold up to this × its Coulomb friction (× 1 + `friction_share`), any value in between, unseen by the model"
+    )
+    gravity_share: float = num(
+        0.10,
+        ge=0.0,
+        le=10.0,
+        doc="the model's gravity torque is known to this share (1σ): the URDF's mass and centre-of-mass error (CAD: 5-15 %); not used where `model_torque_std_nm` is given",
+    )
+    model_torque_std_nm: tuple[float, ...] = documented(
+        (),
+        "per joint, the model's torque error (1σ, N·m), e.g. from `proprio identify`'s validation RMS; empty = `gravity_share` × the gravity torque at the current pose",
+    )
+    pressure_offset_share: float = num(
+        0.0, ge=0.0, le=1.0, doc="each pressure signal's zero is known to ± this share of its DBC range (a transmitter's offset accuracy, % FS / 100)"
+    )
+    current_offset_share: float = num(0.0, ge=0.0, le=1.0, doc="each current signal's zero is known to ± this share of its DBC range")
+    torque_gain_share: float = num(
+        0.0, ge=0.0, le=1.0, doc="the measured torque's gain is known to ± this share (a transmitter's gain accuracy, a drive's torque constant)"
+    )
+    joint_torque_std_nm: tuple[float, ...] = documented((), "per joint, a further independent torque error (1σ, N·m); empty = none")
+    noise_window_ms: float = num(500.0, gt=0.0, le=60000.0, doc="time constant of the running variance of τ̂ext that measures its noise")
+    refresh_ms: float = num(
+        10.0,
+        gt=0.0,
+        le=1000.0,
+        doc="the map's operator, the gravity torque and the sensors' torque per unit (which change with the pose only) are refreshed at this period",
+    )
+
+
+@dataclass(frozen=True)
 class EstimatorConfig:
     kind: EstimatorKind = documented("momentum", "which estimator runs in the cycle")
     momentum: MomentumParams = MomentumParams()
@@ -243,8 +284,19 @@ class EstimatorConfig:
     velocity_filter: VelocityFilterConfig = VelocityFilterConfig()
     wrench: WrenchMapConfig = WrenchMapConfig()
     contact: ContactConfig = ContactConfig()
+    uncertainty: UncertaintyConfig = UncertaintyConfig()
     warmup_ms: float = num(100.0, ge=0.0, doc="outputs are flagged invalid until the estimator has run this long")
     tare_ms: float = num(100.0, ge=0.0, le=10000.0, doc="a tare averages the estimate over this long before zeroing it")
+    tare_stuck_friction_factor: float = num(
+        2.0,
+        ge=0.0,
+        doc="a tare leaves alone, on each joint that stuck during its window, this many times the joint's Coulomb friction (its breakaway, with the model's uncertainty): only what friction cannot explain is removed, so a tare cannot make a joint's offset worse (docs/accuracy.md); 0: the plain tare",
+    )
+    tare_sliding_friction_factor: float = num(
+        0.3,
+        ge=0.0,
+        doc="the same on a joint that slid during the window (faster than 3 × its `friction.smooth_velocity_rad_s` in 90 % of the samples): the kinetic-friction uncertainty; a tare taken while moving slowly removes more",
+    )
     max_force_n: float = num(20000.0, gt=0.0, doc="an estimated tip force above this is a diverged estimate: flagged numeric_fault, estimator reset")
     max_torque_nm: float = num(5000.0, gt=0.0, doc="the same bound for the estimated tip torque")
 
@@ -263,6 +315,10 @@ class ZenohConfig:
     allow_tare: bool = documented(
         False,
         "declare the `P/tare` queryables (a network write: it changes the estimate); true needs authentication in `config_file` (usrpwd, or mutual TLS on TLS-only endpoints)",
+    )
+    wrench_layout: Literal[1, 2] = documented(
+        2,
+        "the `P/wrench` layout: 2 carries σ per axis (112 bytes); 1 is the 88-byte layout without it, for a client that reads only 1 (such a client rejects a 2 by its size and version byte: it fails loudly, never misreads)",
     )
 
 
