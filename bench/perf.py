@@ -459,8 +459,10 @@ def daemon_run(
     embedded_sim: bool = True,
     phase_lock: bool = False,
     realtime: tuple[int, int] | None = None,
+    extra_set: tuple[str, ...] = (),
 ) -> dict[str, Any]:
     """One daemon at its configured rate: end-to-end latency, cycle timing, RSS over time.
+    ``extra_set``: ``KEY=VALUE`` config overrides.
 
     ``embedded_sim=False``: the daemon as deployed on a real bus, without the simulator's
     process (on the host's in-process bus no frames then arrive: every sample is flagged
@@ -469,6 +471,8 @@ def daemon_run(
     extra = ([] if embedded_sim else ["--no-sim"]) + (["--set", "gateway.phase_lock.enabled=true"] if phase_lock else [])
     if realtime is not None:
         extra += ["--set", f"gateway.realtime_priority={realtime[0]}", "--set", f"simulator.realtime_priority={realtime[1]}"]
+    for kv in extra_set:
+        extra += ["--set", kv]
     d = Daemon(config, cfg.gateway.rate_hz, extra)
     rss: list[tuple[float, float]] = []
     rss_children: list[float] = []
@@ -740,6 +744,94 @@ def attach_dashboard(kind: str, config: Path, endpoint: str, seconds: float) -> 
             stop_process(q)
         raise
     return procs
+
+
+ROS2_ON = ("gateway.ros2.enabled=true", "estimator.wrench.frame=tip")
+ROS2_OFF = ("estimator.wrench.frame=tip",)  # the same frame: moving the wrench to the tip costs a few µs itself
+
+
+def ros2_cycle_cpu(cfg: Config, cycles: int) -> dict[str, Any]:
+    """CPU of :meth:`core.ros2.Ros2Topics.cycle` per cycle (µs): encoding into the preallocated
+    buffers and the batched puts with their attachments, a valid sample every cycle, the joint
+    topics at ``gateway.ros2.joint_rate_hz``, a subscriber of every ROS key in another process;
+    asleep 1 ms between, as the cycle."""
+    from dataclasses import replace
+
+    from proprio.core.ros2 import Ros2Topics
+    from proprio.core.zenoh_io import open_session
+
+    c = replace(
+        cfg,
+        estimator=replace(cfg.estimator, wrench=replace(cfg.estimator.wrench, frame="tip")),
+        gateway=replace(cfg.gateway, ros2=replace(cfg.gateway.ros2, enabled=True)),
+    )
+    endpoint = f"tcp/127.0.0.1:{_free_port()}"
+    session = open_session("peer", [endpoint], [])
+    code = (
+        "import sys, time\n"
+        "from proprio.core.zenoh_io import open_session\n"
+        f"s = open_session('client', [], ['{endpoint}'])\n"
+        "n = [0]\n"
+        f"sub = s.declare_subscriber('{c.gateway.ros2.domain_id}/**', lambda x: n.__setitem__(0, n[0] + 1))\n"
+        "print('ready', flush=True)\n"
+        "sys.stdin.readline()\n"
+        "time.sleep(0.3)\n"
+        "print(n[0], flush=True)\n"
+        "import os\n"
+        "os._exit(0)\n"  # a Zenoh session's threads can hold the interpreter's exit
+    )
+    sub = subprocess.Popen([sys.executable, "-c", code], stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+    try:
+        assert sub.stdout is not None and sub.stdin is not None
+        if sub.stdout.readline().strip() != "ready":
+            raise RuntimeError("ros2_cycle_cpu: the subscriber did not start")
+        ros = Ros2Topics(c, session, list(c.joint_names))
+        n = len(c.joints)
+        rng = np.random.default_rng(0)
+        w, q = rng.normal(size=6), rng.normal(size=n)
+        us: list[float] = []
+        clock = time.perf_counter_ns
+        time.sleep(0.5)  # the subscriber's declarations reach this session
+        for k in range(cycles + 200):
+            time.sleep(1e-3)
+            t0 = clock()
+            now = time.time_ns()
+            ros.cycle(True, now, now, w, q, q, q, q)
+            if k >= 200:
+                us.append((clock() - t0) / 1e3)
+        sent = ros.wrench.puts
+        ros.close()
+        sub.stdin.write("done\n")
+        sub.stdin.flush()
+        received = int(sub.communicate(timeout=30.0)[0].strip().splitlines()[-1])
+    finally:
+        if sub.poll() is None:
+            stop_process(sub)
+        session.close()
+    return {"us_per_cycle": _pct(us), "wrench_puts": sent, "messages_received": received, "joint_rate_hz": c.gateway.ros2.joint_rate_hz}
+
+
+def ros2_cost(config: Path, cfg: Config, seconds: float, say: Say, pairs: int) -> dict[str, Any]:
+    """The daemon with the ROS 2 topics on beside the same daemon without, ``pairs`` times each
+    (alternating, the wrench in the tip frame in both): overruns and lateness, and the topics'
+    own CPU per cycle (:func:`ros2_cycle_cpu`)."""
+    rows = []
+    for _ in range(pairs):
+        off = daemon_run(config, cfg, seconds, 5.0, say, extra_set=ROS2_OFF)
+        on = daemon_run(config, cfg, seconds, 5.0, say, extra_set=ROS2_ON)
+        rows.append(
+            {
+                k: {"overrun_pct": r["overrun_pct"], "lateness_us": r["lateness_us"], "deadline_to_put_us": r["deadline_to_put_us"]}
+                for k, r in (("off", off), ("on", on))
+            }
+        )
+    cpu = ros2_cycle_cpu(cfg, 3000)
+    say(
+        "  ROS 2 topics: overruns "
+        + ", ".join(f"{r['off']['overrun_pct']:.3f} % off / {r['on']['overrun_pct']:.3f} % on" for r in rows)
+        + f"; the topics' CPU per cycle p50 {cpu['us_per_cycle']['p50']:.1f} µs, p99 {cpu['us_per_cycle']['p99']:.1f} µs"
+    )
+    return {"seconds": seconds, "pairs": rows, "cycle_cpu": cpu}
 
 
 def dashboard_cost(config: Path, cfg: Config, seconds: float, say: Say, pairs: int, baseline: dict[str, Any] | None = None) -> dict[str, Any]:
@@ -1247,6 +1339,9 @@ def main(quick: bool, json_path: Path | None, say: Say = print) -> int:
         "7. dashboards: the daemon as deployed (free-running) with `proprio watch`, then `proprio foxglove` and a WebSocket client, each at its default rate, beside a run without:"
     )
     result["dashboards"] = dashboard_cost(configs["grips6"], g, base_s, say, 1 if quick else 3, baseline=free if quick else None)
+    if not quick:
+        say("7b. the ROS 2 topics (gateway.ros2): the daemon with them beside one without, and their CPU per cycle:")
+        result["ros2"] = ros2_cost(configs["grips6"], g, base_s, say, 2)
     gw_lat = locked["latency_frame_to_subscriber_us"]
     result["latency_us"] = {
         "gateway": gw_lat,  # as deployed with gateway.phase_lock on

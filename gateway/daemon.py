@@ -50,6 +50,7 @@ log = logging.getLogger(__name__)
 
 BUS_REOPEN_BACKOFF_S = (0.1, 0.2, 0.5, 1.0, 2.0)
 SIM_START_TIMEOUT_S = 60.0  # how long start() waits for the embedded simulator's process to play
+_VALID = int(Flags.VALID)
 _Q_INVALID = int(Flags.NO_DATA | Flags.STALE_JOINT | Flags.SENSOR_FAULT | Flags.BUS_FAULT)  # measured q not to engage from
 
 
@@ -133,6 +134,11 @@ class Gateway:
         # the command path (off by default): IK on Zenoh's thread, set point frames from the cycle
         self.command = CommandPath(cfg, self.robot, self.period_ns * 1e-9) if cfg.gateway.command.enabled else None
         self.q_cmd = None
+        self.ros2: Any = None  # core.ros2.Ros2Topics with gateway.ros2.enabled
+        if cfg.gateway.ros2.enabled:
+            from proprio.core.ros2 import ros2_names
+
+            ros2_names(cfg)  # a wrong name or frame is a config error before anything starts
 
         # state shared with the monitor (plain values, written by the cycle)
         self.bus_fault = False
@@ -204,6 +210,10 @@ class Gateway:
         if self.command is not None:  # the second network write: moves the arm (needs authentication, checked above)
             self.q_cmd = s.declare_subscriber(k.sub(cfg.gateway.command.key), self.command.on_sample)
         self.token = s.liveliness().declare_token(k.alive)
+        if cfg.gateway.ros2.enabled:  # the ROS 2 topics as rmw_zenoh publishes them (docs/ros2.md)
+            from proprio.core.ros2 import Ros2Topics
+
+            self.ros2 = Ros2Topics(cfg, s, list(cfg.joint_names))
         try:
             self.bus = self._open_bus()
         except Exception as e:  # python-can raises interface-specific errors; the monitor retries with backoff
@@ -316,6 +326,8 @@ class Gateway:
             except Exception:  # shutting down: nothing more to do with a broken bus
                 pass
         if self.session is not None:
+            if self.ros2 is not None:
+                self.ros2.close()
             try:
                 self.token.undeclare()
             except Exception:
@@ -360,6 +372,19 @@ class Gateway:
             self.pub_joint.put(joint)
             if not publishing:  # the estimator runs in its own process: the joint state is this cycle's output
                 self.stats.record_response(time.monotonic_ns())
+        r2 = self.ros2
+        if r2 is not None and joint is not None:  # after the native topics: ROS consumers are not the haptic loop
+            b = p.builder
+            r2.cycle(
+                bool(p.flags & _VALID),
+                int(p.newest_s * 1e9),
+                pub_ns,
+                p.wrench if publishing else None,
+                b.q_rad,
+                b.dq_rad_s,
+                b.tau_m_nm,
+                p.stage.tau_ext_nm if publishing and p.stage is not None else None,
+            )
         pl = self.phase_lock
         if pl is not None:
             store = self.ingest.store
@@ -472,6 +497,8 @@ class Gateway:
                 st = self.status()
                 self._status_json = to_json(st)
                 self.pub_status.put(self._status_json)
+                if self.ros2 is not None:
+                    self.ros2.status(st)
                 if self.recorder is not None:
                     self.recorder.status(self._status_json, st["time_ns"])
                 line = status_line(st)

@@ -687,6 +687,10 @@ def cmd_check_config(args: argparse.Namespace) -> int:
 
     robot = build_robot(cfg)
     build_ingest(cfg)
+    if cfg.gateway.ros2.enabled:
+        from proprio.core.ros2 import ros2_names
+
+        ros2_names(cfg)
     for w in check_plausibility(cfg, robot):  # a factor of 10 off raised a ConfigError (exit 2)
         print(f"warning: {w}", file=sys.stderr)
     print(

@@ -4,6 +4,7 @@ Zenoh on a free loopback port), observed from this process with the client."""
 from __future__ import annotations
 
 import signal
+import struct
 import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
@@ -315,5 +316,48 @@ def test_every_estimator_runs_in_the_daemon(spawn: Callable[..., Proc], endpoint
     assert all(np.isfinite(s.force_n).all() for _, s in wrenches)
     st = wait_for(client.status, 5.0, "status")
     assert st["estimator"]["kind"] == kind
+    rc, _, out = gw.stop(signal.SIGTERM, timeout_s=10.0)
+    assert rc == 0, out
+
+
+def test_ros2_topics_carry_the_native_wrench(spawn: Callable[..., Proc], endpoint: str, connect: Callable[..., GatewayClient]) -> None:
+    """``proprio run`` with ROS 2 on: every ROS wrench equals the native P/wrench of the same
+    sample time, and a status period brings a DiagnosticArray."""
+    from proprio.core.ros2_cdr import typestore
+    from proprio.core.zenoh_io import open_session
+
+    wrench_key = "0/proprio/wrench/geometry_msgs::msg::dds_::WrenchStamped_/RIHS01_8dc3deaf06b2ab281f9f9a742a8961c328ca7cec16e3fd6586d3a5c83fa78f77"
+    gw = spawn("run", "--listen", endpoint, "--set", "gateway.ros2.enabled=true", "--set", "estimator.wrench.frame=tip")
+    client = connect()
+    sub_s = open_session("client", [], [endpoint])
+    ros: list[tuple[bytes, bytes]] = []
+    diag: list[bytes] = []
+    subs = [
+        sub_s.declare_subscriber(wrench_key, lambda s: ros.append((s.payload.to_bytes(), s.attachment.to_bytes() if s.attachment is not None else b""))),
+        sub_s.declare_subscriber("0/diagnostics/diagnostic_msgs::msg::dds_::DiagnosticArray_/**", lambda s: diag.append(s.payload.to_bytes())),
+    ]
+    try:
+        wait_for(
+            lambda: (w := client.latest()) is not None and w.valid and len(ros) > 500 and len(diag) >= 1, START_TIMEOUT_S, "valid wrenches on both sides", gw
+        )
+        native = {s.publish_time_ns: s for _, s in client.snapshot()[0]}  # the ROS attachment's source time is the native publish time
+    finally:
+        for s in subs:
+            s.undeclare()
+        sub_s.close()
+    ts = typestore()
+    matched = 0
+    for p, att in list(ros):
+        m = ts.deserialize_cdr(p, "geometry_msgs/msg/WrenchStamped")
+        n = native.get(struct.unpack_from("<q", att, 8)[0])
+        if n is None:
+            continue
+        f = m.wrench.force
+        assert (f.x, f.y, f.z) == n.force_n and n.valid and n.frame_id == 1  # the tip frame, as the native one
+        assert m.header.stamp.sec * 1_000_000_000 + m.header.stamp.nanosec == n.sample_time_ns
+        matched += 1
+    assert matched > 100, matched
+    d = ts.deserialize_cdr(diag[-1], "diagnostic_msgs/msg/DiagnosticArray")
+    assert d.status[0].name.startswith("proprio_gateway") and {kv.key for kv in d.status[0].values} >= {"valid", "force_n", "force_std_n"}
     rc, _, out = gw.stop(signal.SIGTERM, timeout_s=10.0)
     assert rc == 0, out

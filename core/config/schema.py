@@ -403,6 +403,35 @@ class CommandConfig:
 
 
 @dataclass(frozen=True)
+class Ros2TopicsConfig:
+    """ROS 2 topic names: relative to `gateway.ros2.namespace` unless they start with `/`."""
+
+    wrench: str = documented("wrench", "`geometry_msgs/msg/WrenchStamped`: the tip wrench, valid samples only")
+    wrench_valid: str = documented("wrench_valid", "`std_msgs/msg/Bool`: whether the wrench is valid, on every change and every status period")
+    joint_states: str = documented("joint_states", "`sensor_msgs/msg/JointState`: q (rad), q̇ (rad/s), measured τm (N·m)")
+    tau_ext: str = documented("tau_ext", "`sensor_msgs/msg/JointState`: τ̂ext (N·m) as `effort` (position and velocity empty), valid samples only")
+    diagnostics: str = documented("/diagnostics", "`diagnostic_msgs/msg/DiagnosticArray`: the status, every status period")
+
+
+@dataclass(frozen=True)
+class Ros2Config:
+    """ROS 2 topics straight onto the gateway's Zenoh session, as rmw_zenoh publishes them (docs/ros2.md)."""
+
+    enabled: bool = documented(False, "publish the ROS 2 topics (rmw_zenoh's key expressions, CDR payloads, attachments and liveliness tokens)")
+    domain_id: int = num(0, ge=0, le=232, doc="ROS_DOMAIN_ID of the ROS 2 machines that should see the topics")
+    namespace: str = documented("/proprio", "the node's namespace (absolute; `/` = none)")
+    node_name: str = documented("proprio_gateway", "the node's name as `ros2 node list` shows it")
+    frame_id: str | None = documented(
+        None,
+        "`header.frame_id` of the wrench; none = the frame `estimator.wrench.frame` names (`tip`: the tip frame, `base`: the URDF's root link, a URDF frame: its name; `world_aligned` is no TF frame: set one explicitly)",
+    )
+    joint_rate_hz: float = num(
+        100.0, ge=0.0, le=4000.0, doc="at most this many joint-state and τ̂ext messages a second (0: every cycle); the wrench goes every valid cycle"
+    )
+    topics: Ros2TopicsConfig = Ros2TopicsConfig()
+
+
+@dataclass(frozen=True)
 class GatewayConfig:
     rate_hz: float = num(1000.0, ge=100.0, le=4000.0, doc="control cycle rate: one wrench per cycle")
     spin_us: float = num(50.0, ge=0.0, le=5000.0, doc="busy-wait this long before each deadline")
@@ -427,6 +456,7 @@ class GatewayConfig:
     phase_lock: PhaseLockConfig = PhaseLockConfig()
     zenoh: ZenohConfig = ZenohConfig()
     command: CommandConfig = CommandConfig()
+    ros2: Ros2Config = Ros2Config()
 
 
 @dataclass(frozen=True)
