@@ -753,12 +753,14 @@ ROS2_OFF = ("estimator.wrench.frame=tip",)  # the same frame: moving the wrench 
 def ros2_cycle_cpu(cfg: Config, cycles: int) -> dict[str, Any]:
     """CPU of :meth:`core.ros2.Ros2Topics.cycle` per cycle (µs): encoding into the preallocated
     buffers and the batched puts with their attachments, a valid sample every cycle, the joint
-    topics at ``gateway.ros2.joint_rate_hz``, a subscriber of every ROS key in another process;
-    asleep 1 ms between, as the cycle."""
+    topics at ``gateway.ros2.joint_rate_hz``, a subscriber of every key in another process.
+    As in the daemon's cycle, each ROS cycle follows the native wrench (express) and τ̂ext puts
+    of the same cycle (the first put after the sleep pays the wake-up: ~20 µs here), asleep 1 ms
+    between; ``native_us`` is those two puts, ``us_per_cycle`` the ROS topics alone."""
     from dataclasses import replace
 
     from proprio.core.ros2 import Ros2Topics
-    from proprio.core.zenoh_io import open_session
+    from proprio.core.zenoh_io import Keys, open_session, realtime_publisher
 
     c = replace(
         cfg,
@@ -773,6 +775,7 @@ def ros2_cycle_cpu(cfg: Config, cycles: int) -> dict[str, Any]:
         f"s = open_session('client', [], ['{endpoint}'])\n"
         "n = [0]\n"
         f"sub = s.declare_subscriber('{c.gateway.ros2.domain_id}/**', lambda x: n.__setitem__(0, n[0] + 1))\n"
+        f"sub2 = s.declare_subscriber('{c.gateway.zenoh.key_prefix}/**', lambda x: None)\n"
         "print('ready', flush=True)\n"
         "sys.stdin.readline()\n"
         "time.sleep(0.3)\n"
@@ -786,19 +789,27 @@ def ros2_cycle_cpu(cfg: Config, cycles: int) -> dict[str, Any]:
         if sub.stdout.readline().strip() != "ready":
             raise RuntimeError("ros2_cycle_cpu: the subscriber did not start")
         ros = Ros2Topics(c, session, list(c.joint_names))
+        keys = Keys(c.gateway.zenoh.key_prefix)
+        native = (realtime_publisher(session, keys.wrench), realtime_publisher(session, keys.tau_ext, express=False))
         n = len(c.joints)
         rng = np.random.default_rng(0)
         w, q = rng.normal(size=6), rng.normal(size=n)
+        native_payload = bytes(112)
         us: list[float] = []
+        native_us: list[float] = []
         clock = time.perf_counter_ns
         time.sleep(0.5)  # the subscriber's declarations reach this session
         for k in range(cycles + 200):
             time.sleep(1e-3)
             t0 = clock()
+            native[0].put(native_payload)
+            native[1].put(native_payload)
+            t1 = clock()
             now = time.time_ns()
             ros.cycle(True, now, now, w, q, q, q, q)
             if k >= 200:
-                us.append((clock() - t0) / 1e3)
+                us.append((clock() - t1) / 1e3)
+                native_us.append((t1 - t0) / 1e3)
         sent = ros.wrench.puts
         ros.close()
         sub.stdin.write("done\n")
@@ -808,7 +819,13 @@ def ros2_cycle_cpu(cfg: Config, cycles: int) -> dict[str, Any]:
         if sub.poll() is None:
             stop_process(sub)
         session.close()
-    return {"us_per_cycle": _pct(us), "wrench_puts": sent, "messages_received": received, "joint_rate_hz": c.gateway.ros2.joint_rate_hz}
+    return {
+        "us_per_cycle": _pct(us),
+        "native_us": _pct(native_us),
+        "wrench_puts": sent,
+        "messages_received": received,
+        "joint_rate_hz": c.gateway.ros2.joint_rate_hz,
+    }
 
 
 def ros2_cost(config: Path, cfg: Config, seconds: float, say: Say, pairs: int) -> dict[str, Any]:

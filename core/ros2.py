@@ -187,7 +187,7 @@ class Ros2Publisher:
     def put(self, payload: bytes | bytearray, source_time_ns: int) -> None:
         self.seq += 1
         ATTACHMENT.pack_into(self.attachment, 0, self.seq, source_time_ns, GID_SIZE)
-        self.pub.put(bytes(payload), attachment=bytes(self.attachment))
+        self.pub.put(payload, attachment=self.attachment)  # zenoh copies a bytearray: no bytes() of our own
         self.puts += 1
 
     def undeclare(self) -> None:

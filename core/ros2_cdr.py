@@ -102,15 +102,14 @@ class WrenchStampedCdr:
             lay.offset(8)
         self.buf = lay.message()
         self._st = struct.Struct("<iI")
-        self._w = struct.Struct("<6d")
+        self._w = np.frombuffer(self.buf, dtype="<f8", count=6, offset=self._wrench)
 
     def pack(self, stamp_ns: int, wrench: NDArray[np.float64]) -> bytearray:
         """The message of a wrench (fx fy fz N, tx ty tz N·m) stamped ``stamp_ns`` (ns since the
         Unix epoch): the same buffer, rewritten."""
         sec, nsec = divmod(stamp_ns, 1_000_000_000)
         self._st.pack_into(self.buf, self._stamp, sec, nsec)
-        w0, w1, w2, w3, w4, w5 = wrench.tolist()
-        self._w.pack_into(self.buf, self._wrench, w0, w1, w2, w3, w4, w5)
+        self._w[:] = wrench
         return self.buf
 
 

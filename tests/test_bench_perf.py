@@ -18,7 +18,7 @@ from pathlib import Path
 import pytest
 
 from conftest import LOAD_SENSITIVE, REPO
-from proprio.core.wire import DT, HEADER, WRENCH
+from proprio.core.wire import DT, HEADER, WRENCH_V2
 from proprio.drivers import kernel as ingest_kernel
 from proprio.estimator import kernels
 
@@ -73,7 +73,7 @@ def test_bench_perf_quick_writes_the_documented_json(tmp_path: Path) -> None:
         pc["wrench_warmup_puts"],
     )
     assert pc["payload_bytes"] == {
-        "wrench": WRENCH.size,
+        "wrench": WRENCH_V2.size,  # the default layout, with σ
         "tau_ext": HEADER.size + DT.size + 8 * 6,
         "joint_state": HEADER.size + DT.size + 8 * 6 * 3,
     }  # grips6's six joints: τ̂ext; q, q̇, τm

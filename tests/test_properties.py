@@ -41,7 +41,7 @@ from proprio.core import build
 from proprio.core.config import Config, load_config, parse_config, read_yaml
 from proprio.core.config import schema as config_schema
 from proprio.core.errors import ConfigError, WireFormatError
-from proprio.core.wire import DT, HEADER, WRENCH, JointEncoder, WrenchEncoder, decode_joint, decode_wrench
+from proprio.core.wire import DT, HEADER, WRENCH, WRENCH_V2, JointEncoder, WrenchEncoder, decode_joint, decode_wrench
 from proprio.drivers.dbc import MessageCodec
 from proprio.drivers.ingest import FrameIngest, JointFrameSpec
 from proprio.drivers.store import JointSampleStore
@@ -704,10 +704,10 @@ def _expect_joint_ok(b: bytes, n_arrays: int) -> bool:
 
 @st.composite
 def near_valid_payload(draw: st.DrawFn) -> bytes:
-    """Bytes shaped like a message: version 1 (mostly), a joint count, a length at or near a valid one."""
+    """Bytes shaped like a message: version 1 (mostly) or 2, a joint count, a length at or near a valid one."""
     version = draw(st.sampled_from((1, 1, 1, 0, 2, 255)))
     n = draw(st.integers(0, 40))
-    target = draw(st.sampled_from((WRENCH.size, HEADER.size + DT.size + 8 * n, HEADER.size + DT.size + 24 * n)))
+    target = draw(st.sampled_from((WRENCH.size, WRENCH_V2.size, HEADER.size + DT.size + 8 * n, HEADER.size + DT.size + 24 * n)))
     size = max(2, target + draw(st.sampled_from((0, 0, 0, -1, 1, -8, 8))))
     body = draw(st.binary(min_size=size - 2, max_size=size - 2))
     return bytes([version, n]) + body
@@ -722,7 +722,7 @@ def test_wire_decoders_accept_exactly_the_documented_layouts(payload: bytes, wra
     """Any payload (bytes, bytearray or memoryview) either decodes — exactly when its length and
     version match the documented layout — or raises WireFormatError and nothing else."""
     cases: list[tuple[Callable[[Any], Any], bool]] = [
-        (decode_wrench, len(payload) == WRENCH.size and payload[0] == 1),
+        (decode_wrench, (len(payload) == WRENCH.size and payload[0] == 1) or (len(payload) == WRENCH_V2.size and payload[0] == 2)),
         (lambda p: decode_joint(p, 1), _expect_joint_ok(payload, 1)),
         (lambda p: decode_joint(p, 3), _expect_joint_ok(payload, 3)),
     ]
