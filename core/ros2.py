@@ -224,7 +224,7 @@ class Ros2Topics:
         self.publishers = [self.wrench, self.wrench_valid, self.joint_states, self.tau_ext, self.diagnostics]
         self.wrench_cdr = WrenchStampedCdr(names.frame_id)
         self.joint_cdr = JointStateCdr(list(joint_names))
-        self.tau_cdr = _EffortOnlyCdr(list(joint_names))
+        self.tau_cdr = JointStateCdr(list(joint_names), fields=("effort",))
         self.joint_period_ns = int(1e9 / r.joint_rate_hz) if r.joint_rate_hz > 0 else 0
         self._next_joint_ns = 0
         self._valid: bool | None = None
@@ -270,39 +270,6 @@ class Ros2Topics:
             self.node_token.undeclare()
         except Exception:  # the session may be closing
             pass
-
-
-class _EffortOnlyCdr(JointStateCdr):
-    """τ̂ext as a ``sensor_msgs/msg/JointState`` with only ``effort`` (position, velocity empty)."""
-
-    def __init__(self, names: list[str]) -> None:
-        from proprio.core.ros2_cdr import _Layout
-
-        n = len(names)
-        lay = _Layout()
-        self._stamp = lay.offset(4)
-        lay.offset(4)
-        lay.string("")
-        lay.u32(n)
-        for name in names:
-            lay.string(name)
-        lay.u32(0)  # position
-        lay.u32(0)  # velocity
-        lay.u32(n)
-        at = lay.offset(8) if n else 0
-        for _ in range(n - 1):
-            lay.offset(8)
-        self.n = n
-        self.buf = lay.message()
-        self._st = struct.Struct("<iI")
-        self._effort = np.frombuffer(self.buf, dtype="<f8", count=n, offset=at) if n else None
-
-    def pack(self, stamp_ns: int, effort: NDArray[np.float64], *_: Any) -> bytearray:  # type: ignore[override]
-        sec, nsec = divmod(stamp_ns, 1_000_000_000)
-        self._st.pack_into(self.buf, self._stamp, sec, nsec)
-        if self._effort is not None:
-            self._effort[:] = effort
-        return self.buf
 
 
 OK, WARN, ERROR, STALE = 0, 1, 2, 3  # diagnostic_msgs/DiagnosticStatus levels

@@ -114,10 +114,15 @@ class WrenchStampedCdr:
 
 
 class JointStateCdr:
-    """``sensor_msgs/msg/JointState`` with fixed joint names (n), frame id "" and the three
-    arrays of n doubles (position rad or m, velocity, effort N·m or N)."""
+    """``sensor_msgs/msg/JointState`` with fixed joint names (n) and frame id "", its ``fields``
+    (of position rad or m, velocity, effort N·m or N) each n doubles, the others empty (τ̂ext:
+    ``fields=("effort",)``)."""
 
-    def __init__(self, names: list[str] | tuple[str, ...]) -> None:
+    FIELDS = ("position", "velocity", "effort")
+
+    def __init__(self, names: list[str] | tuple[str, ...], fields: tuple[str, ...] = FIELDS) -> None:
+        if any(f not in self.FIELDS for f in fields):
+            raise ValueError(f"JointState has no field among {fields} (fields: {self.FIELDS})")
         n = len(names)
         lay = _Layout()
         self._stamp = lay.offset(4)
@@ -126,25 +131,26 @@ class JointStateCdr:
         lay.u32(n)
         for name in names:
             lay.string(name)
-        self._arrays = []
-        for _ in range(3):
-            lay.u32(n)
-            at = lay.offset(8) if n else len(lay.body) + len(ENCAPSULATION_CDR_LE)
-            for _ in range(n - 1):
-                lay.offset(8)
-            self._arrays.append(at)
+        offsets: dict[str, int] = {}
+        for f in self.FIELDS:
+            count = n if f in fields else 0
+            lay.u32(count)
+            if count:
+                offsets[f] = lay.offset(8)
+                for _ in range(count - 1):
+                    lay.offset(8)
         self.n = n
         self.buf = lay.message()
         self._st = struct.Struct("<iI")
-        self._views = [np.frombuffer(self.buf, dtype="<f8", count=n, offset=at) for at in self._arrays] if n else []
+        self._views = [np.frombuffer(self.buf, dtype="<f8", count=n, offset=offsets[f]) for f in self.FIELDS if f in offsets]
 
-    def pack(self, stamp_ns: int, position: NDArray[np.float64], velocity: NDArray[np.float64], effort: NDArray[np.float64]) -> bytearray:
+    def pack(self, stamp_ns: int, *arrays: NDArray[np.float64]) -> bytearray:
+        """The message stamped ``stamp_ns`` (ns since the Unix epoch) with ``arrays`` in the
+        order of ``fields``: the same buffer, rewritten."""
         sec, nsec = divmod(stamp_ns, 1_000_000_000)
         self._st.pack_into(self.buf, self._stamp, sec, nsec)
-        if self.n:
-            self._views[0][:] = position
-            self._views[1][:] = velocity
-            self._views[2][:] = effort
+        for view, a in zip(self._views, arrays):
+            view[:] = a
         return self.buf
 
 

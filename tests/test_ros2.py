@@ -83,6 +83,10 @@ def test_the_joint_state_encoder_is_rosbags_serializer(joint_names: list[str], d
     )
     ours = bytes(JointStateCdr(joint_names).pack(12_000_000_345, *arrays))
     assert ours == bytes(typestore().serialize_cdr(msg, "sensor_msgs/msg/JointState"))
+    # τ̂ext's message: effort only, position and velocity empty
+    msg = t["sensor_msgs/msg/JointState"](header=msg.header, name=joint_names, position=np.zeros(0), velocity=np.zeros(0), effort=arrays[2])
+    ours = bytes(JointStateCdr(joint_names, fields=("effort",)).pack(12_000_000_345, arrays[2]))
+    assert ours == bytes(typestore().serialize_cdr(msg, "sensor_msgs/msg/JointState"))
 
 
 # ------------------------------------------------------------------------------ names and tokens
@@ -179,7 +183,7 @@ def test_topics_keys_attachments_and_tokens(sessions: tuple[zenoh.Session, zenoh
     pub_s, sub_s = sessions
     cfg = _ros_cfg(domain_id=7, joint_rate_hz=0.0)
     n = len(cfg.joints)
-    got: dict[str, list[tuple[bytes, bytes | None]]] = {"wrench": [], "valid": [], "joints": []}
+    got: dict[str, list[tuple[bytes, bytes | None]]] = {"wrench": [], "valid": [], "joints": [], "tau": []}
 
     def keep(name: str) -> Callable[[zenoh.Sample], None]:
         def on(s: zenoh.Sample) -> None:
@@ -193,6 +197,7 @@ def test_topics_keys_attachments_and_tokens(sessions: tuple[zenoh.Session, zenoh
         sub_s.declare_subscriber(f"7/proprio/wrench/{WRENCH_TYPE}/{WRENCH_HASH}", keep("wrench")),
         sub_s.declare_subscriber(f"7/proprio/wrench_valid/std_msgs::msg::dds_::Bool_/{BOOL_HASH}", keep("valid")),
         sub_s.declare_subscriber(f"7/proprio/joint_states/sensor_msgs::msg::dds_::JointState_/{JOINT_STATE_HASH}", keep("joints")),
+        sub_s.declare_subscriber(f"7/proprio/tau_ext/sensor_msgs::msg::dds_::JointState_/{JOINT_STATE_HASH}", keep("tau")),
     ]
     tokens: list[str] = []
     lv = sub_s.liveliness().declare_subscriber("@ros2_lv/7/**", lambda s: tokens.append(str(s.key_expr)), history=True)
@@ -202,14 +207,17 @@ def test_topics_keys_attachments_and_tokens(sessions: tuple[zenoh.Session, zenoh
         time.sleep(0.2)  # the subscribers' declarations reach the publisher's session
         rng = np.random.default_rng(0)
         sent = []
+        taus = []
         t0 = time.time_ns()
         for k in range(20):
             w = rng.normal(0.0, 50.0, 6)
             valid = k not in (5, 6)
-            ros.cycle(valid, t0 + k * 1_000_000, t0 + k * 1_000_000 + 500, w, rng.normal(size=n), rng.normal(size=n), rng.normal(size=n), rng.normal(size=n))
+            tau = rng.normal(size=n)
+            ros.cycle(valid, t0 + k * 1_000_000, t0 + k * 1_000_000 + 500, w, rng.normal(size=n), rng.normal(size=n), rng.normal(size=n), tau)
             if valid:
                 sent.append((t0 + k * 1_000_000, w))
-        _wait(lambda: len(got["wrench"]) >= len(sent) and len(got["joints"]) >= 20, 5.0, "every sample")
+                taus.append(tau)
+        _wait(lambda: len(got["wrench"]) >= len(sent) and len(got["joints"]) >= 20 and len(got["tau"]) >= len(taus), 5.0, "every sample")
     finally:
         ros.close()
         lv.undeclare()
@@ -234,6 +242,11 @@ def test_topics_keys_attachments_and_tokens(sessions: tuple[zenoh.Session, zenoh
     assert [ts.deserialize_cdr(p, "std_msgs/msg/Bool").data for p, _ in got["valid"]] == [True, False, True]
     js = ts.deserialize_cdr(got["joints"][0][0], "sensor_msgs/msg/JointState")
     assert list(js.name) == list(cfg.joint_names) and len(js.position) == n
+    # τ̂ext: valid samples only, effort alone
+    assert len(got["tau"]) == len(taus)
+    for (p, _), tau in zip(got["tau"], taus):
+        tm = ts.deserialize_cdr(p, "sensor_msgs/msg/JointState")
+        assert list(tm.effort) == list(tau) and len(tm.position) == 0 and len(tm.velocity) == 0
 
     # the liveliness tokens, field by field (design document: @ros2_lv/<domain>/<zid>/<nid>/<id>/<kind>/...)
     zid = str(pub_s.info.zid())
