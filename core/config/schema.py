@@ -229,7 +229,7 @@ class ContactConfig:
     debounce_ms: float = num(2.0, ge=0.0, le=100.0, doc="a level starts when its signal has stayed at or above its threshold this long (at least one cycle)")
     isolate: bool = documented(
         False,
-        "on each joint's entry into contact, name the touched link and the contact point (least squares on τ̂ext; 1.5-2 ms, after that cycle's wrench); off by default: in the daemon it made the RSS grow (tools/soak: about 4 MB/s on grips6's scripted run), not understood yet; `proprio bench accuracy` runs it offline",
+        "on each joint's entry into contact, name the touched link and the contact point (least squares on τ̂ext; 1.5-3 ms, after that cycle's wrench); off by default: in the daemon it adds a one-off ~28 MB of RSS in the first seconds (tools/soak, 20 s on grips6's scripted run: flat after, slope 0; cause not identified, offline 3000 isolations add none); `proprio bench accuracy` runs it offline",
     )
 
 
