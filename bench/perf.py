@@ -760,7 +760,7 @@ def ros2_cycle_cpu(cfg: Config, cycles: int) -> dict[str, Any]:
     from dataclasses import replace
 
     from proprio.core.ros2 import Ros2Topics
-    from proprio.core.zenoh_io import Keys, open_session, realtime_publisher
+    from proprio.core.zenoh_io import Keys, has_subscribers, open_session, realtime_publisher
 
     c = replace(
         cfg,
@@ -798,7 +798,7 @@ def ros2_cycle_cpu(cfg: Config, cycles: int) -> dict[str, Any]:
         us: list[float] = []
         native_us: list[float] = []
         clock = time.perf_counter_ns
-        time.sleep(0.5)  # the subscriber's declarations reach this session
+        _wait(lambda: all(has_subscribers(p) for p in (*native, ros.wrench.pub)), 30.0, "the subscriber's declarations at the publishers")
         for k in range(cycles + 200):
             time.sleep(1e-3)
             t0 = clock()

@@ -50,6 +50,7 @@ from proprio.core.ros2_cdr import (
     type_hash,
     typestore,
 )
+from proprio.estimator.urdf import parse_urdf, urdf_joints
 
 ADMIN_SPACE = "@ros2_lv"
 QOS_BEST_EFFORT_KEEP_LAST_1 = "2::,1:,:,:,,"  # reliability 2 (best effort), depth 1; the rest rmw_zenoh's defaults
@@ -84,7 +85,7 @@ def resolve_topic(namespace: str, name: str) -> str:
     return ("" if namespace == "/" else namespace) + "/" + name
 
 
-def wrench_frame_id(cfg: Config) -> str:
+def ros_frame_id(cfg: Config) -> str:
     """``header.frame_id`` of the wrench: ``gateway.ros2.frame_id``, or the TF frame the wrench is
     expressed in (``estimator.wrench.frame``); ConfigError when that is no TF frame."""
     r = cfg.gateway.ros2
@@ -104,14 +105,14 @@ def wrench_frame_id(cfg: Config) -> str:
 
 
 def _root_link(cfg: Config) -> str:
-    """The URDF's root link (the base frame's name as TF knows it)."""
-    import xml.etree.ElementTree as ET
-
-    root = ET.parse(cfg.robot.urdf).getroot()
-    links = [e.get("name") for e in root.findall("link")]
-    children = {e.find("child").get("link") for e in root.findall("joint") if e.find("child") is not None}  # type: ignore[union-attr]
-    roots = [name for name in links if name not in children and name]
-    return str(roots[0]) if roots else "base_link"
+    """The URDF's root link (the base frame's name as TF knows it): the parent of the first joint
+    in kinematic order, or the only link of a URDF without joints."""
+    root = parse_urdf(cfg.robot.urdf)
+    joints = urdf_joints(root, str(cfg.robot.urdf))
+    if joints:
+        return joints[0].parent
+    link = root.find("link")
+    return link.get("name", "") if link is not None else ""
 
 
 @dataclass(frozen=True)
@@ -141,7 +142,7 @@ def ros2_names(cfg: Config) -> Ros2Names:
         topics[field] = resolve_topic(r.namespace, name)
     if len(set(topics.values())) != len(topics):
         raise ConfigError("gateway.ros2.topics", f"two topics share a name: {topics}")
-    return Ros2Names(r.namespace, r.node_name, frame_id=wrench_frame_id(cfg), **topics)
+    return Ros2Names(r.namespace, r.node_name, frame_id=ros_frame_id(cfg), **topics)
 
 
 def data_key(domain_id: int, topic: str, msgtype: str) -> str:
@@ -228,7 +229,6 @@ class Ros2Topics:
         self.joint_period_ns = int(1e9 / r.joint_rate_hz) if r.joint_rate_hz > 0 else 0
         self._next_joint_ns = 0
         self._valid: bool | None = None
-        self.joint_names = list(joint_names)
 
     def cycle(
         self,

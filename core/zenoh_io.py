@@ -321,6 +321,14 @@ def open_leaf_session(
     raise NotReachable(f"no Zenoh peer or router reachable at {list(connect)}{auth} (or it refused the credentials): {_one_line(last) if last else 'stopped'}")
 
 
+def has_subscribers(pub: zenoh.Publisher) -> bool:
+    """Whether a subscriber anywhere matches ``pub``'s key (its declaration has arrived).  zenoh's
+    stubs type ``matching_status`` as a bool; at runtime it is a ``MatchingStatus`` (always
+    truthy) whose ``matching`` says it."""
+    status: Any = pub.matching_status
+    return bool(status.matching)
+
+
 def realtime_publisher(session: zenoh.Session, key: str, express: bool = True) -> zenoh.Publisher:
     """A publisher for per-cycle data: drop rather than block under congestion, highest priority.
 

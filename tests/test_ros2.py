@@ -31,7 +31,7 @@ from proprio.core.config.schema import Config
 from proprio.core.errors import ConfigError
 from proprio.core.ros2 import Ros2Topics, gid_of, ros2_names
 from proprio.core.ros2_cdr import JointStateCdr, WrenchStampedCdr, typestore
-from proprio.core.zenoh_io import open_session
+from proprio.core.zenoh_io import has_subscribers, open_session
 
 WRENCH_TYPE = "geometry_msgs::msg::dds_::WrenchStamped_"
 WRENCH_HASH = "RIHS01_8dc3deaf06b2ab281f9f9a742a8961c328ca7cec16e3fd6586d3a5c83fa78f77"  # rmw_zenoh's key for WrenchStamped (rosidl, Jazzy)
@@ -204,7 +204,8 @@ def test_topics_keys_attachments_and_tokens(sessions: tuple[zenoh.Session, zenoh
     ros = Ros2Topics(cfg, pub_s, list(cfg.joint_names))
     try:
         _wait(lambda: len(tokens) >= 6, 5.0, "the node's and five publishers' liveliness tokens")
-        time.sleep(0.2)  # the subscribers' declarations reach the publisher's session
+        watched = (ros.wrench, ros.wrench_valid, ros.joint_states, ros.tau_ext)
+        _wait(lambda: all(has_subscribers(p.pub) for p in watched), 5.0, "the subscribers' declarations at the publishers")
         rng = np.random.default_rng(0)
         sent = []
         taus = []
